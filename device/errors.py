@@ -32,3 +32,11 @@ class ProtocolVersionError(DeviceError):
 
 class DisconnectedError(DeviceError):
     """The device went away (unplugged, reset) and could not be reached again."""
+
+
+class ProtocolError(DeviceError):
+    """A frame passed its CRC but its body is malformed (wrong length, bad enum, limits)."""
+
+
+class TopologyError(DeviceError):
+    """A topology announced by the device is inconsistent (parents, channel count)."""

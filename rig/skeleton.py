@@ -14,10 +14,32 @@ joint space to model space.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from rig.errors import RigError
+from rig.transforms import (
+    as_float,
+    matrix_to_trs,
+    quat_conjugate,
+    quat_from_euler,
+    quat_mul,
+    quat_normalize,
+    quat_to_euler,
+    trs_to_matrix,
+)
+
+__all__ = [
+    "Skeleton",
+    "forward_kinematics",
+    "rest_pose",
+    "rest_world",
+    "bind_pose_world",
+    "skinning_palette",
+    "joint_world_to_local",
+    "apply_limits",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,6 +103,66 @@ class Skeleton:
     def num_joints(self) -> int:
         return len(self.names)
 
+    @cached_property
+    def depth_levels(self) -> tuple[np.ndarray, ...]:
+        """Joint indices grouped by depth (roots first): FK composes one level at a time."""
+        depth = np.zeros(self.num_joints, dtype=np.int64)
+        for j, p in enumerate(self.parents):
+            if p >= 0:
+                depth[j] = depth[p] + 1
+        levels = []
+        for d in range(int(depth.max(initial=0)) + 1):
+            idx = np.flatnonzero(depth == d)
+            idx.setflags(write=False)
+            levels.append(idx)
+        return tuple(levels)
+
+    @cached_property
+    def has_limits(self) -> np.ndarray:
+        """(J,) bool: joints with at least one limited Euler axis."""
+        out = ~np.all(np.isnan(self.limits), axis=(1, 2))
+        out.setflags(write=False)
+        return out
+
+    @classmethod
+    def from_world_positions(
+        cls,
+        names,
+        parents,
+        positions,
+        limits=None,
+    ) -> Skeleton:
+        """A skeleton whose rest pose puts joint j at `positions[j]` (J, 3) metres in model space,
+        with identity rest rotations and unit scales; inverse_bind is the inverse of that rest
+        world (a pure translation by -positions[j]). Parents must come before children."""
+        positions = np.array(positions, dtype=np.float64)
+        parents_arr = np.asarray(parents, dtype=np.int64).reshape(-1)
+        j = len(names)
+        if positions.shape != (j, 3):
+            raise RigError(
+                f"skeleton: positions must be ({j}, 3) for {j} joints, got {positions.shape}"
+            )
+        if parents_arr.shape != (j,):
+            raise RigError(f"skeleton: {j} names but {parents_arr.size} parents")
+        if not np.all(np.isfinite(positions)):
+            raise RigError("skeleton: joint positions contain NaN or infinity")
+        if np.any(parents_arr >= j):
+            raise RigError(f"skeleton: a parent index is out of range (J = {j})")
+        parent_pos = np.where(
+            (parents_arr >= 0)[:, None], positions[np.maximum(parents_arr, 0)], 0.0
+        )
+        inverse_bind = np.broadcast_to(np.eye(4), (j, 4, 4)).copy()
+        inverse_bind[:, :3, 3] = -positions
+        return cls(
+            names=tuple(names),
+            parents=parents_arr,
+            rest_translations=positions - parent_pos,
+            rest_rotations=None,
+            rest_scales=None,
+            inverse_bind=inverse_bind,
+            limits=limits,
+        )
+
     def index(self, name: str) -> int:
         """The index of the joint called `name` (RigError naming the known joints if absent)."""
         try:
@@ -105,8 +187,13 @@ class Skeleton:
 
     @staticmethod
     def from_unordered(
-        names, parents, rest_translations=None, rest_rotations=None, rest_scales=None,
-        inverse_bind=None, limits=None,
+        names,
+        parents,
+        rest_translations=None,
+        rest_rotations=None,
+        rest_scales=None,
+        inverse_bind=None,
+        limits=None,
     ) -> tuple[Skeleton, np.ndarray]:
         """Build a skeleton from joints in any order; returns it and `order` (J,), the original
         index of each new joint (new_j = position in order). Raises RigError on a cycle."""
@@ -148,3 +235,123 @@ class Skeleton:
             limits=take(limits),
         )
         return sk, order_arr
+
+
+# ----------------------------------------------------------------------------- kinematics
+
+
+def rest_pose(skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Writable copies of the rest pose: (translations (J, 3), rotations (J, 4), scales (J, 3))."""
+    return (
+        skeleton.rest_translations.copy(),
+        skeleton.rest_rotations.copy(),
+        skeleton.rest_scales.copy(),
+    )
+
+
+def _pose_array(value, default: np.ndarray, batch: tuple[int, ...], width: int, what: str, j: int):
+    if value is None:
+        return default
+    value = as_float(value)
+    if value.shape[-2:] != (j, width):
+        raise RigError(f"forward kinematics: {what} must be (..., {j}, {width}), got {value.shape}")
+    return value
+
+
+def local_matrices(
+    skeleton: Skeleton, local_rotations, local_translations=None, local_scales=None
+) -> np.ndarray:
+    """Local joint matrices T R S (..., J, 4, 4) of a pose (None = the rest values)."""
+    j = skeleton.num_joints
+    q = as_float(local_rotations)
+    if q.shape[-2:] != (j, 4):
+        raise RigError(
+            f"forward kinematics: local_rotations must be (..., {j}, 4) for skeleton of "
+            f"{j} joints, got {q.shape}"
+        )
+    t = _pose_array(
+        local_translations, skeleton.rest_translations, q.shape[:-2], 3, "local_translations", j
+    )
+    s = _pose_array(local_scales, skeleton.rest_scales, q.shape[:-2], 3, "local_scales", j)
+    if local_scales is None and np.all(skeleton.rest_scales == 1.0):
+        s = None  # skip the multiply for the common unscaled skeleton
+    return trs_to_matrix(t, q, s)
+
+
+def forward_kinematics(
+    skeleton: Skeleton, local_rotations, local_translations=None, local_scales=None
+) -> np.ndarray:
+    """Model-space joint transforms joint_world (..., J, 4, 4) of a pose.
+
+    local_rotations     (..., J, 4) unit quaternions (x, y, z, w) relative to the parent
+    local_translations  (..., J, 3) metres in the parent's space, or None for the rest ones
+    local_scales        (..., J, 3) or None for the rest scales
+    The leading `...` (frames) broadcast against each other. joint_world[j] = joint_world[parent]
+    @ T R S; computed one depth level at a time for all frames at once (no loop over frames)."""
+    local = local_matrices(skeleton, local_rotations, local_translations, local_scales)
+    world = np.empty_like(local)
+    parents = skeleton.parents
+    levels = skeleton.depth_levels
+    roots = levels[0]
+    world[..., roots, :, :] = local[..., roots, :, :]
+    for idx in levels[1:]:
+        world[..., idx, :, :] = np.matmul(world[..., parents[idx], :, :], local[..., idx, :, :])
+    return world
+
+
+def rest_world(skeleton: Skeleton) -> np.ndarray:
+    """joint_world (J, 4, 4) of the rest pose (forward kinematics of the rest values)."""
+    return forward_kinematics(skeleton, skeleton.rest_rotations)
+
+
+def bind_pose_world(skeleton: Skeleton) -> np.ndarray:
+    """joint_world (J, 4, 4) at bind time: the inverse of each inverse bind matrix."""
+    return np.linalg.inv(skeleton.inverse_bind)
+
+
+def skinning_palette(joint_world, inverse_bind) -> np.ndarray:
+    """Bone palette (..., J, 4, 4) = joint_world (..., J, 4, 4) @ inverse_bind (J, 4, 4): maps a
+    bind-pose model-space point to its posed model-space position for each joint."""
+    return np.matmul(as_float(joint_world), as_float(inverse_bind))
+
+
+def joint_world_to_local(
+    skeleton: Skeleton, joint_world
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inverse of forward kinematics: joint_world (..., J, 4, 4) -> local (translations (..., J, 3),
+    rotations (..., J, 4) with w >= 0, scales (..., J, 3)). Assumes no shear."""
+    world = as_float(joint_world)
+    j = skeleton.num_joints
+    if world.shape[-3:] != (j, 4, 4):
+        raise RigError(f"joint_world must be (..., {j}, 4, 4), got {world.shape}")
+    parents = skeleton.parents
+    parent_world = world[..., np.maximum(parents, 0), :, :].copy()
+    parent_world[..., parents < 0, :, :] = np.eye(4, dtype=world.dtype)
+    local = np.linalg.solve(parent_world, world)
+    return matrix_to_trs(local)
+
+
+def apply_limits(skeleton: Skeleton, local_rotations) -> np.ndarray:
+    """Clamp local rotations (..., J, 4) to the skeleton's limits -> a new (..., J, 4) array.
+
+    For a limited joint the rotation relative to rest, delta = conj(rest) * q (so q = rest *
+    delta), is written as extrinsic "XYZ" Euler angles (R = Rz Ry Rx), each limited axis is clipped
+    to [min, max] and the rotation rebuilt. Joints without limits are returned unchanged."""
+    q = as_float(local_rotations)
+    out = q.copy()
+    limited = np.flatnonzero(skeleton.has_limits)
+    if limited.size == 0:
+        return out
+    rest = skeleton.rest_rotations[limited].astype(q.dtype)
+    delta = quat_mul(quat_conjugate(rest), q[..., limited, :])
+    euler = quat_to_euler(delta, "XYZ")
+    lo = skeleton.limits[limited, :, 0]
+    hi = skeleton.limits[limited, :, 1]
+    clipped = np.clip(
+        euler, np.where(np.isnan(lo), -np.inf, lo), np.where(np.isnan(hi), np.inf, hi)
+    )
+    changed = np.any(clipped != euler, axis=-1, keepdims=True)
+    fixed = quat_normalize(quat_mul(rest, quat_from_euler(clipped, "XYZ")))
+    # keep the caller's exact quaternion (and sign) where nothing was clipped
+    out[..., limited, :] = np.where(changed, fixed, q[..., limited, :])
+    return out

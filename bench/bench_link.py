@@ -1,0 +1,267 @@
+"""Armature-link benchmark: host decode throughput and sample-to-host latency.
+
+    python bench/bench_link.py [--frames N] [--seconds S] [--no-latency]
+
+1. Decode throughput for 48-channel SAMPLE frames (framing + message decode + counts ->
+   radians), on one core: a naive per-byte reference decoder (the peer), the driver's
+   per-frame path, and the batched path (FrameDecoder.feed_batch + decode_sample_batch).
+2. Sample-to-host latency over a pseudo-terminal at 1 kHz: the simulated armature (the real
+   firmware under MicroPython, device.sim) if installed, else the in-process fake hub of the
+   tests behind a real pty (labelled). Latency = host receipt time - the sample's device
+   timestamp mapped to the host clock through the minimum-RTT PING offset.
+
+Timings on a shared machine are noisy; the best of several repetitions is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import struct
+import sys
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from device.framing import FrameDecoder, encode_frame  # noqa: E402
+from device.messages import (  # noqa: E402
+    AxisInfo,
+    ModuleInfo,
+    PortInfo,
+    SampleMessage,
+    TopologyBegin,
+    TopologyEnd,
+    decode_sample_batch,
+    decode_sample_fields,
+    encode_message,
+)
+from device.topology import Topology  # noqa: E402
+
+CHANNELS = 48
+
+
+def topology_48() -> Topology:
+    """hub -> 12 twist-universal-twist modules in a chain: 48 channels of 14 bits."""
+    port = PortInfo((0, 0, 0, 16384), (0, 60, 0))
+    mods = [ModuleInfo(1, 0, 0x100, 0, 0, 0xFF, (), (port,))]
+    for k in range(12):
+        parent = mods[-1].module_id
+        axes = tuple(AxisInfo(a, 14, 1000 * k + a, 1 if a % 2 else -1) for a in (1, 0, 2, 1))
+        mods.append(ModuleInfo(1, k + 1, 0x200 + k, 4, parent, 0, axes, (port,)))
+    return Topology.from_messages(
+        TopologyBegin(1, len(mods), CHANNELS), mods, TopologyEnd(1, len(mods))
+    )
+
+
+def make_stream(n: int, seed: int = 0) -> bytes:
+    rng = np.random.default_rng(seed)
+    counts = rng.integers(0, 16384, size=(n, CHANNELS))
+    faults = rng.random((n, CHANNELS)) < 0.01
+    frames = [
+        encode_frame(
+            encode_message(
+                SampleMessage(
+                    i,
+                    1_000 * i + 123,
+                    1,
+                    0,
+                    tuple(counts[i].tolist()),
+                    tuple(faults[i].tolist()),
+                )
+            )
+        )
+        for i in range(n)
+    ]
+    return b"".join(frames)
+
+
+# --- the peer: a straightforward per-byte decoder -----------------------------------------
+
+
+def naive_decode(stream: bytes, topology: Topology) -> list[list[float]]:
+    """Per-byte COBS state machine, CRC, struct unpack, per-channel conversion in Python."""
+    zero = topology.zero_counts.tolist()
+    bits = [int(b) for b in np.log2(topology.count_mask + 1)]
+    pol = np.sign(topology.radians_per_count).astype(int).tolist()
+    out = []
+    frame = bytearray()
+    for byte in stream:
+        if byte != 0:
+            frame.append(byte)
+            continue
+        # COBS decode, byte by byte.
+        decoded = bytearray()
+        i = 0
+        ok = True
+        while i < len(frame):
+            code = frame[i]
+            i += 1
+            for _ in range(code - 1):
+                if i >= len(frame):
+                    ok = False
+                    break
+                decoded.append(frame[i])
+                i += 1
+            if code != 0xFF and i < len(frame):
+                decoded.append(0)
+        frame = bytearray()
+        if not ok or len(decoded) < 5:
+            continue
+        payload, crc = bytes(decoded[:-4]), struct.unpack("<I", decoded[-4:])[0]
+        if zlib.crc32(payload) != crc or payload[0] != 0x10:
+            continue
+        seq, t_us, gen, c, flags = struct.unpack_from("<IQHBB", payload, 1)
+        counts = struct.unpack_from(f"<{c}H", payload, 17)
+        angles = []
+        for ch in range(c):
+            full = 1 << bits[ch]
+            d = ((counts[ch] - zero[ch] + full // 2) % full) - full // 2
+            angles.append(pol[ch] * d * 2 * math.pi / full)
+        out.append(angles)
+    return out
+
+
+def per_frame_decode(stream: bytes, topology: Topology) -> int:
+    """What the driver's reader does: 4 KiB reads, one message and one Sample per frame."""
+    decoder = FrameDecoder()
+    n = 0
+    for i in range(0, len(stream), 4096):
+        for payload in decoder.feed(stream[i : i + 4096]):
+            seq, t_us, gen, flags, counts, faults = decode_sample_fields(payload)
+            topology.counts_to_radians(counts)
+            n += 1
+    return n
+
+
+def batched_decode(stream: bytes, topology: Topology, chunk: int = 1 << 16) -> int:
+    """FrameDecoder.feed_batch + decode_sample_batch + counts_to_radians over (N, C)."""
+    decoder = FrameDecoder()
+    n = 0
+    for i in range(0, len(stream), chunk):
+        batch = decoder.feed_batch(stream[i : i + chunk])
+        arrays = decode_sample_batch(batch, CHANNELS)
+        topology.counts_to_radians(arrays.counts)
+        n += len(arrays)
+    return n
+
+
+def best_rate(fn, stream: bytes, topology: Topology, repeats: int) -> tuple[float, int]:
+    best = math.inf
+    n = 0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        result = fn(stream, topology)
+        dt = time.perf_counter() - t0
+        n = result if isinstance(result, int) else len(result)
+        best = min(best, dt)
+    return n / best, n
+
+
+def bench_throughput(frames: int) -> list[tuple[str, str, str]]:
+    topology = topology_48()
+    stream = make_stream(frames)
+    # The three paths agree on the angles.
+    ref = np.array(naive_decode(stream[: 200 * 125], topology))
+    arrays = decode_sample_batch(FrameDecoder().feed_batch(stream[: 200 * 125]), CHANNELS)
+    assert np.allclose(ref, topology.counts_to_radians(arrays.counts))
+    rows = []
+    naive_frames = max(2000, frames // 10)
+    naive_stream = stream[: naive_frames * (len(stream) // frames)]
+    for name, fn, data, reps in [
+        ("naive per-byte decoder (peer)", naive_decode, naive_stream, 2),
+        ("host, per frame (driver path)", per_frame_decode, stream, 3),
+        ("host, batched (feed_batch)", batched_decode, stream, 5),
+    ]:
+        rate, n = best_rate(fn, data, topology, reps)
+        rows.append((name, f"{n}", f"{rate:,.0f}"))
+    return rows
+
+
+# --- latency ------------------------------------------------------------------------------
+
+
+def bench_latency(seconds: float) -> tuple[str, list[tuple[str, str]]]:
+    from device.driver import Driver
+    from device.transport import SerialTransport
+
+    sim = None
+    bridge = None
+    try:
+        from device.sim import SimulatedArmature  # type: ignore[attr-defined]
+
+        sim = SimulatedArmature()
+        start = getattr(sim, "start", None)
+        if callable(start):
+            start()
+        port = sim.port
+        label = "simulated armature (firmware under MicroPython) over a pty"
+    except ImportError:
+        sys.path.insert(0, str(ROOT / "tests" / "device"))
+        from fakes import FakeArmature, PtyBridge  # type: ignore[import-not-found]
+
+        bridge = PtyBridge(FakeArmature())
+        port = bridge.port
+        label = "in-process fake hub (device.sim missing) over a pty"
+    latencies: list[float] = []
+    try:
+        with Driver(SerialTransport(port), rate_hz=1000) as driver:
+            time.sleep(1.0)  # let the clock sync settle
+
+            def on_sample(sample, _driver=driver) -> None:
+                offset = _driver._clock.offset_ns
+                if offset is not None:
+                    latencies.append(
+                        (sample.host_time_ns - (sample.device_time_us * 1000 - offset)) / 1e6
+                    )
+
+            driver.add_sample_listener(on_sample)
+            time.sleep(seconds)
+            stats = driver.stats()
+    finally:
+        if sim is not None:
+            for name in ("stop", "close"):
+                fn = getattr(sim, name, None)
+                if callable(fn):
+                    fn()
+                    break
+        if bridge is not None:
+            bridge.close()
+    lat = np.array(latencies)
+    rows = [
+        ("samples measured", f"{lat.shape[0]}"),
+        ("sample rate (Hz)", f"{stats.rate_hz:.0f}"),
+        ("latency median (ms)", f"{np.median(lat):.3f}" if lat.size else "-"),
+        ("latency p99 (ms)", f"{np.percentile(lat, 99):.3f}" if lat.size else "-"),
+        ("PING RTT min (ms)", f"{stats.rtt_ms}"),
+        ("dropped / crc errors", f"{stats.dropped} / {stats.crc_errors}"),
+    ]
+    return label, rows
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=50_000)
+    parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--no-latency", action="store_true")
+    args = parser.parse_args()
+
+    print(f"Decode throughput, {CHANNELS}-channel SAMPLE frames (125 bytes on the wire), one core")
+    print(f"{'decoder':34} {'frames':>8} {'frames/s':>12}")
+    for name, n, rate in bench_throughput(args.frames):
+        print(f"{name:34} {n:>8} {rate:>12}")
+    if not args.no_latency:
+        label, rows = bench_latency(args.seconds)
+        print()
+        print(f"Sample-to-host latency at 1 kHz, {label}, {args.seconds:g} s")
+        for name, value in rows:
+            print(f"{name:34} {value:>12}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

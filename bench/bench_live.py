@@ -1,0 +1,157 @@
+"""Benchmark of the live pipeline: LivePipeline.update() (calibration + One Euro filter +
+mapping + IK pins + FK + palette) on the default character, and the CPU use of a 60 Hz loop.
+
+    python bench/bench_live.py [--frames 2000] [--seconds 5] [--no-sim]
+
+Rows: per-update cost (median, p99 ms) with a new sample every update (the usual case at
+60 Hz from a 1 kHz device), without pins / with the default pins (feet on the floor, which
+ground the character) / with all four pins enabled and targets (two-bone IK each), plus
+mapping.apply alone. Then CPU use of an update loop paced at 60 Hz: pipeline only (scripted
+in-process driver), and with the real driver reading the simulated armature over its pty
+(reader thread + MicroPython firmware process excluded: only this process's CPU).
+Timings on a shared machine are noisy; compare runs side by side.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "live"))
+
+from _humanoid import build_topology  # noqa: E402
+
+from device.driver import LinkStats, Sample  # noqa: E402
+from rig.calibration import Calibration  # noqa: E402
+from rig.formats import default_character  # noqa: E402
+from rig.live import LivePipeline, Pin  # noqa: E402
+
+
+class ScriptedDriver:
+    """A driver whose latest() makes a new sample of a smooth motion each call."""
+
+    def __init__(self, topology) -> None:
+        import queue
+
+        self.topology = topology
+        self.events = queue.SimpleQueue()
+        self.connected = True
+        self.error = None
+        self.seq = 0
+        c = topology.channel_count
+        self._phase = np.linspace(0, 2 * np.pi, c, endpoint=False)
+        self._counts = np.zeros(c, np.uint16)
+        self._faults = np.zeros(c, bool)
+
+    def latest(self):
+        self.seq += 1
+        t = self.seq / 60.0
+        angles = 0.4 * np.sin(2 * np.pi * 0.5 * t + self._phase)
+        return Sample(self.seq, int(t * 1e6), self.seq, self.topology.generation,
+                      self._counts, angles, self._faults, 0)  # fmt: skip
+
+    def stats(self):
+        return LinkStats(True, self.seq, self.seq, 0, 0, 0, 0, 0, 0, 0, 0, 1000.0, 1.0, 2.0,
+                         0.2, self.topology.generation)  # fmt: skip
+
+
+def timed(fn, frames: int) -> tuple[float, float]:
+    for _ in range(20):
+        fn()
+    t = np.empty(frames)
+    for i in range(frames):
+        t0 = time.perf_counter_ns()
+        fn()
+        t[i] = time.perf_counter_ns() - t0
+    return float(np.median(t) / 1e6), float(np.percentile(t, 99) / 1e6)
+
+
+def cpu_at_60hz(live: LivePipeline, seconds: float) -> tuple[float, int]:
+    period = 1 / 60
+    c0, w0 = time.process_time(), time.perf_counter()
+    n = 0
+    nxt = w0
+    while time.perf_counter() - w0 < seconds:
+        live.update()
+        n += 1
+        nxt += period
+        delay = nxt - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+    return 100.0 * (time.process_time() - c0) / (time.perf_counter() - w0), n
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=2000)
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--no-sim", action="store_true", help="skip the simulated-armature row")
+    args = ap.parse_args()
+    os.environ.setdefault("RIG_CONFIG_DIR", "/tmp/rig-bench-config")
+    character = default_character()
+    topo, names = build_topology()
+    rows = []
+
+    def pipeline(pins):
+        drv = ScriptedDriver(topo)
+        return LivePipeline(character, drv, module_names=names, pins=pins,
+                            calibration=Calibration()), drv  # fmt: skip
+
+    live, _ = pipeline({})
+    rows.append(("update, no pins", *timed(live.update, args.frames)))
+    live, _ = pipeline(None)
+    rows.append(("update, default pins (feet on floor)", *timed(live.update, args.frames)))
+    live, _ = pipeline(None)
+    live.update()
+    for name, target in (("l_hand", [0.35, 1.2, 0.25]), ("r_hand", [-0.35, 1.2, 0.25])):
+        live.set_pin_target(name, target)
+    live.pins["l_foot"] = Pin("l_foot", np.array([0.25, 0.1, 0.1]))
+    rows.append(("update, 4 position pins (two-bone)", *timed(live.update, args.frames)))
+    live, _ = pipeline({})
+    live.update()
+    m = live.mapping
+    angles = np.random.default_rng(0).uniform(-1, 1, topo.channel_count)
+    out = character.skeleton.rest_rotations.copy()
+    rows.append(("mapping.apply alone", *timed(lambda: m.apply(angles, out), args.frames)))
+    live.filter_enabled = True
+    f = live._filter
+    rows.append(("One Euro step alone (31 ch)", *timed(lambda: f.step(angles, time.perf_counter()),
+                                                       args.frames)))  # fmt: skip
+
+    print(f"LivePipeline.update on the default character ({character.skeleton.num_joints} joints,"
+          f" {topo.channel_count} channels), {args.frames} updates each")  # fmt: skip
+    print(f"{'what':44s} {'median ms':>10s} {'p99 ms':>10s}")
+    for name, med, p99 in rows:
+        print(f"{name:44s} {med:10.3f} {p99:10.3f}")
+
+    print(f"\nCPU of this process for a 60 Hz update loop ({args.seconds:.0f} s)")
+    live, _ = pipeline(None)
+    cpu, n = cpu_at_60hz(live, args.seconds)
+    print(f"{'scripted driver, default pins':44s} {cpu:9.1f} %  ({n} updates)")
+    if not args.no_sim:
+        try:
+            from rig.live import close_device, open_device, sim_module_names
+
+            driver, sim = open_device("mock")
+        except Exception as exc:  # noqa: BLE001 - report and carry on
+            print(f"{'simulated armature':44s} skipped: {exc}")
+        else:
+            try:
+                live = LivePipeline(character, driver, module_names=sim_module_names(sim),
+                                    calibration=Calibration())  # fmt: skip
+                cpu, n = cpu_at_60hz(live, args.seconds)
+                st = live.update().status
+                print(f"{'sim + real driver (reader thread incl.)':44s} {cpu:9.1f} %  ({n} "
+                      f"updates; device {st.device_rate_hz:.0f} Hz, state {st.state!r})")  # fmt: skip
+            finally:
+                close_device(driver, sim)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,214 @@
+"""CPU skinning benchmark: rig.skinning against plain numpy and libigl, one core.
+
+    python bench/bench_skinning.py [--vertices 100000] [--joints 64] [--influences 4]
+
+Mesh: a synthetic tube-like cloud of V vertices whose K influences are drawn from the joints
+near each vertex (spatially coherent, like exported meshes), random normalized weights, and a
+random rigid palette of J bones. Every row computes positions and unit normals except the libigl
+rows (`igl.lbs_matrix`: positions only, V' = M @ T). Each row is checked against ours before it
+is timed. Times are the median (and best) of repeated frames on one core: on a shared machine
+they are noisy, compare the rows of one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core for BLAS (libigl dense row)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import scipy.sparse as sp  # noqa: E402
+
+from rig import transforms as tf  # noqa: E402
+from rig.skinning import DualQuaternionSkinner, LinearBlendSkinner  # noqa: E402
+
+
+def make_mesh(v: int, j: int, k: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    u = np.sort(rng.random(v))  # position along the "body", vertices in file order
+    theta = rng.random(v) * 2 * np.pi
+    positions = np.stack([0.1 * np.cos(theta), 2.0 * u, 0.1 * np.sin(theta)], axis=1)
+    normals = np.stack([np.cos(theta), 0 * u, np.sin(theta)], axis=1)
+    base = np.floor(u * (j - 6)).astype(np.int64)
+    offsets = np.argsort(rng.random((v, 6)), axis=1)[:, :k]  # k distinct of 6 nearby joints
+    joints = (base[:, None] + offsets).astype(np.uint16)
+    weights = rng.random((v, k)) ** 2
+    weights /= weights.sum(axis=1, keepdims=True)
+    q = tf.quat_normalize(rng.standard_normal((j, 4)))
+    palette = tf.trs_to_matrix(rng.standard_normal((j, 3)), q)
+    return (
+        positions.astype(np.float32),
+        normals.astype(np.float32),
+        joints,
+        weights.astype(np.float32),
+        palette.astype(np.float32),
+    )
+
+
+def lbs_gather_einsum(palette, joints, weights, positions, normals):
+    """The plain numpy LBS: gather every influence's 3x4 matrix, blend, apply."""
+    m = palette[joints.astype(np.intp), :3, :]  # (V, K, 3, 4)
+    blended = np.einsum("vk,vkij->vij", weights, m)
+    p = np.einsum("vij,vj->vi", blended[:, :, :3], positions) + blended[:, :, 3]
+    n = np.einsum("vij,vj->vi", blended[:, :, :3], normals)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return p, n
+
+
+def dqs_gather_einsum(palette, joints, weights, positions, normals, pivot):
+    """The plain numpy DQS, float32: gather every influence's dual quaternion, flip it to the
+    pivot's hemisphere, blend with einsum, normalize, rotate with cross products."""
+    dq = tf.dq_from_matrix(palette.astype(np.float64)).astype(np.float32)
+    g = dq[joints.astype(np.intp)]  # (V, K, 8)
+    p = dq[pivot]  # (V, 8)
+    sign = np.where(np.einsum("vkc,vc->vk", g[..., :4], p[:, :4]) < 0, -1.0, 1.0)
+    b = np.einsum("vk,vkc->vc", (weights * sign).astype(np.float32), g)
+    b /= np.linalg.norm(b[:, :4], axis=1, keepdims=True)
+    u, w, dv, dw = b[:, 0:3], b[:, 3:4], b[:, 4:7], b[:, 7:8]
+    t = 2.0 * (w * dv - dw * u + np.cross(u, dv))
+
+    def rotate(v):
+        a = 2.0 * np.cross(u, v)
+        return v + w * a + np.cross(u, a)
+
+    return rotate(positions) + t, rotate(normals)
+
+
+def dqs_transforms_reference(palette, joints, weights, positions, normals, pivot_order):
+    """rig.transforms' general reference functions (dq_blend with the max-weight influence
+    first, dq_transform_points, quat_rotate): what the tests compare against."""
+    dq = tf.dq_from_matrix(palette.astype(np.float64)).astype(np.float32)
+    jj = np.take_along_axis(joints.astype(np.intp), pivot_order, axis=1)
+    ww = np.take_along_axis(weights, pivot_order, axis=1)
+    blended = tf.dq_blend(dq[jj], ww)
+    return tf.dq_transform_points(blended, positions), tf.quat_rotate(blended[:, :4], normals)
+
+
+def time_frames(fn, frames: int, min_seconds: float = 1.0) -> tuple[float, float]:
+    """(median, best) seconds per call over at least `frames` calls and `min_seconds`."""
+    fn()
+    times = []
+    start = time.perf_counter()
+    while len(times) < frames or time.perf_counter() - start < min_seconds:
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+        if len(times) > 2000:
+            break
+    return statistics.median(times), min(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--vertices", type=int, default=100_000)
+    ap.add_argument("--joints", type=int, default=64)
+    ap.add_argument("--influences", type=int, default=4)
+    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--no-igl", action="store_true", help="skip the libigl rows")
+    args = ap.parse_args()
+    v, j, k = args.vertices, args.joints, args.influences
+    positions, normals, joints, weights, palette = make_mesh(v, j, k)
+    out = (np.empty((v, 3), np.float32), np.empty((v, 3), np.float32))
+
+    t = time.perf_counter()
+    lbs = LinearBlendSkinner(joints, weights, j, positions, normals)
+    build_lbs = time.perf_counter() - t
+    t = time.perf_counter()
+    dqs = DualQuaternionSkinner(joints, weights, j, positions, normals)
+    build_dqs = time.perf_counter() - t
+    pivot_order = np.argsort(-weights, axis=1, kind="stable")
+
+    rows: list[tuple[str, str, object]] = []
+    ref_lbs = lbs(palette)
+    rows.append(("LBS", "ours (rig.skinning.LinearBlendSkinner)", lambda: lbs(palette, out=out)))
+    check = lbs_gather_einsum(palette, joints, weights, positions, normals)
+    assert np.allclose(check[0], ref_lbs[0], atol=1e-4) and np.allclose(
+        check[1], ref_lbs[1], atol=1e-4
+    )
+    rows.append(
+        (
+            "LBS",
+            "plain numpy gather + einsum",
+            lambda: lbs_gather_einsum(palette, joints, weights, positions, normals),
+        )
+    )
+    if not args.no_igl:
+        try:
+            import igl
+
+            w_dense = np.zeros((v, j))
+            np.add.at(w_dense, (np.repeat(np.arange(v), k), joints.ravel()), weights.ravel())
+            m_dense = igl.lbs_matrix(positions.astype(np.float64), w_dense)  # (V, 4J) dense
+            m_sparse = sp.csr_matrix(m_dense)
+            t_stack = np.ascontiguousarray(palette[:, :3, :].transpose(0, 2, 1).reshape(4 * j, 3))
+            t64 = t_stack.astype(np.float64)
+            assert np.allclose(m_dense @ t64, ref_lbs[0], atol=1e-4)
+            rows.append(
+                ("LBS", "libigl lbs_matrix, dense M @ T (positions only)", lambda: m_dense @ t64)
+            )
+            rows.append(
+                (
+                    "LBS",
+                    "libigl lbs_matrix as scipy CSR, M @ T (positions only)",
+                    lambda: m_sparse @ t64,
+                )
+            )
+        except ImportError:
+            print("libigl not installed: skipping its rows (pip install libigl)")
+
+    ref_dqs = dqs(palette)
+    rows.append(("DQS", "ours (rig.skinning.DualQuaternionSkinner)", lambda: dqs(palette, out=out)))
+    pivot = joints[np.arange(v), pivot_order[:, 0]].astype(np.intp)
+    for fn, name in (
+        (
+            lambda: dqs_gather_einsum(palette, joints, weights, positions, normals, pivot),
+            "plain numpy gather + einsum",
+        ),
+        (
+            lambda: dqs_transforms_reference(
+                palette, joints, weights, positions, normals, pivot_order
+            ),
+            "rig.transforms reference (dq_blend, dq_transform_points)",
+        ),
+    ):
+        check = fn()
+        assert np.allclose(check[0], ref_dqs[0], atol=1e-4)
+        assert np.allclose(check[1], ref_dqs[1], atol=1e-4)
+        rows.append(("DQS", name, fn))
+
+    results = []
+    for kind, name, fn in rows:
+        med, best = time_frames(fn, args.frames)
+        results.append((kind, name, med, best))
+
+    print(
+        f"\nskinning {v:,} vertices, {j} bones, {k} influences, one core "
+        f"(build: LBS {build_lbs * 1e3:.0f} ms, DQS {build_dqs * 1e3:.0f} ms, "
+        f"{dqs.num_pairs} pivot/joint pairs)\n"
+    )
+    header = (
+        f"| {'method':<60} | {'ms/frame':>8} | {'best ms':>7} | {'Mvert/s':>7} | {'speedup':>7} |"
+    )
+    print(header)
+    print("|" + "-" * 62 + "|" + "-" * 10 + "|" + "-" * 9 + "|" + "-" * 9 + "|" + "-" * 9 + "|")
+    for kind in ("LBS", "DQS"):
+        ours = next(r for r in results if r[0] == kind)[2]
+        for r in results:
+            if r[0] != kind:
+                continue
+            _, name, med, best = r
+            label = f"{kind} {name}"
+            print(
+                f"| {label:<60} | {med * 1e3:8.2f} | {best * 1e3:7.2f} | {v / med / 1e6:7.1f} | "
+                f"{med / ours:6.2f}x |"
+            )
+    print("\nspeedup = that row's time / ours (higher = ours faster); median of the frames.")
+
+
+if __name__ == "__main__":
+    main()

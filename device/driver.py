@@ -1,0 +1,936 @@
+"""The armature driver: one reader thread per hub that turns bytes into samples.
+
+    with Driver("/dev/ttyACM0") as driver:          # or a Transport, or a transport factory
+        sample = driver.latest()                     # never blocks; None before the first one
+        for sample in driver.samples(timeout=1.0):   # every sample, in order
+            ...
+
+All reading happens on the reader thread: the handshake (PROTOCOL.md section 3), topology
+assembly (section 5), the stream, PING clock synchronisation, and reconnecting after the
+device goes away (found again by its USB serial number, since the port name may change).
+The application thread only reads `latest()`, iterates `samples()`, drains `events` and sends
+commands (`set_rate`, `zero_calibrate`), which wait for the device's ACK.
+
+Listeners run on the reader thread and must be quick: `add_sample_listener(fn(Sample))`,
+`add_frame_listener(fn(payload: bytes, host_time_ns: int))`. The frame listener receives
+every frame that passed the framing checks (COBS, length, CRC), as its payload (type byte +
+body, without COBS, CRC and delimiter) exactly as received, before it is decoded, so a
+recording holds the frames the driver saw, including ones the decoder rejects later.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from device.errors import (
+    DeviceError,
+    DisconnectedError,
+    HandshakeError,
+    PortNotFoundError,
+    ProtocolError,
+    ProtocolVersionError,
+    TopologyError,
+)
+from device.framing import FrameDecoder
+from device.messages import (
+    ALL_MODULES,
+    PROTOCOL_MAJOR,
+    PROTOCOL_MINOR,
+    SAMPLE_HEAD,
+    SAMPLE_HEAD_SIZE,
+    Ack,
+    AckStatus,
+    Attached,
+    Detached,
+    Hello,
+    HelloRequest,
+    Log,
+    MessageType,
+    ModuleInfo,
+    Ping,
+    Pong,
+    RequestTopology,
+    SetRate,
+    StartStream,
+    StopStream,
+    TopologyBegin,
+    TopologyEnd,
+    ZeroCalibrate,
+    decode_message,
+    encode_message,
+)
+from device.topology import Topology, TopologyAssembler
+from device.transport import Transport, TransportInfo
+
+log = logging.getLogger("device.driver")
+
+_SAMPLE = int(MessageType.SAMPLE)
+_TOPOLOGY_TYPES = (TopologyBegin, ModuleInfo, TopologyEnd)
+
+# ---------------------------------------------------------------------------------------------
+# Public data
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """One SAMPLE as delivered: counts (C,) uint16, angles (C,) float64 radians, faults (C,)
+    bool, in the channel order of topology generation `topology_generation`."""
+
+    sequence: int
+    device_time_us: int
+    host_time_ns: int  # time.monotonic_ns() when its bytes were read
+    topology_generation: int
+    counts: np.ndarray
+    angles: np.ndarray
+    faults: np.ndarray
+    flags: int
+
+
+class DeviceEvent:
+    """Base class of what arrives on `Driver.events`."""
+
+
+@dataclass(frozen=True)
+class Connected(DeviceEvent):
+    info: TransportInfo
+    hello: Hello
+    topology: Topology
+
+
+@dataclass(frozen=True)
+class TopologyChanged(DeviceEvent):
+    old: Topology | None
+    new: Topology
+    added: tuple[int, ...]
+    removed: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Disconnected(DeviceEvent):
+    reason: str
+
+
+@dataclass(frozen=True)
+class Reconnected(DeviceEvent):
+    gap_s: float
+    lost_samples: int
+
+
+@dataclass(frozen=True)
+class DeviceLog(DeviceEvent):
+    level: int
+    text: str
+
+
+@dataclass(frozen=True)
+class LinkStats:
+    """Counters since the driver started; rate and latency over the recent window."""
+
+    connected: bool
+    frames: int
+    samples: int
+    dropped: int  # samples missing from sequence gaps (lost or dropped for corruption)
+    crc_errors: int
+    malformed: int  # bad COBS/length, or a body the message decoder rejected
+    oversize: int
+    stale: int  # samples for another topology generation or channel count
+    bytes_discarded: int
+    reconnects: int
+    lost_in_reconnects: int
+    rate_hz: float  # samples per second over the last second
+    latency_p50_ms: float | None
+    latency_p99_ms: float | None
+    rtt_ms: float | None  # smallest PING round trip in the sync window
+    topology_generation: int | None
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "connected": self.connected,
+            "frames": self.frames,
+            "samples": self.samples,
+            "dropped": self.dropped,
+            "crc_errors": self.crc_errors,
+            "malformed": self.malformed,
+            "oversize": self.oversize,
+            "stale": self.stale,
+            "bytes_discarded": self.bytes_discarded,
+            "reconnects": self.reconnects,
+            "lost_in_reconnects": self.lost_in_reconnects,
+            "rate_hz": round(self.rate_hz, 2),
+            "latency_ms": {"p50": self.latency_p50_ms, "p99": self.latency_p99_ms},
+            "rtt_ms": self.rtt_ms,
+            "topology_generation": self.topology_generation,
+        }
+
+
+# ---------------------------------------------------------------------------------------------
+# Helpers
+
+
+class _Ring:
+    """Fixed-size ring of float64 values (written by the reader thread, copied by readers)."""
+
+    __slots__ = ("values", "count")
+
+    def __init__(self, size: int) -> None:
+        self.values = np.zeros(size, dtype=np.float64)
+        self.count = 0
+
+    def push(self, value: float) -> None:
+        self.values[self.count % self.values.shape[0]] = value
+        self.count += 1
+
+    def recent(self) -> np.ndarray:
+        n = min(self.count, self.values.shape[0])
+        return self.values[:n].copy()
+
+
+class _ClockSync:
+    """Device -> host clock offset from PING round trips: the minimum-RTT ping of a window.
+
+    offset_ns = device_time_ns - host_time_ns at the moment the device answered, estimated as
+    the midpoint of the round trip; a sample's device time maps to host time as t - offset.
+    """
+
+    def __init__(self, window: int = 16) -> None:
+        self._window = window
+        self._pending: dict[int, int] = {}
+        self._recent: list[tuple[int, int]] = []  # (rtt_ns, offset_ns)
+        self.offset_ns: int | None = None
+        self.rtt_ns: int | None = None
+
+    def reset(self) -> None:
+        self._pending.clear()
+        self._recent.clear()
+        self.offset_ns = None
+        self.rtt_ns = None
+
+    def sent(self, ping_token: int, host_ns: int) -> None:
+        self._pending[ping_token] = host_ns
+        if len(self._pending) > 64:  # unanswered pings of a lossy link
+            for key in list(self._pending)[:32]:
+                del self._pending[key]
+
+    def received(self, ping_token: int, device_time_us: int, host_ns: int) -> None:
+        sent = self._pending.pop(ping_token, None)
+        if sent is None:
+            return
+        rtt = host_ns - sent
+        offset = device_time_us * 1000 - (sent + rtt // 2)
+        self._recent.append((rtt, offset))
+        if len(self._recent) > self._window:
+            del self._recent[0]
+        self.rtt_ns, self.offset_ns = min(self._recent)
+
+
+def _version_advice(device_major: int) -> str:
+    if device_major > PROTOCOL_MAJOR:
+        return "update Tangible Rig on this computer (pip install -U tangible-rig)"
+    return "update the hub's firmware (see firmware/README.md, 'Updating the firmware')"
+
+
+# ---------------------------------------------------------------------------------------------
+# The driver
+
+
+class Driver:
+    """Reader thread, handshake, topology, samples, stats and reconnection for one hub.
+
+    `source` is an unopened `Transport`, a callable returning a new unopened Transport (used
+    again for every reconnect), or a string for `discovery.open_transport` ("/dev/ttyACM0",
+    "hid:SERIAL"). Without a factory, reconnecting finds the hub again by the serial number
+    of its HELLO through `device.discovery`.
+    """
+
+    def __init__(
+        self,
+        source: Transport | Callable[[], Transport] | str,
+        rate_hz: int = 1000,
+        reconnect: bool = True,
+        *,
+        handshake_timeout_s: float = 2.0,
+        hello_interval_s: float = 0.2,
+        topology_timeout_s: float = 3.0,
+        command_timeout_s: float = 1.0,
+        ping_interval_s: float = 1.0,
+        silence_timeout_s: float | None = None,
+        reconnect_timeout_s: float | None = None,
+    ) -> None:
+        # First connection: the given transport, or one from the factory or the spec. Later
+        # connections: the user's factory if there is one, else the hub found again by its
+        # serial number (the port name may change), else the original transport or spec.
+        self._spec: str | None = source if isinstance(source, str) else None
+        self._factory: Callable[[], Transport] | None = None
+        self._first: Transport | None = None
+        if isinstance(source, str):
+            pass
+        elif callable(source) and not hasattr(source, "read"):
+            self._factory = source
+        else:
+            self._first = source  # type: ignore[assignment]
+        self.rate_hz = int(rate_hz)
+        self.reconnect = reconnect
+        self.handshake_timeout_s = handshake_timeout_s
+        self.hello_interval_s = hello_interval_s
+        self.topology_timeout_s = topology_timeout_s
+        self.command_timeout_s = command_timeout_s
+        self.ping_interval_s = ping_interval_s
+        self._silence_timeout_s = silence_timeout_s
+        self.reconnect_timeout_s = reconnect_timeout_s
+
+        self.events: queue.SimpleQueue[DeviceEvent] = queue.SimpleQueue()
+        self._latest: Sample | None = None
+        self._topology: Topology | None = None
+        self._hello: Hello | None = None
+        self._transport: Transport | None = None
+        self._info: TransportInfo | None = None
+
+        self._decoder = FrameDecoder()
+        self._assembler = TopologyAssembler()
+        self._clock = _ClockSync()
+        self._tokens = itertools.count(1)
+        self._token_lock = threading.Lock()
+        self._pending: dict[int, list[Any]] = {}  # token -> [threading.Event, status]
+        self._pending_lock = threading.Lock()
+        self._sample_listeners: list[Callable[[Sample], None]] = []
+        self._frame_listeners: list[Callable[[bytes, int], None]] = []
+        self._subscribers: list[queue.SimpleQueue[Sample]] = []
+        self._topology_cond = threading.Condition()
+
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self._connected = False
+
+        # Counters (reader thread writes, stats() reads).
+        self._samples = 0
+        self._dropped = 0
+        self._stale = 0
+        self._protocol_errors = 0
+        self._reconnects = 0
+        self._lost_in_reconnects = 0
+        self._last_sequence: int | None = None
+        self._last_sample_host_ns: int | None = None
+        self._reconnect_gap: tuple[int, Sample | None] | None = None  # (disconnect ns, last)
+        self._arrivals = _Ring(4096)
+        self._latencies = _Ring(2048)
+        self._last_rx_ns = 0
+        self._next_ping_ns = 0
+        self._handshake_hello: Hello | None = None
+        self._topology_received = False
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    def start(self, timeout_s: float | None = None) -> Driver:
+        """Open, handshake and start streaming on the reader thread; returns once streaming.
+
+        Raises what the first connection attempt raised (PortNotFoundError, PortBusyError,
+        HandshakeError, ProtocolVersionError, ...)."""
+        if self._thread is not None:
+            return self
+        self._stop.clear()
+        self._ready.clear()
+        self._error = None
+        self._thread = threading.Thread(target=self._run, name="armature-reader", daemon=True)
+        self._thread.start()
+        limit = (
+            timeout_s
+            if timeout_s is not None
+            else (
+                self.handshake_timeout_s
+                + self.topology_timeout_s
+                + 2 * self.command_timeout_s
+                + 2.0
+            )
+        )
+        if not self._ready.wait(limit):
+            self.stop()
+            raise HandshakeError(f"{self._describe()}: the armature did not start streaming")
+        if self._error is not None:
+            error = self._error
+            self.stop()
+            raise error
+        return self
+
+    def stop(self) -> None:
+        """Stop streaming, join the reader thread and close the transport."""
+        self._stop.set()
+        thread, self._thread = self._thread, None
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=3.0)
+        transport, self._transport = self._transport, None
+        if transport is not None:
+            transport.close()
+        self._connected = False
+
+    def __enter__(self) -> Driver:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # -- what the application reads ----------------------------------------------------------
+
+    def latest(self) -> Sample | None:
+        """The newest sample (an immutable object swapped in by the reader); never blocks."""
+        return self._latest
+
+    def samples(self, timeout: float | None = 1.0) -> Iterator[Sample]:
+        """Every sample from now on, in order; ends after `timeout` s without one."""
+        q: queue.SimpleQueue[Sample] = queue.SimpleQueue()
+        self._subscribers = [*self._subscribers, q]
+        try:
+            while True:
+                try:
+                    yield q.get(timeout=timeout)
+                except queue.Empty:
+                    return
+        finally:
+            self._subscribers = [s for s in self._subscribers if s is not q]
+
+    @property
+    def topology(self) -> Topology | None:
+        return self._topology
+
+    @property
+    def hello(self) -> Hello | None:
+        return self._hello
+
+    @property
+    def info(self) -> TransportInfo | None:
+        return self._info
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    @property
+    def error(self) -> BaseException | None:
+        """Why the reader thread gave up (reconnect disabled or impossible), else None."""
+        return self._error
+
+    def add_sample_listener(self, fn: Callable[[Sample], None]) -> None:
+        self._sample_listeners = [*self._sample_listeners, fn]
+
+    def remove_sample_listener(self, fn: Callable[[Sample], None]) -> None:
+        self._sample_listeners = [f for f in self._sample_listeners if f is not fn]
+
+    def add_frame_listener(self, fn: Callable[[bytes, int], None]) -> None:
+        self._frame_listeners = [*self._frame_listeners, fn]
+
+    def remove_frame_listener(self, fn: Callable[[bytes, int], None]) -> None:
+        self._frame_listeners = [f for f in self._frame_listeners if f is not fn]
+
+    def stats(self) -> LinkStats:
+        d = self._decoder
+        now = time.monotonic_ns()
+        arrivals = self._arrivals.recent()
+        recent = arrivals[arrivals > now - 1e9]
+        rate = float(recent.shape[0])
+        lat = self._latencies.recent()
+        p50 = p99 = None
+        if lat.shape[0]:
+            p50, p99 = (round(float(v), 3) for v in np.percentile(lat, [50, 99]))
+        rtt = self._clock.rtt_ns
+        topo = self._topology
+        return LinkStats(
+            connected=self._connected,
+            frames=d.frames,
+            samples=self._samples,
+            dropped=self._dropped,
+            crc_errors=d.crc_errors,
+            malformed=d.malformed + self._protocol_errors,
+            oversize=d.oversize,
+            stale=self._stale,
+            bytes_discarded=d.bytes_discarded,
+            reconnects=self._reconnects,
+            lost_in_reconnects=self._lost_in_reconnects,
+            rate_hz=rate,
+            latency_p50_ms=p50,
+            latency_p99_ms=p99,
+            rtt_ms=None if rtt is None else round(rtt / 1e6, 3),
+            topology_generation=None if topo is None else topo.generation,
+        )
+
+    # -- commands (any thread) ---------------------------------------------------------------
+
+    def set_rate(self, rate_hz: int) -> None:
+        """Change the stream rate; raises DeviceError if the device refuses or does not ACK."""
+        status = self._command(SetRate(self._token(), int(rate_hz)))
+        if status == AckStatus.BAD_ARGUMENT:
+            top = self._hello.max_rate_hz if self._hello else "?"
+            raise DeviceError(
+                f"{self._describe()}: rate {rate_hz} Hz refused; this hub allows 1..{top} Hz"
+                " (over HID less for many channels, see PROTOCOL.md section 7)"
+            )
+        self._check_status(status, f"SET_RATE {rate_hz}")
+        self.rate_hz = int(rate_hz)
+
+    def zero_calibrate(self, module_id: int = ALL_MODULES, wait_topology: bool = True) -> Topology:
+        """Store the current counts as zero for a module (default every module).
+
+        Waits for the ACK and then (if `wait_topology`) for the topology of the new generation
+        the device sends with the new calibration; returns the topology in use afterwards."""
+        before = self._topology
+        status = self._command(ZeroCalibrate(self._token(), int(module_id)))
+        if status == AckStatus.UNKNOWN_MODULE:
+            raise DeviceError(
+                f"{self._describe()}: no module 0x{module_id:08X} on the armature; "
+                "`rig monitor` lists the module ids"
+            )
+        self._check_status(status, "ZERO_CALIBRATE")
+        if wait_topology:
+            deadline = time.monotonic() + self.topology_timeout_s
+            with self._topology_cond:
+                while self._topology is before and time.monotonic() < deadline:
+                    self._topology_cond.wait(0.05)
+        return self._topology  # type: ignore[return-value]
+
+    def request_topology(self) -> None:
+        self._send(RequestTopology(self._token()))
+
+    # -- internals: sending ------------------------------------------------------------------
+
+    def _describe(self) -> str:
+        if self._info is not None:
+            return self._info.path
+        if self._first is not None:
+            try:
+                return self._first.info.path
+            except Exception:  # noqa: BLE001
+                pass
+        return "armature"
+
+    def _token(self) -> int:
+        with self._token_lock:
+            return next(self._tokens) & 0xFFFF or next(self._tokens) & 0xFFFF
+
+    def _send(self, msg: Any) -> None:
+        from device.framing import encode_frame
+
+        transport = self._transport
+        if transport is None:
+            raise DisconnectedError(f"{self._describe()}: not connected")
+        transport.write(encode_frame(encode_message(msg)))
+
+    def _command(self, msg: Any) -> int:
+        """Send a command and wait for its ACK; returns the ACK status."""
+        entry: list[Any] = [threading.Event(), None]
+        with self._pending_lock:
+            self._pending[msg.token] = entry
+        try:
+            self._send(msg)
+            if not entry[0].wait(self.command_timeout_s):
+                raise DeviceError(
+                    f"{self._describe()}: no answer to {msg.TYPE.name} within "
+                    f"{self.command_timeout_s:g} s; check the connection (`rig monitor`)"
+                )
+            return int(entry[1])
+        finally:
+            with self._pending_lock:
+                self._pending.pop(msg.token, None)
+
+    def _check_status(self, status: int, what: str) -> None:
+        if status == AckStatus.OK:
+            return
+        name = AckStatus(status).name if status in AckStatus._value2member_map_ else str(status)
+        advice = {
+            AckStatus.BUSY: "a topology scan is in progress; try again in a moment",
+            AckStatus.UNSUPPORTED: "this firmware cannot do that; update it",
+        }.get(status, "see PROTOCOL.md section 2")
+        raise DeviceError(f"{self._describe()}: {what} answered {name}: {advice}")
+
+    # -- internals: the reader thread --------------------------------------------------------
+
+    def _run(self) -> None:
+        first = True
+        while not self._stop.is_set():
+            try:
+                self._connect(first)
+                first = False
+                self._stream()
+            except DisconnectedError as exc:
+                if first:
+                    self._fail(exc)
+                    return
+                self._on_disconnect(str(exc))
+                if not self.reconnect:
+                    self._error = exc
+                    return
+                if not self._reconnect_wait():
+                    return
+            except (ProtocolVersionError, TopologyError) as exc:
+                self._fail(exc)
+                return
+            except DeviceError as exc:
+                if first:
+                    self._fail(exc)
+                    return
+                # Handshake failed while reconnecting (device still booting): try again.
+                self._close_transport()
+                if not self.reconnect or not self._reconnect_wait():
+                    self._error = exc
+                    return
+            except Exception as exc:  # noqa: BLE001  never die silently on the reader thread
+                log.exception("armature reader failed")
+                self._fail(DeviceError(f"{self._describe()}: reader failed: {exc!r}"))
+                return
+        self._close_transport(stop_stream=True)
+
+    def _fail(self, exc: BaseException) -> None:
+        self._error = exc
+        self._close_transport()
+        self._connected = False
+        self._ready.set()
+
+    def _close_transport(self, stop_stream: bool = False) -> None:
+        transport, self._transport = self._transport, None
+        if transport is None:
+            return
+        if stop_stream:
+            try:
+                from device.framing import encode_frame
+
+                transport.write(encode_frame(encode_message(StopStream(self._token()))))
+            except DeviceError:
+                pass
+        transport.close()
+
+    def _on_disconnect(self, reason: str) -> None:
+        was = self._connected
+        self._connected = False
+        self._close_transport()
+        if was:
+            self._reconnect_gap = (time.monotonic_ns(), self._latest)
+            self.events.put(Disconnected(reason))
+            log.info("armature disconnected: %s", reason)
+
+    def _reconnect_wait(self) -> bool:
+        """Sleep a little before the next attempt; False if stopping or out of time."""
+        gap = self._reconnect_gap
+        if self.reconnect_timeout_s is not None and gap is not None:
+            if time.monotonic_ns() - gap[0] > self.reconnect_timeout_s * 1e9:
+                self._error = DisconnectedError(
+                    f"{self._describe()}: the armature did not come back within "
+                    f"{self.reconnect_timeout_s:g} s"
+                )
+                return False
+        return not self._stop.wait(0.1)
+
+    def _new_transport(self, first: bool) -> Transport:
+        from device.discovery import find_by_serial, open_transport, transport_for
+
+        if first:
+            if self._first is not None:
+                return self._first
+            if self._factory is not None:
+                return self._factory()
+            return open_transport(self._spec)  # type: ignore[arg-type]
+        if self._factory is not None:
+            return self._factory()
+        serial = self._hello.serial_number if self._hello else None
+        if serial:
+            info = find_by_serial(serial)
+            if info is not None:
+                return transport_for(info)
+        if self._spec is not None:
+            return open_transport(self._spec)
+        if self._first is not None:
+            return self._first  # closed on disconnect; open() again
+        raise PortNotFoundError(f"armature {serial!r} not connected")
+
+    def _connect(self, first: bool) -> None:
+        try:
+            transport = self._new_transport(first)
+            transport.open()
+        except PortNotFoundError:
+            if first:
+                raise
+            raise DisconnectedError("not back yet") from None
+        self._transport = transport
+        self._info = transport.info
+        self._decoder.reset()
+        self._assembler.reset()
+        self._clock.reset()
+        self._last_sequence = None
+        old_topology = self._topology
+        old_hello = self._hello
+        self._handshake(transport)
+        if old_hello is not None and self._hello is not None:
+            if old_hello.serial_number != self._hello.serial_number:
+                log.warning(
+                    "reconnected to a different hub (%s, was %s)",
+                    self._hello.serial_number,
+                    old_hello.serial_number,
+                )
+        self._connected = True
+        topology = self._topology
+        assert topology is not None and self._hello is not None
+        if first:
+            self.events.put(Connected(transport.info, self._hello, topology))
+            self._ready.set()
+        else:
+            self._reconnects += 1
+            if old_topology is not None and not old_topology.same_layout(topology):
+                added, removed = old_topology.diff(topology)
+                self.events.put(TopologyChanged(old_topology, topology, added, removed))
+
+    def _pump(self, timeout_s: float) -> None:
+        """Read once and handle whatever frames completed."""
+        transport = self._transport
+        if transport is None:
+            raise DisconnectedError(f"{self._describe()}: not connected")
+        data = transport.read(4096, timeout_s)
+        if not data:
+            return
+        now = time.monotonic_ns()
+        self._last_rx_ns = now
+        payloads = self._decoder.feed(data)
+        if not payloads:
+            return
+        frame_listeners = self._frame_listeners
+        for payload in payloads:
+            for fn in frame_listeners:
+                try:
+                    fn(payload, now)
+                except Exception:  # noqa: BLE001  a listener bug must not stop the link
+                    log.exception("frame listener failed")
+            if payload[0] == _SAMPLE:
+                self._on_sample(payload, now)
+            else:
+                self._on_message(payload, now)
+
+    def _handshake(self, transport: Transport) -> None:
+        """HELLO (every 200 ms, 2 s), REQUEST_TOPOLOGY, START_STREAM; raises on failure."""
+        transport.write(b"\x00")  # flush the device's partial frame
+        self._hello = None
+        self._handshake_hello = None
+        start = time.monotonic()
+        next_request = start
+        while self._handshake_hello is None:
+            now = time.monotonic()
+            if now - start > self.handshake_timeout_s:
+                raise HandshakeError(
+                    f"{transport.info.path}: no HELLO from the armature within "
+                    f"{self.handshake_timeout_s:g} s; is this a Tangible Rig hub? Replug it, or "
+                    "run `rig devices` to find the right port"
+                )
+            if now >= next_request:
+                self._send(HelloRequest(self._token(), PROTOCOL_MAJOR, PROTOCOL_MINOR))
+                next_request = now + self.hello_interval_s
+            self._pump(0.02)
+            if self._stop.is_set():
+                raise DisconnectedError("stopping")
+        hello = self._handshake_hello
+        if hello.protocol_major != PROTOCOL_MAJOR:
+            raise ProtocolVersionError(
+                f"{transport.info.path}: the armature speaks protocol "
+                f"{hello.protocol_major}.{hello.protocol_minor}, this host speaks "
+                f"{PROTOCOL_MAJOR}.{PROTOCOL_MINOR}; {_version_advice(hello.protocol_major)}"
+            )
+        self._hello = hello
+        self._request_topology_and_wait(transport)
+        self._start_stream(transport)
+        self._send_ping()
+
+    def _request_topology_and_wait(self, transport: Transport) -> None:
+        self._topology_received = False
+        start = time.monotonic()
+        next_request = start
+        while not self._topology_received:
+            now = time.monotonic()
+            if now - start > self.topology_timeout_s:
+                raise HandshakeError(
+                    f"{transport.info.path}: the armature sent no complete topology within "
+                    f"{self.topology_timeout_s:g} s; replug it"
+                )
+            if now >= next_request:
+                self._send(RequestTopology(self._token()))
+                next_request = now + 0.5
+            self._pump(0.02)
+            if self._stop.is_set():
+                raise DisconnectedError("stopping")
+
+    def _start_stream(self, transport: Transport) -> None:
+        for _attempt in range(3):
+            token = self._token()
+            entry: list[Any] = [threading.Event(), None]
+            with self._pending_lock:
+                self._pending[token] = entry
+            try:
+                self._send(StartStream(token, self.rate_hz))
+                deadline = time.monotonic() + self.command_timeout_s
+                while entry[1] is None and time.monotonic() < deadline:
+                    self._pump(0.02)
+            finally:
+                with self._pending_lock:
+                    self._pending.pop(token, None)
+            status = entry[1]
+            if status is None or status == AckStatus.BUSY:
+                continue
+            if status == AckStatus.BAD_ARGUMENT:
+                top = self._hello.max_rate_hz if self._hello else "?"
+                raise DeviceError(
+                    f"{transport.info.path}: the armature refused {self.rate_hz} Hz; it allows "
+                    f"1..{top} Hz (over HID less for many channels, PROTOCOL.md section 7); "
+                    "use a lower rate"
+                )
+            self._check_status(status, "START_STREAM")
+            return
+        raise HandshakeError(f"{transport.info.path}: the armature did not ACK START_STREAM")
+
+    def _send_ping(self) -> None:
+        token = self._token()
+        ping_token = (token * 2654435761) & 0xFFFFFFFF
+        now = time.monotonic_ns()
+        self._clock.sent(ping_token, now)
+        self._send(Ping(token, ping_token))
+        # Sync quickly after connecting, then once per ping interval.
+        fast = len(self._clock._recent) < 4
+        self._next_ping_ns = now + int((0.05 if fast else self.ping_interval_s) * 1e9)
+
+    def _silence_limit_ns(self) -> int:
+        if self._silence_timeout_s is not None:
+            return int(self._silence_timeout_s * 1e9)
+        return int(max(2.0, 5.0 / max(1, self.rate_hz), 3 * self.ping_interval_s) * 1e9)
+
+    def _stream(self) -> None:
+        silence = self._silence_limit_ns()
+        self._last_rx_ns = time.monotonic_ns()
+        while not self._stop.is_set():
+            self._pump(0.05)
+            now = time.monotonic_ns()
+            if now >= self._next_ping_ns:
+                self._send_ping()
+            if now - self._last_rx_ns > silence:
+                raise DisconnectedError(
+                    f"{self._describe()}: no data for {silence / 1e9:g} s (device stalled)"
+                )
+
+    # -- internals: handling frames ----------------------------------------------------------
+
+    def _on_sample(self, payload: bytes, host_ns: int) -> None:
+        topology = self._topology
+        n = len(payload)
+        if n < SAMPLE_HEAD_SIZE + 3:
+            self._protocol_errors += 1
+            return
+        _, seq, t_us, gen, c, flags = SAMPLE_HEAD.unpack_from(payload)
+        if c == 0 or n != SAMPLE_HEAD_SIZE + 2 * c + ((c + 7) >> 3):
+            self._protocol_errors += 1
+            return
+        if topology is None or gen != topology.generation or c != topology.channel_count:
+            self._stale += 1
+            return
+        counts = np.frombuffer(payload, "<u2", c, SAMPLE_HEAD_SIZE)
+        faults = np.unpackbits(
+            np.frombuffer(payload, np.uint8, (c + 7) >> 3, SAMPLE_HEAD_SIZE + 2 * c),
+            count=c,
+            bitorder="little",
+        ).view(np.bool_)
+        sample = Sample(
+            seq, t_us, host_ns, gen, counts, topology.counts_to_radians(counts), faults, flags
+        )
+        last = self._last_sequence
+        if last is not None:
+            gap = (seq - last - 1) & 0xFFFFFFFF
+            if 0 < gap < 0x80000000:
+                self._dropped += gap
+        self._last_sequence = seq
+        self._samples += 1
+        self._arrivals.push(host_ns)
+        offset = self._clock.offset_ns
+        if offset is not None:
+            self._latencies.push((host_ns - (t_us * 1000 - offset)) / 1e6)
+        if self._reconnect_gap is not None:
+            self._report_reconnect_gap(sample)
+        self._latest = sample
+        for q in self._subscribers:
+            if q.qsize() < 100_000:
+                q.put(sample)
+        for fn in self._sample_listeners:
+            try:
+                fn(sample)
+            except Exception:  # noqa: BLE001
+                log.exception("sample listener failed")
+
+    def _report_reconnect_gap(self, sample: Sample) -> None:
+        lost_at_ns, before = self._reconnect_gap  # type: ignore[misc]
+        self._reconnect_gap = None
+        if before is None:
+            gap_s = (sample.host_time_ns - lost_at_ns) / 1e9
+            lost = max(0, round(gap_s * self.rate_hz) - 1)
+        else:
+            gap_s = (sample.host_time_ns - before.host_time_ns) / 1e9
+            dseq = (sample.sequence - before.sequence) & 0xFFFFFFFF
+            if sample.device_time_us > before.device_time_us and 0 < dseq < 0x80000000:
+                lost = dseq - 1  # the same boot: the sequence tells exactly
+            else:
+                lost = max(0, round(gap_s * self.rate_hz) - 1)  # rebooted: estimate
+        self._lost_in_reconnects += lost
+        self.events.put(Reconnected(gap_s, lost))
+
+    def _on_message(self, payload: bytes, host_ns: int) -> None:
+        try:
+            msg = decode_message(payload)
+        except ProtocolError as exc:
+            self._protocol_errors += 1
+            log.debug("dropped a malformed frame: %s", exc)
+            return
+        if isinstance(msg, _TOPOLOGY_TYPES):
+            try:
+                topology = self._assembler.feed(msg)
+            except TopologyError as exc:
+                self._protocol_errors += 1
+                log.warning("%s", exc)
+                return
+            if topology is not None:
+                self._set_topology(topology)
+        elif isinstance(msg, Pong):
+            self._clock.received(msg.token, msg.device_time_us, host_ns)
+        elif isinstance(msg, Ack):
+            with self._pending_lock:
+                entry = self._pending.get(msg.token)
+            if entry is not None and entry[1] is None:
+                entry[1] = msg.status
+                entry[0].set()
+        elif isinstance(msg, Hello):
+            if self._connected and self._hello is not None:
+                # An unsolicited HELLO while streaming: the device rebooted. Its sequence
+                # restarts; ask for its topology and stream again.
+                self._last_sequence = None
+                self._hello = msg
+                if msg.protocol_major == PROTOCOL_MAJOR:
+                    self._send(RequestTopology(self._token()))
+                    self._send(StartStream(self._token(), self.rate_hz))
+            else:
+                self._handshake_hello = msg
+        elif isinstance(msg, Log):
+            self.events.put(DeviceLog(msg.level, msg.text))
+            log.log(10 + 10 * msg.level, "armature: %s", msg.text)
+        elif isinstance(msg, Attached | Detached):
+            pass  # the full topology of the new generation follows
+        else:
+            self._protocol_errors += 1  # a host-to-device type from the device
+
+    def _set_topology(self, topology: Topology) -> None:
+        old = self._topology
+        self._topology_received = True
+        if old is not None and old.generation == topology.generation and old.same_layout(topology):
+            return
+        with self._topology_cond:
+            self._topology = topology
+            self._topology_cond.notify_all()
+        if old is not None and self._connected:
+            added, removed = old.diff(topology)
+            self.events.put(TopologyChanged(old, topology, added, removed))

@@ -1,0 +1,338 @@
+"""The module tree of an armature (PROTOCOL.md section 5), built once per topology generation.
+
+A `Topology` is immutable: built from one TOPOLOGY_BEGIN, its MODULE messages and
+TOPOLOGY_END by `TopologyAssembler`, validated, and then only read. The per-channel
+calibration arrays used by `counts_to_radians` are precomputed at construction.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from device.errors import TopologyError
+from device.messages import (
+    MAX_CHANNELS,
+    MAX_MODULES,
+    ModuleInfo,
+    TopologyBegin,
+    TopologyEnd,
+)
+
+HUB_PARENT_PORT = 0xFF
+
+
+class ModuleKind(IntEnum):
+    HUB = 0
+    TWIST = 1
+    BEND = 2
+    TWIST_BEND_TWIST = 3
+    TWIST_UNIVERSAL_TWIST = 4
+    SPLITTER = 5
+    TERMINAL = 6
+    EXTENSION = 7
+
+
+# kind -> (allowed axis counts, allowed port counts): the table of PROTOCOL.md section 5.
+KIND_LAYOUT: dict[ModuleKind, tuple[tuple[int, ...], tuple[int, ...]]] = {
+    ModuleKind.HUB: ((0,), (1, 2, 3, 4, 5)),
+    ModuleKind.TWIST: ((1,), (1,)),
+    ModuleKind.BEND: ((1,), (1,)),
+    ModuleKind.TWIST_BEND_TWIST: ((3,), (1,)),
+    ModuleKind.TWIST_UNIVERSAL_TWIST: ((4,), (1,)),
+    ModuleKind.SPLITTER: ((0,), (2, 3, 4, 5)),
+    ModuleKind.TERMINAL: ((0,), (0,)),
+    ModuleKind.EXTENSION: ((0,), (1,)),
+}
+AXIS_NAMES = ("X", "Y", "Z")
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One encoder channel: rotation axis in the module frame (0 X, 1 Y, 2 Z) and calibration."""
+
+    axis: int
+    resolution_bits: int
+    zero_counts: int
+    polarity: int
+
+    @property
+    def name(self) -> str:
+        return AXIS_NAMES[self.axis]
+
+
+@dataclass(frozen=True)
+class Port:
+    """A child port: `rotation` unit quaternion (x, y, z, w), `offset` (x, y, z) metres."""
+
+    rotation: tuple[float, float, float, float]
+    offset: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Module:
+    index: int
+    module_id: int
+    kind: ModuleKind
+    parent_id: int
+    parent_port: int
+    axes: tuple[Axis, ...]
+    ports: tuple[Port, ...]
+    channel_offset: int
+
+    @property
+    def channel_count(self) -> int:
+        return len(self.axes)
+
+    @property
+    def is_hub(self) -> bool:
+        return self.parent_id == 0
+
+
+def _port_from_wire(rotation_q14: tuple[int, ...], offset_mm: tuple[int, ...]) -> Port:
+    q = [v / 16384.0 for v in rotation_q14]
+    norm = math.sqrt(sum(v * v for v in q))
+    if norm < 0.5:
+        raise TopologyError(f"port rotation {tuple(rotation_q14)} (Q14) is not a unit quaternion")
+    return Port(
+        tuple(v / norm for v in q),  # type: ignore[arg-type]
+        tuple(v / 1000.0 for v in offset_mm),  # type: ignore[arg-type]
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class Topology:
+    """The validated module tree of one generation; modules in index (depth-first) order."""
+
+    generation: int
+    modules: tuple[Module, ...]
+    channel_count: int
+    _by_id: dict[int, Module] = field(repr=False)
+    _children: dict[int, tuple[Module, ...]] = field(repr=False)
+    # Per-channel calibration (C,) arrays for counts_to_radians.
+    zero_counts: np.ndarray = field(repr=False)
+    half_range: np.ndarray = field(repr=False)
+    count_mask: np.ndarray = field(repr=False)
+    radians_per_count: np.ndarray = field(repr=False)
+
+    @classmethod
+    def from_modules(
+        cls, generation: int, modules: Iterable[Module], channel_count: int | None = None
+    ) -> Topology:
+        """Validate and build; raises TopologyError naming the module at fault."""
+        mods = tuple(modules)
+        if not 1 <= len(mods) <= MAX_MODULES:
+            raise TopologyError(f"topology {generation} has {len(mods)} modules; expected 1..64")
+        by_id: dict[int, Module] = {}
+        children: dict[int, list[Module]] = {}
+        used_ports: set[tuple[int, int]] = set()
+        offset = 0
+        for i, m in enumerate(mods):
+            where = f"topology {generation}, module {i} (id 0x{m.module_id:08X})"
+            if m.index != i:
+                raise TopologyError(f"{where}: index {m.index} out of order")
+            if m.module_id in by_id:
+                raise TopologyError(f"{where}: module id appears twice")
+            if m.module_id in (0, 0xFFFFFFFF):
+                raise TopologyError(f"{where}: reserved module id")
+            axes_ok, ports_ok = KIND_LAYOUT[ModuleKind(m.kind)]
+            if len(m.axes) not in axes_ok or len(m.ports) not in ports_ok:
+                raise TopologyError(
+                    f"{where}: a {ModuleKind(m.kind).name} has {len(m.axes)} axes and "
+                    f"{len(m.ports)} ports; PROTOCOL.md allows {axes_ok} axes, {ports_ok} ports"
+                )
+            if m.channel_offset != offset:
+                raise TopologyError(f"{where}: channel_offset {m.channel_offset} != {offset}")
+            if i == 0:
+                if m.parent_id != 0 or m.kind != ModuleKind.HUB:
+                    raise TopologyError(f"{where}: module 0 must be the hub (parent id 0)")
+            else:
+                parent = by_id.get(m.parent_id)
+                if parent is None:
+                    raise TopologyError(
+                        f"{where}: parent 0x{m.parent_id:08X} is not an earlier module"
+                    )
+                if m.parent_port >= len(parent.ports):
+                    raise TopologyError(
+                        f"{where}: parent port {m.parent_port} but the parent has "
+                        f"{len(parent.ports)} ports"
+                    )
+                if (m.parent_id, m.parent_port) in used_ports:
+                    raise TopologyError(f"{where}: parent port {m.parent_port} already in use")
+                used_ports.add((m.parent_id, m.parent_port))
+                children.setdefault(m.parent_id, []).append(m)
+            by_id[m.module_id] = m
+            offset += len(m.axes)
+        if channel_count is not None and channel_count != offset:
+            raise TopologyError(
+                f"topology {generation} announces {channel_count} channels but its modules "
+                f"have {offset} axes"
+            )
+        if offset > MAX_CHANNELS:
+            raise TopologyError(f"topology {generation} has {offset} channels; at most 128")
+        axes = [a for m in mods for a in m.axes]
+        bits = np.array([a.resolution_bits for a in axes], dtype=np.int32)
+        polarity = np.array([a.polarity for a in axes], dtype=np.float64)
+        return cls(
+            generation=generation,
+            modules=mods,
+            channel_count=offset,
+            _by_id=by_id,
+            _children={k: tuple(v) for k, v in children.items()},
+            zero_counts=np.array([a.zero_counts for a in axes], dtype=np.int32),
+            half_range=(1 << bits) >> 1,
+            count_mask=(1 << bits) - 1,
+            radians_per_count=polarity * (2.0 * np.pi) / np.exp2(bits),
+        )
+
+    @classmethod
+    def from_messages(
+        cls, begin: TopologyBegin, modules: Iterable[ModuleInfo], end: TopologyEnd
+    ) -> Topology:
+        built = []
+        offset = 0
+        for m in modules:
+            try:
+                kind = ModuleKind(m.kind)
+            except ValueError:
+                raise TopologyError(f"module 0x{m.module_id:08X}: unknown kind {m.kind}") from None
+            built.append(
+                Module(
+                    index=m.index,
+                    module_id=m.module_id,
+                    kind=kind,
+                    parent_id=m.parent_id,
+                    parent_port=m.parent_port,
+                    axes=tuple(
+                        Axis(a.axis, a.resolution_bits, a.zero_counts, a.polarity) for a in m.axes
+                    ),
+                    ports=tuple(_port_from_wire(p.rotation_q14, p.offset_mm) for p in m.ports),
+                    channel_offset=offset,
+                )
+            )
+            offset += len(m.axes)
+        if begin.module_count != len(built) or end.module_count != len(built):
+            raise TopologyError(
+                f"topology {begin.generation}: BEGIN announces {begin.module_count} modules, "
+                f"END {end.module_count}, received {len(built)}"
+            )
+        return cls.from_modules(begin.generation, built, begin.channel_count)
+
+    # -- queries ----------------------------------------------------------------------------
+
+    def module(self, module_id: int) -> Module:
+        try:
+            return self._by_id[module_id]
+        except KeyError:
+            raise KeyError(f"no module 0x{module_id:08X} in topology {self.generation}") from None
+
+    def __contains__(self, module_id: object) -> bool:
+        return module_id in self._by_id
+
+    def children(self, module_id: int) -> tuple[Module, ...]:
+        """Direct children of a module, in port order."""
+        return self._children.get(module_id, ())
+
+    def channel_slice(self, module_id: int) -> slice:
+        m = self.module(module_id)
+        return slice(m.channel_offset, m.channel_offset + len(m.axes))
+
+    @property
+    def module_ids(self) -> tuple[int, ...]:
+        return tuple(m.module_id for m in self.modules)
+
+    @property
+    def hub(self) -> Module:
+        return self.modules[0]
+
+    def diff(self, other: Topology) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """(ids in `other` but not here, ids here but not in `other`): added, removed."""
+        mine = self._by_id
+        theirs = other._by_id
+        added = tuple(m.module_id for m in other.modules if m.module_id not in mine)
+        removed = tuple(m.module_id for m in self.modules if m.module_id not in theirs)
+        return added, removed
+
+    def same_layout(self, other: Topology) -> bool:
+        """True if both have the same modules, tree and calibration (generations may differ)."""
+        return self.modules == other.modules
+
+    def counts_to_radians(self, counts: np.ndarray) -> np.ndarray:
+        """Raw counts (..., C) uint16 -> joint angles (..., C) float64 radians in [-pi, pi).
+
+        angle = polarity * wrap(counts - zero_counts) * 2 pi / 2^bits (PROTOCOL.md section 5).
+        """
+        d = np.asarray(counts).astype(np.int32) - self.zero_counts
+        d += self.half_range
+        d &= self.count_mask
+        d -= self.half_range
+        return d * self.radians_per_count
+
+    def __repr__(self) -> str:
+        return (
+            f"Topology(generation={self.generation}, modules={len(self.modules)}, "
+            f"channels={self.channel_count})"
+        )
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Topology):
+            return NotImplemented
+        return self.generation == other.generation and self.modules == other.modules
+
+    def __hash__(self) -> int:
+        return hash((self.generation, self.modules))
+
+
+class TopologyAssembler:
+    """Collects BEGIN, MODULE x count and END of one generation into a `Topology`.
+
+    `feed(msg)` returns the finished Topology, or None. A message of another generation, a
+    missing or repeated index, or a second BEGIN discards the partial topology (counted in
+    `discarded`); an inconsistent complete one raises TopologyError from `feed`.
+    """
+
+    def __init__(self) -> None:
+        self._begin: TopologyBegin | None = None
+        self._modules: dict[int, ModuleInfo] = {}
+        self.discarded = 0
+
+    @property
+    def in_progress(self) -> bool:
+        return self._begin is not None
+
+    def reset(self) -> None:
+        if self._begin is not None:
+            self.discarded += 1
+        self._begin = None
+        self._modules = {}
+
+    def feed(self, msg: TopologyBegin | ModuleInfo | TopologyEnd) -> Topology | None:
+        if isinstance(msg, TopologyBegin):
+            self.reset()
+            self._begin = msg
+            return None
+        begin = self._begin
+        if begin is None:
+            return None  # a stray MODULE/END without BEGIN: ignore
+        if msg.generation != begin.generation:
+            self.reset()
+            return None
+        if isinstance(msg, ModuleInfo):
+            if msg.index >= begin.module_count or msg.index in self._modules:
+                self.reset()
+                return None
+            self._modules[msg.index] = msg
+            return None
+        if isinstance(msg, TopologyEnd):
+            modules = [self._modules.get(i) for i in range(begin.module_count)]
+            self._begin = None
+            self._modules = {}
+            if any(m is None for m in modules) or msg.module_count != begin.module_count:
+                self.discarded += 1
+                return None
+            return Topology.from_messages(begin, modules, msg)  # type: ignore[arg-type]
+        return None

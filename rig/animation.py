@@ -1,0 +1,283 @@
+"""Keyframed animation: channels per joint and path, sampled into local pose arrays.
+
+A `Channel` animates one path of one joint (glTF's model):
+
+    times    (N,) float64 seconds, strictly increasing
+    values   (N, k) float64 for STEP and LINEAR, (N, 3, k) for CUBICSPLINE
+             (in-tangent, value, out-tangent per keyframe, as glTF stores them);
+             k = 3 for translation (metres) and scale, 4 for rotation (x, y, z, w)
+
+Sampling gives the local pose of a skeleton (shapes as in `rig.skeleton`):
+
+    translations (J, 3), rotations (J, 4), scales (J, 3)        for one time
+    translations (T, J, 3), rotations (T, J, 4), scales (T, J, 3)   for T times
+
+Joints without a channel keep their rest values. Outside a channel's time range the first
+or last key holds (clamping). LINEAR rotations take the shortest-path slerp; CUBICSPLINE
+rotations are normalised after the Hermite blend (glTF 2.0 spec, appendix C).
+An `Animation` is built once and then read-only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rig.errors import RigError
+from rig.skeleton import Skeleton
+from rig.transforms import quat_normalize, quat_slerp
+
+PATHS = ("translation", "rotation", "scale")
+INTERPOLATIONS = ("STEP", "LINEAR", "CUBICSPLINE")
+_WIDTH = {"translation": 3, "rotation": 4, "scale": 3}
+
+
+@dataclass(frozen=True, eq=False)
+class Channel:
+    """One animated path of one joint.
+
+    joint          the joint's name (str) or index (int) in the skeleton it is sampled on
+    path           "translation" | "rotation" | "scale"
+    times          (N,) float64 seconds, strictly increasing (N >= 1)
+    values         (N, k) float64, or (N, 3, k) for CUBICSPLINE (in-tangent, value, out-tangent)
+    interpolation  "STEP" | "LINEAR" | "CUBICSPLINE"
+    """
+
+    joint: str | int
+    path: str
+    times: np.ndarray
+    values: np.ndarray
+    interpolation: str = "LINEAR"
+
+    def __post_init__(self) -> None:
+        if self.path not in PATHS:
+            raise RigError(f"animation channel: path {self.path!r} is not one of {PATHS}")
+        if self.interpolation not in INTERPOLATIONS:
+            raise RigError(
+                f"animation channel {self.joint!r}/{self.path}: interpolation "
+                f"{self.interpolation!r} is not one of {INTERPOLATIONS}"
+            )
+        times = np.array(self.times, dtype=np.float64).reshape(-1)
+        values = np.array(self.values, dtype=np.float64)
+        k = _WIDTH[self.path]
+        n = len(times)
+        want = (n, 3, k) if self.interpolation == "CUBICSPLINE" else (n, k)
+        if values.shape != want:
+            raise RigError(
+                f"animation channel {self.joint!r}/{self.path}: values have shape "
+                f"{values.shape}, expected {want} for {n} keys"
+            )
+        if n == 0:
+            raise RigError(f"animation channel {self.joint!r}/{self.path}: no keyframes")
+        if not np.all(np.isfinite(times)) or not np.all(np.isfinite(values)):
+            raise RigError(f"animation channel {self.joint!r}/{self.path}: non-finite keys")
+        if n > 1 and not np.all(np.diff(times) > 0):
+            raise RigError(
+                f"animation channel {self.joint!r}/{self.path}: key times must strictly increase"
+            )
+        times.setflags(write=False)
+        values.setflags(write=False)
+        object.__setattr__(self, "times", times)
+        object.__setattr__(self, "values", values)
+
+    @property
+    def start(self) -> float:
+        return float(self.times[0])
+
+    @property
+    def end(self) -> float:
+        return float(self.times[-1])
+
+    def sample(self, t: np.ndarray | float) -> np.ndarray:
+        """The channel's value at times `t` (T,) -> (T, k); a scalar `t` gives (k,)."""
+        scalar = np.ndim(t) == 0
+        tt = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        out = _sample_channel(self, tt)
+        return out[0] if scalar else out
+
+
+def _segments(times: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Key index i (T,), blend s (T,) in [0, 1] and segment length dt (T,) for clamped times."""
+    n = len(times)
+    tc = np.clip(t, times[0], times[-1])
+    i = np.clip(np.searchsorted(times, tc, side="right") - 1, 0, max(n - 2, 0))
+    if n == 1:
+        zero = np.zeros_like(tc)
+        return i, zero, zero
+    dt = times[i + 1] - times[i]
+    s = np.clip((tc - times[i]) / dt, 0.0, 1.0)
+    return i, s, dt
+
+
+def _sample_channel(ch: Channel, t: np.ndarray) -> np.ndarray:
+    times, values = ch.times, ch.values
+    n = len(times)
+    if n == 1:
+        v = values[0, 1] if ch.interpolation == "CUBICSPLINE" else values[0]
+        return np.broadcast_to(v, (len(t), v.shape[-1])).copy()
+    i, s, dt = _segments(times, t)
+    if ch.interpolation == "STEP":
+        # at or after the last key the last value holds; s == 1 only happens there
+        return values[np.where(s >= 1.0, i + 1, i)].copy()
+    if ch.interpolation == "LINEAR":
+        a, b = values[i], values[i + 1]
+        if ch.path == "rotation":
+            return quat_slerp(quat_normalize(a), quat_normalize(b), s)  # shortest path
+        return a + (b - a) * s[:, None]
+    # CUBICSPLINE: Hermite with tangents scaled by the segment length (glTF spec appendix C)
+    s2, s3 = s * s, s * s * s
+    h00 = (2 * s3 - 3 * s2 + 1)[:, None]
+    h10 = (s3 - 2 * s2 + s)[:, None] * dt[:, None]
+    h01 = (-2 * s3 + 3 * s2)[:, None]
+    h11 = (s3 - s2)[:, None] * dt[:, None]
+    out = (
+        h00 * values[i, 1]
+        + h10 * values[i, 2]  # out-tangent of key i
+        + h01 * values[i + 1, 1]
+        + h11 * values[i + 1, 0]  # in-tangent of key i + 1
+    )
+    if ch.path == "rotation":
+        out = quat_normalize(out)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Animation:
+    """A named clip: channels (any number per joint, one per joint and path) and a duration.
+
+    duration  seconds; the last key time of any channel unless given
+    """
+
+    name: str
+    channels: tuple[Channel, ...]
+    duration: float = field(default=-1.0)
+
+    def __post_init__(self) -> None:
+        channels = tuple(self.channels)
+        seen: set[tuple[str | int, str]] = set()
+        for ch in channels:
+            key = (ch.joint, ch.path)
+            if key in seen:
+                raise RigError(
+                    f"animation {self.name!r}: two channels animate {ch.joint!r}/{ch.path}"
+                )
+            seen.add(key)
+        object.__setattr__(self, "channels", channels)
+        if self.duration is None or self.duration < 0:
+            end = max((ch.end for ch in channels), default=0.0)
+            object.__setattr__(self, "duration", float(end))
+
+    @property
+    def start(self) -> float:
+        """The earliest key time (glTF clips may start after 0)."""
+        return min((ch.start for ch in self.channels), default=0.0)
+
+    def joint_names(self) -> list[str | int]:
+        """The joints this clip animates, in channel order, without repeats."""
+        return list(dict.fromkeys(ch.joint for ch in self.channels))
+
+    def _resolve(self, skeleton: Skeleton) -> list[tuple[int, Channel]]:
+        """(joint index, channel) for each channel whose joint the skeleton has."""
+        index = {n: i for i, n in enumerate(skeleton.names)}
+        out = []
+        for ch in self.channels:
+            if isinstance(ch.joint, (int, np.integer)):
+                j = int(ch.joint)
+                if not 0 <= j < skeleton.num_joints:
+                    raise RigError(
+                        f"animation {self.name!r}: channel joint index {j} out of range for a "
+                        f"{skeleton.num_joints}-joint skeleton"
+                    )
+            else:
+                j = index.get(ch.joint, -1)
+                if j < 0:
+                    continue  # a joint this skeleton does not have (e.g. a retarget's extras)
+            out.append((j, ch))
+        return out
+
+    def sample_frames(
+        self, skeleton: Skeleton, times: np.ndarray | Sequence[float]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Local pose at each of `times` (T,): translations (T, J, 3), rotations (T, J, 4),
+        scales (T, J, 3), float64. Rest values where no channel drives a joint/path."""
+        tt = np.asarray(times, dtype=np.float64).reshape(-1)
+        n = len(tt)
+        translations = np.repeat(skeleton.rest_translations[None], n, axis=0)
+        rotations = np.repeat(skeleton.rest_rotations[None], n, axis=0)
+        scales = np.repeat(skeleton.rest_scales[None], n, axis=0)
+        target = {"translation": translations, "rotation": rotations, "scale": scales}
+        for j, ch in self._resolve(skeleton):
+            target[ch.path][:, j] = _sample_channel(ch, tt)
+        return translations, rotations, scales
+
+    def sample(self, skeleton: Skeleton, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Local pose at time `t` seconds: translations (J, 3), rotations (J, 4), scales (J, 3)."""
+        tr, rot, sc = self.sample_frames(skeleton, np.array([float(t)]))
+        return tr[0], rot[0], sc[0]
+
+    def frame_times(self, fps: float) -> np.ndarray:
+        """Times (T,) from `start` to `duration` inclusive at `fps` frames per second."""
+        if fps <= 0:
+            raise RigError(f"animation {self.name!r}: fps must be positive, got {fps}")
+        start = self.start
+        n = int(np.floor((self.duration - start) * fps + 1e-6)) + 1
+        return start + np.arange(max(n, 1)) / fps
+
+    @staticmethod
+    def from_frames(
+        name: str,
+        fps: float,
+        translations: np.ndarray | None,
+        rotations: np.ndarray,
+        joints: Sequence[str | int] | None = None,
+        translation_joints: Sequence[int] | None = None,
+        interpolation: str = "LINEAR",
+    ) -> Animation:
+        """A clip from sampled motion (BVH, recorded takes) at `fps` frames per second.
+
+        rotations           (T, J, 4) local rotations of every joint, every frame
+        translations        (T, J, 3) local translations (metres) or None
+        joints              (J,) the channel joint of each column: names, or indices by default
+        translation_joints  column indices that get a translation channel; by default every
+                            column whose translation changes over the frames
+        """
+        if fps <= 0:
+            raise RigError(f"animation {name!r}: fps must be positive, got {fps}")
+        rotations = np.asarray(rotations, dtype=np.float64)
+        if rotations.ndim != 3 or rotations.shape[2] != 4:
+            raise RigError(
+                f"animation {name!r}: rotations must be (T, J, 4), got {rotations.shape}"
+            )
+        t_count, j_count = rotations.shape[:2]
+        if t_count == 0:
+            raise RigError(f"animation {name!r}: no frames")
+        keys = list(joints) if joints is not None else list(range(j_count))
+        if len(keys) != j_count:
+            raise RigError(f"animation {name!r}: {len(keys)} joint names for {j_count} columns")
+        times = np.arange(t_count, dtype=np.float64) / fps
+        rotations = quat_normalize(rotations)
+        # neighbouring keys on the same hemisphere so LINEAR playback never flips the long way
+        flip = np.sum(rotations[1:] * rotations[:-1], axis=-1) < 0
+        sign = np.concatenate([np.ones((1, j_count)), np.cumprod(np.where(flip, -1.0, 1.0), 0)])
+        rotations = rotations * sign[..., None]
+        channels = [
+            Channel(keys[j], "rotation", times, rotations[:, j], interpolation)
+            for j in range(j_count)
+        ]
+        if translations is not None:
+            translations = np.asarray(translations, dtype=np.float64)
+            if translations.shape != (t_count, j_count, 3):
+                raise RigError(
+                    f"animation {name!r}: translations must be {(t_count, j_count, 3)}, "
+                    f"got {translations.shape}"
+                )
+            if translation_joints is None:
+                moving = np.any(np.abs(translations - translations[:1]) > 1e-12, axis=(0, 2))
+                translation_joints = [int(j) for j in np.flatnonzero(moving)]
+            channels += [
+                Channel(keys[j], "translation", times, translations[:, j], interpolation)
+                for j in translation_joints
+            ]
+        return Animation(name, tuple(channels), float(times[-1]))

@@ -1,0 +1,293 @@
+"""Rest-pose calibration: what each module axis reads when the puppet holds the character's
+rest pose, stored per MODULE ID so it follows a module to another port or another assembly.
+
+    cal = Calibration.load()                       # the user's calibration.toml (or empty)
+    offsets = cal.channel_offsets(topology)        # (C,) radians for this topology
+    angles = apply_offsets(sample.angles, offsets) # wrap(angle - offset), before the mapping
+
+Capture (`rig calibrate`): average a few samples (circular mean per channel) while the puppet
+is held in the rest pose, `Calibration.from_angles(topology, mean)`, merge it into the stored
+file and save. The file lives in the user config dir (`rig.config`, `$RIG_CONFIG_DIR` for
+tests); modules not plugged in keep their stored entries.
+
+The firmware has its own zero (ZERO_CALIBRATE, stored in each module's flash and applied by
+the host's counts_to_radians); this host calibration comes on top and needs no firmware.
+
+File format (TOML):
+
+    version = 1
+    [modules.0x00000105]
+    axes = ["Y", "X", "Z", "Y"]          # the module's axes when captured (checked on load)
+    offsets_rad = [0.0123, -0.004, 0.0, 0.2]
+    captured = "2026-12-14T20:30:00Z"
+    character = "default"
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import tomllib
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig.config import CALIBRATION_FILE, config_path, ensure_config_dir
+from rig.errors import ConfigError, RigError
+from rig.filters import wrap_angle
+
+__all__ = [
+    "ModuleCalibration",
+    "Calibration",
+    "apply_offsets",
+    "circular_mean",
+    "capture_angles",
+    "default_calibration_path",
+]
+
+_AXIS = ("X", "Y", "Z")
+
+
+def default_calibration_path() -> Path:
+    return config_path(CALIBRATION_FILE)
+
+
+def circular_mean(angles: np.ndarray) -> np.ndarray:
+    """Mean direction of angle samples (N, C) radians -> (C,) in [-pi, pi)."""
+    a = np.asarray(angles, dtype=np.float64)
+    return wrap_angle(np.arctan2(np.sin(a).mean(axis=0), np.cos(a).mean(axis=0)))
+
+
+def apply_offsets(
+    angles: np.ndarray, offsets: np.ndarray, out: np.ndarray | None = None
+) -> np.ndarray:
+    """wrap(angles - offsets) (C,) radians."""
+    out = np.subtract(angles, offsets, out=out)
+    return wrap_angle(out, out=out)
+
+
+@dataclass(frozen=True)
+class ModuleCalibration:
+    """The rest-pose reading of one module: axes ("Y", "X", ...) and offsets (A,) radians."""
+
+    module_id: int
+    axes: tuple[str, ...]
+    offsets: tuple[float, ...]
+    captured: str = ""
+    character: str = ""
+
+
+@dataclass
+class Calibration:
+    """Offsets per module id; `path` is where it was loaded from / will be saved to."""
+
+    modules: dict[int, ModuleCalibration] = field(default_factory=dict)
+    path: Path | None = None
+
+    # -- building ----------------------------------------------------------------------------
+
+    @classmethod
+    def from_angles(cls, topology: Any, angles: np.ndarray, character: str = "") -> Calibration:
+        """A calibration whose offsets are `angles` (C,) radians (the rest-pose reading)."""
+        angles = np.asarray(angles, dtype=np.float64)
+        if angles.shape != (topology.channel_count,):
+            raise RigError(
+                f"calibration: {angles.shape[0] if angles.ndim else 0} angles for a topology "
+                f"of {topology.channel_count} channels"
+            )
+        stamp = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+        mods = {}
+        for m in topology.modules:
+            if not m.axes:
+                continue
+            c0 = int(m.channel_offset)
+            mods[int(m.module_id)] = ModuleCalibration(
+                int(m.module_id),
+                tuple(_AXIS[int(a.axis)] for a in m.axes),
+                tuple(float(x) for x in angles[c0 : c0 + len(m.axes)]),
+                stamp,
+                character,
+            )
+        return cls(mods)
+
+    def merged(self, newer: Calibration) -> Calibration:
+        """This calibration with `newer`'s modules replacing or adding entries."""
+        mods = dict(self.modules)
+        mods.update(newer.modules)
+        return Calibration(mods, self.path)
+
+    # -- use ---------------------------------------------------------------------------------
+
+    def channel_offsets(self, topology: Any) -> np.ndarray:
+        """(C,) radians for `topology`: each module's stored offsets at its current channels
+        (0 for modules without an entry, or whose axes no longer match the entry)."""
+        out = np.zeros(int(topology.channel_count))
+        for m in topology.modules:
+            entry = self.modules.get(int(m.module_id))
+            if entry is None or not m.axes:
+                continue
+            axes = tuple(_AXIS[int(a.axis)] for a in m.axes)
+            if axes != entry.axes:
+                continue
+            c0 = int(m.channel_offset)
+            out[c0 : c0 + len(axes)] = entry.offsets
+        return out
+
+    def covers(self, topology: Any) -> tuple[list[int], list[int]]:
+        """(module ids calibrated, joint module ids without a usable entry) for `topology`."""
+        have, missing = [], []
+        for m in topology.modules:
+            if not m.axes:
+                continue
+            e = self.modules.get(int(m.module_id))
+            axes = tuple(_AXIS[int(a.axis)] for a in m.axes)
+            (have if e is not None and e.axes == axes else missing).append(int(m.module_id))
+        return have, missing
+
+    # -- files -------------------------------------------------------------------------------
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> Calibration:
+        """The calibration in `path` (default: calibration.toml in the config dir); an empty
+        one if the file does not exist. ConfigError naming the file if it is malformed."""
+        path = Path(path) if path is not None else default_calibration_path()
+        if not path.exists():
+            return cls({}, path)
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(
+                f"calibration file {path} is not valid TOML: {exc}; fix it or delete it and run "
+                "`rig calibrate` again"
+            ) from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"calibration file {path} cannot be read: {exc}") from None
+        version = data.get("version", 1)
+        if version != 1:
+            raise ConfigError(f"calibration file {path}: unsupported version {version!r}")
+        mods_t = data.get("modules", {})
+        if not isinstance(mods_t, dict):
+            raise ConfigError(f"calibration file {path}: 'modules' must be a table")
+        mods = {}
+        for key, t in mods_t.items():
+            where = f"calibration file {path}: modules.{key}"
+            try:
+                mid = int(key, 0)
+            except ValueError:
+                raise ConfigError(
+                    f"{where}: the key must be a module id such as 0x00000105"
+                ) from None
+            if not isinstance(t, dict):
+                raise ConfigError(f"{where} must be a table")
+            axes = t.get("axes")
+            offs = t.get("offsets_rad")
+            if not (isinstance(axes, list) and all(a in _AXIS for a in axes)):
+                raise ConfigError(f'{where}.axes must be a list of "X", "Y", "Z", got {axes!r}')
+            if not (
+                isinstance(offs, list)
+                and len(offs) == len(axes)
+                and all(isinstance(x, int | float) and math.isfinite(x) for x in offs)
+            ):
+                raise ConfigError(
+                    f"{where}.offsets_rad must be {len(axes)} finite numbers, got {offs!r}"
+                )
+            mods[mid] = ModuleCalibration(
+                mid, tuple(axes), tuple(float(x) for x in offs),
+                str(t.get("captured", "")), str(t.get("character", "")),
+            )  # fmt: skip
+        return cls(mods, path)
+
+    def to_toml(self) -> str:
+        lines = [
+            "# Tangible Rig rest-pose calibration, written by `rig calibrate`.",
+            "# offsets_rad: what each module axis reads in the character's rest pose.",
+            "version = 1",
+            "",
+        ]
+        for mid in sorted(self.modules):
+            e = self.modules[mid]
+            lines.append(f"[modules.0x{mid:08X}]")
+            lines.append("axes = [" + ", ".join(f'"{a}"' for a in e.axes) + "]")
+            lines.append("offsets_rad = [" + ", ".join(repr(float(x)) for x in e.offsets) + "]")
+            if e.captured:
+                lines.append(f'captured = "{e.captured}"')
+            if e.character:
+                lines.append('character = "' + e.character.replace('"', "'") + '"')
+            lines.append("")
+        return "\n".join(lines)
+
+    def save(self, path: str | Path | None = None) -> Path:
+        """Write the file atomically (default: the config dir); returns the path."""
+        if path is not None:
+            path = Path(path)
+        elif self.path is not None:
+            path = self.path
+        else:
+            path = ensure_config_dir() / CALIBRATION_FILE
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text(self.to_toml(), encoding="utf-8")
+            tmp.replace(path)
+        except OSError as exc:
+            raise ConfigError(
+                f"cannot write calibration file {path}: {exc.strerror or exc}"
+            ) from None
+        self.path = path
+        return path
+
+
+def capture_angles(
+    driver: Any, samples: int = 30, timeout_s: float = 3.0, settle_s: float = 0.0
+) -> tuple[Any, np.ndarray]:
+    """Average `samples` distinct samples of the driver's current topology (circular mean).
+
+    Returns (topology, mean angles (C,) radians). Samples of another topology generation are
+    skipped; a topology change during capture restarts it. RigError if not enough samples
+    arrive within `timeout_s` (after `settle_s`)."""
+    if settle_s > 0:
+        time.sleep(settle_s)
+    deadline = time.monotonic() + timeout_s
+    topology = driver.topology
+    got: list[np.ndarray] = []
+    last_seq = None
+    while len(got) < samples:
+        if time.monotonic() > deadline:
+            raise RigError(
+                f"calibration: only {len(got)} of {samples} samples arrived in {timeout_s:.1f} s; "
+                "is the armature streaming? (`rig monitor` shows the link)"
+            )
+        s = driver.latest()
+        topo = driver.topology
+        if topo is not topology:
+            topology, got, last_seq = topo, [], None
+        if s is None or topology is None or s.topology_generation != topology.generation:
+            time.sleep(0.002)
+            continue
+        if s.sequence == last_seq or s.angles.shape != (topology.channel_count,):
+            time.sleep(0.001)
+            continue
+        last_seq = s.sequence
+        got.append(np.array(s.angles, dtype=np.float64))
+    return topology, circular_mean(np.stack(got))
+
+
+def describe(cal: Calibration, module_ids: Iterable[int] | None = None, names=None) -> list[str]:
+    """Human-readable lines: module, axes and offsets in degrees."""
+    names = names or {}
+    ids = sorted(cal.modules) if module_ids is None else list(module_ids)
+    out = []
+    for mid in ids:
+        e = cal.modules.get(mid)
+        if e is None:
+            continue
+        offs = ", ".join(
+            f"{a} {math.degrees(x):+.2f}°" for a, x in zip(e.axes, e.offsets, strict=True)
+        )
+        label = names.get(mid)
+        out.append(f"0x{mid:08X}{' ' + label if label else ''}: {offs}")
+    return out

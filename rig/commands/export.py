@@ -1,0 +1,47 @@
+"""`rig export`: turn a recorded take into BVH, glTF (skinned character + clip) or CSV angles."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "export a recorded take (.mcap) to BVH, glTF (.glb) or CSV"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("take", help="the recorded session (.mcap)")
+    parser.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        help="output file: .bvh (skeleton + motion), .glb (skinned character with the "
+        "take as a clip) or .csv (per-channel angles, radians)",
+    )
+    parser.add_argument(
+        "--character",
+        help="character file (glTF/GLB, BVH) or 'default' (default: the one recorded, else "
+        "the default humanoid)",
+    )
+    parser.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
+    parser.add_argument("--trim", metavar="A:B", help="export only seconds A to B of the take")
+    parser.add_argument(
+        "--filter",
+        action="store_true",
+        help="apply the One Euro filter with the settings recorded in the take",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="draw no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rig.session import describe_export, export_take, parse_trim
+
+    result = export_take(
+        args.take,
+        args.output,
+        character=args.character,
+        fps=args.fps,
+        trim=parse_trim(args.trim),
+        use_filter=args.filter,
+        progress=not args.no_progress,
+    )
+    print(describe_export(result))
+    return 0

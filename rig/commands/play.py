@@ -1,0 +1,145 @@
+"""`rig play`: replay a recorded take in the viewer, through the same driver and pipeline as a
+live armature.
+
+    rig play take.mcap                       Space pause, Left/Right step, Home restart, [ ] speed
+    rig play take.mcap --speed 0.5 --loop
+    rig play take.mcap --offscreen --frames 120 --video take.mp4
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+HELP = "replay a recorded take (.mcap) in the viewer (pause, step, seek, speed, loop)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("take", help="the recorded session (.mcap)")
+    parser.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1)")
+    parser.add_argument("--loop", action="store_true", help="start again at the end")
+    parser.add_argument(
+        "--character",
+        help="character file (default: the one recorded with the take, else the humanoid)",
+    )
+    parser.add_argument("--mapping", type=Path, help="mapping file (default: the recorded one)")
+    parser.add_argument("--paused", action="store_true", help="start paused at the beginning")
+    parser.add_argument("--start", type=float, default=0.0, metavar="S", help="start at S seconds")
+    look = parser.add_argument_group("view")
+    look.add_argument("--skinning", choices=("lbs", "dqs"), default="lbs")
+    look.add_argument("--skeleton", action="store_true", help="start with the skeleton overlay")
+    look.add_argument("--size", default="1280x720", help="WIDTHxHEIGHT, default 1280x720")
+    run_group = parser.add_argument_group("headless and scripted runs")
+    run_group.add_argument("--offscreen", action="store_true", help="render with EGL, no window")
+    run_group.add_argument("--frames", type=int, help="stop after N frames")
+    run_group.add_argument("--exit-after", type=float, metavar="S", help="stop after S seconds")
+    run_group.add_argument("--fps", type=float, help="offscreen frame rate (default 60)")
+    run_group.add_argument("--video", type=Path, help="offscreen: write the frames to an MP4")
+    run_group.add_argument("--snapshot", type=Path, help="write the last frame as a PNG")
+    run_group.add_argument("--stats", type=Path, help="write frame statistics (JSON)")
+    run_group.add_argument("--keys", default="", metavar="FRAME:KEY,...",
+                           help="press keys at frames, e.g. '10:space,20:right'")  # fmt: skip
+
+
+def _size(text: str) -> tuple[int, int]:
+    from rig.errors import RigError
+
+    parts = text.lower().replace("*", "x").split("x")
+    try:
+        w, h = (int(p) for p in parts)
+    except ValueError:
+        raise RigError(f"--size must look like 1280x720, not {text!r}") from None
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise RigError(f"--size {text}: 16..8192 pixels each way")
+    return w, h
+
+
+def _keys(text: str) -> list[tuple[int, str]]:
+    from rig.errors import RigError
+
+    out = []
+    for item in filter(None, (p.strip() for p in text.split(","))):
+        frame, sep, key = item.partition(":")
+        if not sep or not frame.strip().isdigit() or not key.strip():
+            raise RigError(f"--keys items look like FRAME:KEY (e.g. 10:space), not {item!r}")
+        out.append((int(frame), key.strip().lower()))
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    import os
+    import sys
+
+    from rig.errors import DisplayError, RigError
+
+    if not args.speed > 0:
+        raise RigError(f"--speed must be positive, not {args.speed}")
+    if args.frames is not None and args.frames < 1:
+        raise RigError(f"--frames must be at least 1, not {args.frames}")
+    if args.video is not None and not args.offscreen:
+        raise RigError("--video works with --offscreen only")
+    if not args.offscreen and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise DisplayError(
+            "no display (DISPLAY and WAYLAND_DISPLAY are unset): use `rig play TAKE --offscreen "
+            "--frames N --video out.mp4`, or start one (Xvfb :1 & export DISPLAY=:1)"
+        )
+    size, keys = _size(args.size), _keys(args.keys)
+
+    from device.driver import Driver
+    from device.recording import ReplayTransport
+    from rig.live import LivePipeline
+    from rig.session import live_settings, load_take_character
+    from rig.view.app import ViewOptions, run_viewer
+
+    transport = ReplayTransport(args.take, speed=args.speed, loop=args.loop)
+    character, _ = load_take_character(args.character, transport.take)
+    settings = live_settings(transport.take)
+    if args.mapping is not None:
+        settings["mapping_overrides"] = args.mapping
+    if args.start:
+        transport.seek(args.start)
+    # Paused until the viewer draws its first frame (loading the character and compiling
+    # shaders takes a while; the take should not run meanwhile).
+    transport.pause()
+    # A factory returning the same transport: a reconnect of the driver resumes the replay.
+    driver = Driver(lambda: transport, rate_hz=1000)
+    driver.start()
+    try:
+        pipeline = LivePipeline(character, driver, **settings)
+        options = ViewOptions(
+            size=size,
+            skinning=args.skinning,
+            show_skeleton=args.skeleton,
+            frames=args.frames,
+            exit_after=args.exit_after,
+            fps=args.fps,
+            snapshot=args.snapshot,
+            video=args.video,
+            stats=args.stats,
+            title=f"Tangible Rig - {Path(args.take).name}",
+            keys=keys,
+        )
+
+        def on_frame(i: int, viewer) -> None:
+            if i == 1 and not args.paused:  # after the first (slow) frame
+                transport.resume()
+
+        stats = run_viewer(
+            character,
+            pipeline,
+            options,
+            offscreen=args.offscreen,
+            playback=transport,
+            on_frame=on_frame,
+        )
+    finally:
+        transport.pause()
+        driver.stop()
+        transport.take.close()
+    if args.offscreen and args.stats is None:
+        print(
+            f"rig play: {stats.get('frames', 0)} frames, position {transport.position_s:.3f} s "
+            f"of {transport.duration_s:.3f} s",
+            file=sys.stderr,
+        )
+    return 0

@@ -1,0 +1,182 @@
+"""`rig record`: record a session (the raw frames of an armature, with markers) to MCAP.
+
+rig record /dev/ttyACM0 -o take.mcap
+rig record --mock -o take.mcap --duration 10 --marker-key
+"""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "record an armature session (raw frames, topology, markers) to an .mcap take"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "port", nargs="?", help="serial port, hid:SERIAL or sim:SERIAL of the armature"
+    )
+    parser.add_argument(
+        "--mock", action="store_true", help="record the simulated armature (real firmware)"
+    )
+    parser.add_argument("-o", "--output", required=True, help="the take to write (.mcap)")
+    parser.add_argument(
+        "--duration", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C)"
+    )
+    parser.add_argument(
+        "--character",
+        help="character file to record with the take (exports and replays use it); "
+        "default: the built-in humanoid",
+    )
+    parser.add_argument("--mapping", help="mapping file used with this take (recorded)")
+    parser.add_argument(
+        "--marker-key",
+        action="store_true",
+        help="press Enter to add a marker (type a label before Enter to name it)",
+    )
+    parser.add_argument("--rate", type=int, default=1000, help="stream rate in Hz (default 1000)")
+    parser.add_argument(
+        "--motion", default="wave", help="with --mock: the simulated motion (default wave)"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    import signal
+    import sys
+    import threading
+    import time
+    from pathlib import Path
+
+    from rig.errors import RigError
+
+    if args.mock == bool(args.port):
+        raise RigError("give the armature's PORT or --mock (one of them)")
+    if args.duration is not None and not args.duration > 0:
+        raise RigError(f"--duration must be a positive number of seconds, not {args.duration}")
+    if not 1 <= args.rate <= 1000:
+        raise RigError(f"--rate {args.rate}: the protocol allows 1..1000 Hz")
+    output = Path(args.output)
+    if output.suffix.lower() != ".mcap":
+        raise RigError(f"{output}: a take is an MCAP file; name it *.mcap")
+    if not output.parent.resolve().is_dir():
+        raise RigError(f"{output}: the folder {output.parent} does not exist")
+    if args.character and args.character != "default" and not Path(args.character).is_file():
+        raise RigError(f"--character {args.character}: no such file")
+
+    from device.driver import Driver
+    from device.recording import SessionRecorder
+    from rig.session import recorded_metadata
+
+    metadata = recorded_metadata(
+        character=args.character,
+        mapping=args.mapping,
+        filters=_default_filters(),
+        calibration=_user_calibration(),
+        extra={"source": {"mock": bool(args.mock), "port": args.port, "rate_hz": args.rate}},
+    )
+    sim = None
+    if args.mock:
+        from device.sim import SimulatedArmature
+
+        sim = SimulatedArmature(assembly="humanoid", motion=args.motion)
+        start = getattr(sim, "start", None)
+        if callable(start):
+            start()
+        driver = Driver(sim.port, rate_hz=args.rate)
+    else:
+        driver = Driver(args.port, rate_hz=args.rate)
+    recorder = SessionRecorder(metadata=metadata)
+    recorder.attach(driver)  # before start: the take holds the handshake too
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    started = False
+    try:
+        recorder.start(output)
+        try:
+            driver.start()
+            started = True
+        except BaseException:
+            recorder.stop()
+            output.unlink(missing_ok=True)  # nothing was recorded: leave no empty take
+            raise
+        where = "the simulated armature" if args.mock else args.port
+        print(
+            f"recording {where} to {output}"
+            + (f" for {args.duration:g} s" if args.duration else "; Ctrl-C to stop")
+            + ("; Enter adds a marker" if args.marker_key else ""),
+            file=sys.stderr,
+            flush=True,
+        )
+        if args.marker_key:
+            threading.Thread(
+                target=_read_markers, args=(recorder, stop), daemon=True, name="markers"
+            ).start()
+        t0 = time.monotonic()
+        next_report = t0 + 1.0
+        tty = sys.stderr.isatty()
+        while not stop.is_set():
+            now = time.monotonic()
+            if args.duration is not None and now - t0 >= args.duration:
+                break
+            if driver.error is not None:
+                raise driver.error
+            if now >= next_report:
+                stats = recorder.stats
+                line = (
+                    f"  {now - t0:7.1f} s  {stats.frames_written:8d} frames  "
+                    f"{stats.bytes_written / 1e6:7.2f} MB"
+                )
+                print(("\r" + line) if tty else line, end="" if tty else "\n", file=sys.stderr,
+                      flush=True)  # fmt: skip
+                next_report += 1.0
+            stop.wait(0.05)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        if started:
+            driver.stop()
+        path = recorder.stop() if recorder.recording else None
+        if sim is not None:
+            from rig.live import close_device
+
+            close_device(None, sim)
+    if path is not None:
+        stats = recorder.stats
+        dropped = f", {stats.frames_dropped} dropped" if stats.frames_dropped else ""
+        print(
+            f"\nwrote {path}: {stats.frames_written} frames, {stats.markers} markers{dropped}, "
+            f"{path.stat().st_size / 1e6:.2f} MB",
+            file=sys.stderr,
+        )
+    return 0
+
+
+def _read_markers(recorder, stop) -> None:
+    import sys
+
+    count = 0
+    for line in sys.stdin:
+        if stop.is_set() or not recorder.recording:
+            return
+        count += 1
+        label = line.strip() or f"marker {count}"
+        recorder.add_marker(label)
+        print(f"  marker: {label}", file=sys.stderr, flush=True)
+
+
+def _default_filters() -> dict:
+    from rig.filters import DEFAULT_BETA, DEFAULT_D_CUTOFF_HZ, DEFAULT_MIN_CUTOFF_HZ
+
+    return {
+        "min_cutoff": DEFAULT_MIN_CUTOFF_HZ,
+        "beta": DEFAULT_BETA,
+        "d_cutoff": DEFAULT_D_CUTOFF_HZ,
+        "enabled": True,
+    }
+
+
+def _user_calibration():
+    from rig.calibration import Calibration
+
+    calibration = Calibration.load()
+    return calibration if calibration.modules else None

@@ -1,0 +1,247 @@
+"""`rig view`: the live viewer (the main job).
+
+rig view --mock                          simulated armature driving the default character
+rig view CHARACTER.glb                   a character alone (rest pose or its first animation)
+rig view CHARACTER.glb --port /dev/ttyACM0
+rig view --mock --offscreen --frames 300 --snapshot out.png --video out.mp4 --stats s.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import sys
+from pathlib import Path
+
+WAIT_FOR_DEVICE_S = 15.0
+
+HELP = "show a character live: driven by the armature (or --mock), GPU-skinned, with a HUD"
+
+
+def _size(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(\d+)\s*[xX*,]\s*(\d+)\s*", text)
+    if not m or not (16 <= int(m.group(1)) <= 8192 and 16 <= int(m.group(2)) <= 8192):
+        raise argparse.ArgumentTypeError(f"size must look like 1280x720 (16..8192), not {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def _keys(text: str) -> list[tuple[int, str]]:
+    out = []
+    for item in filter(None, (p.strip() for p in text.split(","))):
+        frame, sep, key = item.partition(":")
+        if not sep or not frame.strip().isdigit() or not key.strip():
+            raise argparse.ArgumentTypeError(
+                f"--keys items look like FRAME:KEY (e.g. 10:l), not {item!r}"
+            )
+        out.append((int(frame), key.strip().lower()))
+    return out
+
+
+def _events(text: str) -> list[tuple[float, str, list[str]]]:
+    out = []
+    for item in filter(None, (p.strip() for p in text.split(","))):
+        parts = item.split(":")
+        try:
+            at = float(parts[0])
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"--mock-events items look like SECONDS:ACTION[:ARG] (e.g. 1.5:unplug), not {item!r}"
+            ) from None
+        if len(parts) < 2 or not parts[1]:
+            raise argparse.ArgumentTypeError(f"--mock-events item {item!r} has no action")
+        out.append((at, parts[1], parts[2:]))
+    return sorted(out, key=lambda e: e[0])
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "character",
+        nargs="?",
+        type=Path,
+        help="character file (glTF .glb/.gltf, or another format rig.formats reads); "
+        "default: the built-in humanoid",
+    )
+    src = parser.add_argument_group("device")
+    src.add_argument(
+        "--mock",
+        action="store_true",
+        help="drive it with the simulated armature (the real firmware under MicroPython)",
+    )
+    src.add_argument("--port", help="serial port (or HID path) of an armature or of `rig sim`")
+    src.add_argument("--mapping", type=Path, help="mapping file: device modules -> skeleton joints")
+    src.add_argument("--no-filter", action="store_true", help="start with the One Euro filter off")
+    src.add_argument(
+        "--mock-events",
+        type=_events,
+        default=[],
+        metavar="T:ACTION[:ARG],...",
+        help="with --mock: simulated-armature actions at times (seconds), e.g. "
+        "'1:unplug,2:replug' or '1:detach:MODULE,2:attach:MODULE'",
+    )
+    look = parser.add_argument_group("view")
+    look.add_argument(
+        "--skinning",
+        choices=("lbs", "dqs"),
+        default="lbs",
+        help="linear blend or dual quaternion skinning (L toggles it)",
+    )
+    look.add_argument("--skeleton", action="store_true", help="start with the skeleton overlay on")
+    look.add_argument(
+        "--animation", help="animation to play (name or index) when no device drives it"
+    )
+    look.add_argument(
+        "--size", type=_size, default=(1280, 720), help="WIDTHxHEIGHT, default 1280x720"
+    )
+    run = parser.add_argument_group("headless and scripted runs")
+    run.add_argument(
+        "--offscreen", action="store_true", help="render with EGL, no window or display"
+    )
+    run.add_argument("--frames", type=int, help="stop after N frames")
+    run.add_argument("--exit-after", type=float, metavar="S", help="stop after S seconds")
+    run.add_argument(
+        "--fps",
+        type=float,
+        help="frame rate cap (default 60; 0: as fast as possible or vsync)",
+    )
+    run.add_argument("--snapshot", type=Path, help="write the last frame as a PNG")
+    run.add_argument("--video", type=Path, help="offscreen: write every frame to an MP4 (H.264)")
+    run.add_argument(
+        "--stats",
+        type=Path,
+        help="write frames, fps, device rate, sample-to-draw latency, dropped frames (JSON)",
+    )
+    run.add_argument(
+        "--keys",
+        type=_keys,
+        default=[],
+        metavar="FRAME:KEY,...",
+        help="press keys at frames, e.g. '10:l,20:k' (scripted demos and tests)",
+    )
+
+
+def display_available() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def run(args: argparse.Namespace) -> int:
+    from rig.errors import DisplayError, RigError
+
+    if not args.offscreen and not display_available():
+        raise DisplayError(
+            "no display (DISPLAY and WAYLAND_DISPLAY are unset): use `rig view --offscreen "
+            "--frames N --snapshot out.png` to render headless, or start one (Xvfb :1 & export DISPLAY=:1)"
+        )
+    if args.video is not None and not args.offscreen:
+        raise RigError("--video works with --offscreen only (a window records with the S key)")
+    if args.frames is not None and args.frames < 1:
+        raise RigError(f"--frames must be at least 1, not {args.frames}")
+    if args.mock and args.port:
+        raise RigError("give either --mock or --port, not both")
+    if args.mock_events and not args.mock:
+        raise RigError("--mock-events needs --mock")
+
+    from rig.view.app import ViewOptions, run_viewer
+
+    character = _load_character(args.character)
+    options = ViewOptions(
+        size=args.size,
+        skinning=args.skinning,
+        show_skeleton=args.skeleton,
+        frames=args.frames,
+        exit_after=args.exit_after,
+        fps=args.fps,
+        snapshot=args.snapshot,
+        video=args.video,
+        stats=args.stats,
+        title=f"Tangible Rig - {character.name}",
+        keys=args.keys,
+    )
+    device_path = "mock" if args.mock else args.port
+    if device_path is None:
+        source, playback = _character_source(character, args.animation)
+        on_frame = None
+        cleanup = []
+    else:
+        source, on_frame, cleanup = _device_source(character, device_path, args)
+        playback = None
+    try:
+        stats = run_viewer(
+            character,
+            source,
+            options,
+            offscreen=args.offscreen,
+            playback=playback,
+            on_frame=on_frame,
+        )
+    finally:
+        for fn in reversed(cleanup):
+            fn()
+    if args.stats is None and args.offscreen:
+        print(f"rig view: {stats['frames']} frames, {stats['fps']:.1f} fps", file=sys.stderr)
+    return 0
+
+
+def _load_character(path: Path | None):
+    from rig.formats import default_character, load_character
+
+    return default_character() if path is None else load_character(path)
+
+
+def _character_source(character, animation: str | None):
+    from rig.view.sources import AnimationSource, RestPoseSource
+
+    if animation is not None:
+        source = AnimationSource(character, character.animation(animation))
+        return source, source
+    if character.animations:
+        source = AnimationSource(character, character.animations[0])
+        return source, source
+    return RestPoseSource(character), None
+
+
+def _device_source(character, device_path: str, args):
+    """A LivePipeline on the device at `device_path` ("mock" = the simulated armature), the
+    per-frame hook that plays --mock-events, and the clean-up call."""
+    import time
+
+    from rig.errors import RigError
+    from rig.live import LivePipeline, close_device, open_device, sim_module_names
+
+    driver, sim = open_device(device_path)
+    cleanup = [lambda: close_device(driver, sim)]
+    try:
+        pipeline = LivePipeline(
+            character,
+            driver,
+            mapping_overrides=args.mapping,
+            filter_enabled=not args.no_filter,
+            module_names=sim_module_names(sim),
+        )
+        events = list(args.mock_events)
+        for _, action, _ in events:
+            if not callable(getattr(sim, action, None)):
+                raise RigError(f"--mock-events: the simulated armature has no action {action!r}")
+        if args.offscreen:
+            # A headless run records a fixed number of frames: start them once the device
+            # streams (a window shows "connecting" instead, and never waits).
+            deadline = time.monotonic() + WAIT_FOR_DEVICE_S
+            while driver.latest() is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+    except BaseException:
+        close_device(driver, sim)
+        raise
+    if not events:
+        return pipeline, None, cleanup
+    t0: list[float] = []
+
+    def on_frame(i: int, viewer) -> None:
+        now = time.monotonic()
+        if not t0:
+            t0.append(now)
+        while events and now - t0[0] >= events[0][0]:
+            _, action, params = events.pop(0)
+            getattr(sim, action)(*params)
+            viewer.notify(f"simulated armature: {action} {' '.join(params)}".strip())
+
+    return pipeline, on_frame, cleanup

@@ -1,0 +1,1 @@
+"""Package data: the generated default character (see ATTRIBUTION.md)."""

@@ -1,0 +1,86 @@
+"""Shared by `rig pose` and `rig convert`: motion onto a character, and a posed, skinned mesh.
+
+motion_on_skeleton(motion, skeleton, key, fps) -> Animation   (retargeted when needed)
+posed_mesh(character, local pose, skinning) -> (positions (V, 3), normals (V, 3), faces (F, 3))
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rig.animation import Animation
+from rig.character import Character
+from rig.errors import RigError
+from rig.skeleton import Skeleton, forward_kinematics, skinning_palette
+
+
+def pick_animation(animations: list[Animation], key: str | int | None, what: str) -> Animation:
+    """The clip named or numbered `key` (the first one when None); RigError listing them."""
+    if not animations:
+        raise RigError(f"{what}: has no animations")
+    if key is None:
+        return animations[0]
+    if isinstance(key, int) or str(key).isdigit():
+        i = int(key)
+        if not 0 <= i < len(animations):
+            raise RigError(f"{what}: animation index {i} out of range 0..{len(animations) - 1}")
+        return animations[i]
+    for a in animations:
+        if a.name == key:
+            return a
+    names = ", ".join(repr(a.name) for a in animations)
+    raise RigError(f"{what}: no animation {key!r}; it has {names}")
+
+
+def same_skeleton(a: Skeleton, b: Skeleton) -> bool:
+    """True when `b`'s joints are `a`'s (same names and parents): no retargeting needed."""
+    return a.names == b.names and np.array_equal(a.parents, b.parents)
+
+
+def motion_on_skeleton(
+    source: Skeleton, animation: Animation, target: Skeleton, fps: float
+) -> Animation:
+    """`animation` of `source` as a clip of `target`: itself when the skeletons are the same,
+    otherwise retargeted by joint names (rig.formats.retarget) at `fps`."""
+    if same_skeleton(source, target):
+        return animation
+    from rig.formats.retarget import retarget
+
+    return retarget(source, animation, target, fps=fps)
+
+
+def posed_mesh(
+    character: Character,
+    translations: np.ndarray,
+    rotations: np.ndarray,
+    scales: np.ndarray | None = None,
+    skinning: str = "lbs",
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """All meshes of `character` skinned at a local pose (translations (J, 3), rotations (J, 4),
+    scales (J, 3)) with "lbs" or "dqs" -> one mesh: positions (V, 3) float32, normals (V, 3)
+    float32, faces (F, 3) int64 (indices offset per mesh)."""
+    from rig.skinning import DualQuaternionSkinner, LinearBlendSkinner
+
+    if not character.meshes:
+        raise RigError(
+            f"{character.name}: has no mesh to pose (a skeleton-only file); pose a character "
+            "and pass this file as --motion"
+        )
+    kinds = {"lbs": LinearBlendSkinner, "dqs": DualQuaternionSkinner}
+    if skinning not in kinds:
+        raise RigError(f"skinning must be 'lbs' or 'dqs', got {skinning!r}")
+    sk = character.skeleton
+    world = forward_kinematics(sk, rotations, translations, scales)
+    palette = skinning_palette(world, sk.inverse_bind).astype(np.float32)
+    positions, normals, faces = [], [], []
+    base = 0
+    for mesh in character.meshes:
+        skinner = kinds[skinning](
+            mesh.joints, mesh.weights, sk.num_joints, mesh.positions, mesh.normals
+        )
+        p, n = skinner(palette)
+        positions.append(p)
+        normals.append(n)
+        faces.append(mesh.faces.astype(np.int64) + base)
+        base += mesh.num_vertices
+    return np.concatenate(positions), np.concatenate(normals), np.concatenate(faces)

@@ -1,0 +1,695 @@
+"""The live pipeline: latest device sample -> calibrated, filtered angles -> mapping -> IK pins
+-> forward kinematics -> bone palette, once per displayed frame, never blocking.
+
+    driver, sim = open_device("mock")                 # or a port path, or "sim:SERIAL"
+    live = LivePipeline(character, driver)
+    frame = live.update()                             # call once per displayed frame
+    renderer.upload(frame.palette)                    # (J, 4, 4) float32 (or frame.palette_dq)
+    hud.show(frame.status.state, frame.status.device_rate_hz)
+
+`update()` reads `driver.latest()` (a lock-free swap) and drains `driver.events` with
+`get_nowait`; it does no I/O, no logging and no waiting. Its arrays are preallocated and
+overwritten by the next update: `LiveFrame.copy()` keeps one.
+
+- Topology change: the mapping is rebuilt (never patched), the calibration offsets re-read
+  for the new channel layout, the filter reset. Bones the new mapping no longer drives (their
+  module was unplugged) keep their last pose; `status.held_bones` lists them.
+- Device unplugged: the whole pose is held; status "unplugged - holding last pose"; after the
+  driver reconnects, "reconnecting" until a fresh sample arrives, then "streaming".
+- Pins (`Pin`): an effector joint held at a model-space `target`, or `"floor"`: the joint may
+  not go below its rest height. With `ground=True` (default) the character is first moved down
+  or up so the lowest floor-pinned foot stands at its rest height (crouching on the puppet
+  lowers the hips); any floor-pinned foot still below the floor, and every position pin, is
+  then solved with two-bone IK (`rig.ik.solve_two_bone_chain`; `chain_length != 2` uses
+  damped least squares). Defaults for a humanoid: both feet on the floor (enabled), both hands
+  (disabled; enabling one without a target holds it where it is).
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig.calibration import Calibration, apply_offsets
+from rig.errors import RigError
+from rig.filters import OneEuroFilter
+from rig.mapping import Mapping, MappingOverrides, load_mapping_file
+from rig.skeleton import apply_limits, forward_kinematics
+from rig.transforms import (
+    dq_from_matrix,
+    quat_conjugate,
+    quat_from_matrix,
+    quat_mul,
+    quat_normalize,
+)
+
+__all__ = [
+    "Pin",
+    "LiveStatus",
+    "LiveFrame",
+    "LivePipeline",
+    "open_device",
+    "default_pins",
+    "FLOOR",
+]
+
+FLOOR = "floor"
+STALL_S = 0.5  # no new sample for this long while connected: "stalled"
+STATS_INTERVAL_NS = 250_000_000  # driver.stats() (percentiles) at most 4 times a second
+
+
+@dataclass(frozen=True)
+class Pin:
+    """An IK effector: `joint` held at `target` (3,) model-space metres, or `"floor"` (the
+    joint stays at or above its rest height), or None (held where it is when enabled).
+    `rotation` (4,) optional model-space rotation for position pins (solved by DLS).
+    `chain_length` joints above the effector move (2 = two-bone: hip+knee, shoulder+elbow)."""
+
+    joint: str
+    target: np.ndarray | str | None = FLOOR
+    enabled: bool = True
+    rotation: np.ndarray | None = None
+    chain_length: int = 2
+    pole: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class LiveStatus:
+    """What the HUD shows. state: "no device", "connecting", "streaming",
+    "streaming - holding last pose for N bones", "stalled - holding last pose",
+    "unplugged - holding last pose", "reconnecting", "failed: ..."."""
+
+    connected: bool
+    state: str
+    device_rate_hz: float
+    dropped: int
+    crc_errors: int
+    latency_p50_ms: float | None
+    latency_p99_ms: float | None
+    topology_generation: int | None
+    num_modules: int
+    held_bones: tuple[str, ...] = ()
+    filter_enabled: bool = True
+    sample_age_ms: float | None = None
+    warnings: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
+class LiveFrame:
+    """One update's result. Arrays are the pipeline's buffers (valid until the next update).
+
+    joint_world      (J, 4, 4) float64 model-space joint transforms
+    palette          (J, 4, 4) float32 joint_world @ inverse_bind (skinning matrices)
+    palette_dq       (J, 8) float32 the palette as unit dual quaternions (real xyzw, dual xyzw)
+    local_rotations  (J, 4) float64 after mapping and IK
+    root_translation (3,) float64 the root's local translation (moved by floor grounding)
+    sample           the driver Sample used (None before the first)
+    raw_angles       (C,) float64 radians as the device reported them (record these)
+    filtered_angles  (C,) float64 radians after calibration offsets and the One Euro filter
+    status           LiveStatus
+    new_sample       True if this update consumed a sample not seen before
+    """
+
+    joint_world: np.ndarray
+    palette: np.ndarray
+    palette_dq: np.ndarray
+    local_rotations: np.ndarray
+    root_translation: np.ndarray
+    sample: Any
+    raw_angles: np.ndarray
+    filtered_angles: np.ndarray
+    status: LiveStatus
+    new_sample: bool
+    time_ns: int
+
+    def copy(self) -> LiveFrame:
+        """A frame whose arrays are private copies."""
+        return replace(
+            self,
+            joint_world=self.joint_world.copy(),
+            palette=self.palette.copy(),
+            palette_dq=self.palette_dq.copy(),
+            local_rotations=self.local_rotations.copy(),
+            root_translation=self.root_translation.copy(),
+            raw_angles=self.raw_angles.copy(),
+            filtered_angles=self.filtered_angles.copy(),
+        )
+
+
+def default_pins(skeleton: Any) -> dict[str, Pin]:
+    """Feet on the floor (enabled) and hands (disabled) for a humanoid, found by name:
+    "l_foot"/"r_foot"/"l_hand"/"r_hand", or names containing foot/ankle and hand/wrist with
+    a left/right marker. A joint is only pinned if it has a grandparent (a two-bone chain)."""
+    from rig.mapping import _side, _tokens
+
+    names = list(skeleton.names)
+    out: dict[str, Pin] = {}
+
+    def find(words: set[str], side: int) -> str | None:
+        best = None
+        for n in names:
+            t = _tokens(n)
+            if t & words and _side([n]) == side:
+                j = names.index(n)
+                p = int(skeleton.parents[j])
+                if p >= 0 and int(skeleton.parents[p]) >= 0:
+                    # prefer the first (upstream) match: "foot" before "toe"
+                    best = best or n
+        return best
+
+    for side, prefix in ((1, "l"), (-1, "r")):
+        foot = find({"foot", "ankle"}, side)
+        if foot:
+            out[f"{prefix}_foot"] = Pin(foot, FLOOR, True)
+        hand = find({"hand", "wrist"}, side)
+        if hand:
+            out[f"{prefix}_hand"] = Pin(hand, None, False)
+    return out
+
+
+class LivePipeline:
+    """Device samples -> posed skeleton and bone palette, one `update()` per displayed frame.
+
+    character         a `rig.character.Character`
+    driver            a `device.driver.Driver` (started), or None (the rest pose, "no device")
+    mapping_overrides a `MappingOverrides`, a path to a mapping TOML file, or None
+    filter_enabled    One Euro filtering of the channel angles (toggle_filter())
+    calibration       a `Calibration`, a path, None for the user's stored one, False for none
+    pins              effector name -> Pin; None for `default_pins(skeleton)`
+    module_names      module id -> assembly name (mapping-file keys, names as tie-breakers);
+                      taken from the simulator when `open_device` made one
+    ground            floor pins move the character onto the floor (see the module doc)
+    """
+
+    def __init__(
+        self,
+        character: Any,
+        driver: Any = None,
+        mapping_overrides: MappingOverrides | str | Path | None = None,
+        filter_enabled: bool = True,
+        calibration: Calibration | str | Path | None | bool = None,
+        pins: dict[str, Pin] | None = None,
+        module_names: dict[int, str] | None = None,
+        ground: bool = True,
+        min_cutoff: float | None = None,
+        beta: float | None = None,
+    ) -> None:
+        self.character = character
+        self.skeleton = sk = character.skeleton
+        self.driver = driver
+        if isinstance(mapping_overrides, str | Path):
+            mapping_overrides = load_mapping_file(mapping_overrides)
+        self.overrides = mapping_overrides
+        if calibration is None or calibration is True:
+            calibration = Calibration.load()
+        elif calibration is False:
+            calibration = Calibration()
+        elif isinstance(calibration, str | Path):
+            calibration = Calibration.load(calibration)
+        self.calibration: Calibration = calibration
+        self.filter_enabled = filter_enabled
+        self._filter_params = {
+            k: v for k, v in (("min_cutoff", min_cutoff), ("beta", beta)) if v is not None
+        }
+        self.module_names = dict(module_names or {})
+        self.ground = ground
+        self.pins: dict[str, Pin] = default_pins(sk) if pins is None else dict(pins)
+        for pin in self.pins.values():
+            sk.index(pin.joint)  # RigError naming the joint if absent
+        j = sk.num_joints
+        self._root = int(np.flatnonzero(sk.parents < 0)[0])
+        self._rest_world = forward_kinematics(sk, sk.rest_rotations)
+        # buffers (the LiveFrame views them)
+        self._local = np.array(sk.rest_rotations, dtype=np.float64)
+        self._mapped = np.array(sk.rest_rotations, dtype=np.float64)  # before IK
+        self._translations = np.array(sk.rest_translations, dtype=np.float64)
+        self._world = self._rest_world.copy()
+        self._palette = np.zeros((j, 4, 4), dtype=np.float32)
+        self._palette_dq = np.zeros((j, 8), dtype=np.float32)
+        self._palette64 = np.zeros((j, 4, 4))
+        self._inverse_bind = np.asarray(sk.inverse_bind, dtype=np.float64)
+        self._raw = np.zeros(0)
+        self._filtered = np.zeros(0)
+        self._offsets = np.zeros(0)
+        self._calibrated = np.zeros(0)
+        self.mapping: Mapping | None = None
+        self._filter: OneEuroFilter | None = None
+        self._topology = None
+        self._held: set[int] = set()
+        self._last_sample = None
+        self._last_seq_key: tuple | None = None
+        self._last_device_us: int | None = None
+        self._last_new_ns: int | None = None
+        self._link = "no device" if driver is None else "connecting"
+        self._had_sample = False
+        self._stats = None
+        self._stats_ns = 0
+        self._dirty = True
+        self._frame: LiveFrame | None = None
+        self._warnings: tuple[str, ...] = ()
+        self._update_palette()
+
+    # -- controls ----------------------------------------------------------------------------
+
+    def toggle_filter(self) -> bool:
+        """Switch the One Euro filter on/off; returns the new state."""
+        self.filter_enabled = not self.filter_enabled
+        if self._filter is not None:
+            self._filter.enabled = self.filter_enabled
+        self._dirty = True
+        return self.filter_enabled
+
+    def toggle_pin(self, name: str) -> bool:
+        """Enable/disable pin `name`; returns its new state. Enabling a pin without a target
+        holds its joint where it is now."""
+        pin = self._pin(name)
+        enabled = not pin.enabled
+        target = pin.target
+        if enabled and target is None:
+            target = self._world[self.skeleton.index(pin.joint), :3, 3].copy()
+        self.pins[name] = replace(pin, enabled=enabled, target=target)
+        self._dirty = True
+        return enabled
+
+    def set_pin_target(
+        self, name: str, position: Any, rotation: Any = None, enabled: bool = True
+    ) -> None:
+        """Move pin `name`'s target to `position` (3,) model-space metres (or "floor")."""
+        pin = self._pin(name)
+        if not (isinstance(position, str) and position == FLOOR):
+            position = np.array(position, dtype=np.float64).reshape(3)
+        rot = None if rotation is None else np.array(rotation, dtype=np.float64).reshape(4)
+        self.pins[name] = replace(pin, target=position, rotation=rot, enabled=enabled)
+        self._dirty = True
+
+    def add_pin(self, name: str, pin: Pin) -> None:
+        self.skeleton.index(pin.joint)
+        self.pins[name] = pin
+        self._dirty = True
+
+    def _pin(self, name: str) -> Pin:
+        try:
+            return self.pins[name]
+        except KeyError:
+            raise RigError(f"no pin {name!r}; pins: {', '.join(self.pins) or '(none)'}") from None
+
+    def calibrate(
+        self, samples: int = 30, timeout_s: float = 3.0, save: bool = True
+    ) -> Path | None:
+        """Capture the rest pose now (the puppet held in the character's rest pose), merge it
+        into the calibration, save it (unless save=False) and apply it. Blocks while capturing
+        (`samples` distinct samples); returns the file written."""
+        from rig.calibration import capture_angles
+
+        if self.driver is None:
+            raise RigError("calibrate: no device is connected")
+        topology, mean = capture_angles(self.driver, samples=samples, timeout_s=timeout_s)
+        new = Calibration.from_angles(topology, mean, character=self.character.name)
+        self.calibration = self.calibration.merged(new)
+        path = self.calibration.save() if save else None
+        if self._topology is not None:
+            self._offsets = self.calibration.channel_offsets(self._topology)
+        if self._filter is not None:
+            self._filter.reset()
+        self._dirty = True
+        return path
+
+    # -- the per-frame step ------------------------------------------------------------------
+
+    def update(self, now_ns: int | None = None) -> LiveFrame:
+        """One frame: never blocks, no I/O. Returns the LiveFrame (buffers reused)."""
+        now = time.monotonic_ns() if now_ns is None else int(now_ns)
+        driver = self.driver
+        new_sample = False
+        if driver is not None:
+            self._drain_events(driver)
+            topology = driver.topology
+            if topology is not None and topology is not self._topology:
+                self._rebuild(topology)
+            sample = driver.latest()
+            if sample is not None and self.mapping is not None:
+                key = (sample.sequence, sample.device_time_us, sample.host_time_ns)
+                if key != self._last_seq_key:
+                    self._last_seq_key = key
+                    if (
+                        sample.topology_generation == self.mapping.generation
+                        and sample.angles.shape == self._raw.shape
+                    ):
+                        self._consume(sample)
+                        new_sample = True
+                        self._last_new_ns = now
+        if new_sample or self._dirty:
+            self._pose()
+            self._dirty = False
+        status = self._status(now)
+        self._frame = LiveFrame(
+            joint_world=self._world,
+            palette=self._palette,
+            palette_dq=self._palette_dq,
+            local_rotations=self._local,
+            root_translation=self._translations[self._root],
+            sample=self._last_sample,
+            raw_angles=self._raw,
+            filtered_angles=self._filtered,
+            status=status,
+            new_sample=new_sample,
+            time_ns=now,
+        )
+        return self._frame
+
+    @property
+    def filter(self) -> OneEuroFilter | None:
+        """The One Euro filter of the current topology (its min_cutoff, beta, d_cutoff,
+        enabled), or None before the first topology."""
+        return self._filter
+
+    @property
+    def frame(self) -> LiveFrame | None:
+        """The last frame `update` returned."""
+        return self._frame
+
+    def _drain_events(self, driver: Any) -> None:
+        events = getattr(driver, "events", None)
+        if events is None:
+            return
+        while True:
+            try:
+                ev = events.get_nowait()
+            except queue.Empty:
+                return
+            kind = type(ev).__name__
+            if kind == "Disconnected":
+                self._link = "unplugged"
+            elif kind in ("Reconnected", "Connected"):
+                if self._link == "unplugged":
+                    self._link = "reconnecting"
+                    self._reset_filter()
+            # TopologyChanged: picked up from driver.topology (the one current right now)
+
+    def _reset_filter(self) -> None:
+        if self._filter is not None:
+            self._filter.reset()
+        self._last_device_us = None
+
+    def _rebuild(self, topology: Any) -> None:
+        """A new topology: new mapping, calibration offsets and filter; bones no longer driven
+        hold their last pose."""
+        old_driven = self.mapping.driven_bones if self.mapping is not None else None
+        mapping = Mapping(topology, self.skeleton, self.overrides, self.module_names)
+        c = topology.channel_count
+        self.mapping = mapping
+        self._topology = topology
+        self._offsets = self.calibration.channel_offsets(topology)
+        self._filter = OneEuroFilter(c, enabled=self.filter_enabled, **self._filter_params)
+        self._raw = np.zeros(c)
+        self._filtered = np.zeros(c)
+        self._calibrated = np.zeros(c)
+        self._last_device_us = None
+        self._warnings = mapping.warnings
+        if old_driven is not None:
+            lost = np.flatnonzero(old_driven & ~mapping.driven_bones)
+            self._held |= {int(j) for j in lost}
+        self._held -= {int(j) for j in np.flatnonzero(mapping.driven_bones)}
+        self._dirty = True
+
+    def _consume(self, sample: Any) -> None:
+        self._last_sample = sample
+        if self._link in ("connecting", "reconnecting", "unplugged"):
+            self._link = "streaming"
+        self._had_sample = True
+        self._raw[:] = sample.angles
+        apply_offsets(self._raw, self._offsets, out=self._calibrated)
+        t_us = int(sample.device_time_us)
+        if self._last_device_us is not None and t_us < self._last_device_us:
+            self._filter.reset()  # the device rebooted: its clock restarted
+        self._last_device_us = t_us
+        self._filtered[:] = self._filter.step(self._calibrated, t_us * 1e-6)
+        self.mapping.apply(self._filtered, self._mapped)
+
+    def _pose(self) -> None:
+        """Mapped local rotations -> pins -> FK -> palette."""
+        sk = self.skeleton
+        local = self._local
+        local[:] = self._mapped
+        self._translations[self._root] = sk.rest_translations[self._root]
+        active = [(n, p) for n, p in self.pins.items() if p.enabled]
+        if active:
+            self._solve_pins(active)
+        else:
+            self._world[:] = forward_kinematics(sk, local, self._translations)
+        self._update_palette()
+
+    def _solve_pins(self, active: list[tuple[str, Pin]]) -> None:
+        from rig.ik import IKTarget, solve_dls, solve_two_bone_chain
+
+        sk = self.skeleton
+        local = self._local
+        t = self._translations
+        world = forward_kinematics(sk, local, t)
+        floor = [(n, p) for n, p in active if isinstance(p.target, str) and p.target == FLOOR]
+        if floor and self.ground:
+            # stand the lowest floor-pinned joint on its rest height
+            heights = [
+                world[sk.index(p.joint), 1, 3] - self._rest_world[sk.index(p.joint), 1, 3]
+                for _, p in floor
+            ]
+            dy = float(min(heights))
+            if dy != 0.0:
+                # the root's local translation is in model space unless it has a parent
+                t[self._root, 1] -= dy
+                world[:, 1, 3] -= dy
+        # targets of the pins that need solving
+        goals: list[tuple[int, np.ndarray, Pin]] = []
+        for _, p in active:
+            j = sk.index(p.joint)
+            if isinstance(p.target, str):
+                rest_y = self._rest_world[j, 1, 3]
+                pos = world[j, :3, 3]
+                if pos[1] >= rest_y - 1e-9:
+                    continue
+                goals.append((j, np.array([pos[0], rest_y, pos[2]]), p))
+            elif p.target is not None:
+                goals.append((j, np.asarray(p.target, dtype=np.float64), p))
+        if not goals:
+            self._world[:] = world
+            return
+        two = [g for g in goals if g[2].chain_length == 2 and g[2].rotation is None]
+        rest = [g for g in goals if g not in two]
+        if two and not self._independent([g[0] for g in two]):
+            rest, two = goals, []
+        if two:
+            self._two_bone_batch(world, two)
+            world = forward_kinematics(sk, local, t)
+        for j, target, p in rest:
+            if p.chain_length == 2 and p.rotation is None:
+                res = solve_two_bone_chain(sk, local, t, tip_joint=j, target=target, pole=p.pole)
+            else:
+                res = solve_dls(
+                    sk, local, t,
+                    targets=[IKTarget(j, position=target, rotation=p.rotation)],
+                    chain_length=p.chain_length, iterations=30,
+                )  # fmt: skip
+            local[:] = res.local_rotations
+            world = forward_kinematics(sk, local, t)
+        self._world[:] = world
+
+    def _independent(self, tips: list[int]) -> bool:
+        """True if no two-bone chain (tip, parent, grandparent) lies below another's root, so
+        all can be solved at once from one FK."""
+        sk = self.skeleton
+        roots = [int(sk.parents[int(sk.parents[j])]) for j in tips]
+        if min(roots, default=0) < 0:
+            return False
+        for a, tip in enumerate(tips):
+            above = set(sk.chain(tip))
+            for b, root in enumerate(roots):
+                if a != b and root in above:
+                    return False
+        return True
+
+    def _two_bone_batch(self, world: np.ndarray, goals: list[tuple[int, np.ndarray, Pin]]) -> None:
+        """Analytic two-bone IK for all `goals` at once (rig.ik.solve_two_bone, batched)."""
+        from rig.ik import solve_two_bone
+
+        sk = self.skeleton
+        par = sk.parents
+        tip = np.array([g[0] for g in goals])
+        mid = par[tip]
+        root = par[mid]
+        target = np.stack([g[1] for g in goals])
+        poles = [g[2].pole for g in goals]
+        pole = None
+        if any(p is not None for p in poles):
+            # a pin without a pole keeps its bend plane: pole at its current mid joint
+            pole = np.stack(
+                [world[m, :3, 3] if p is None else np.asarray(p, dtype=np.float64)
+                 for m, p in zip(mid, poles, strict=True)]
+            )  # fmt: skip
+        sol = solve_two_bone(world[root, :3, 3], world[mid, :3, 3], world[tip, :3, 3], target, pole)
+        rot = world[:, :3, :3]
+        world_q = quat_from_matrix(rot / np.linalg.norm(rot, axis=-2)[:, None, :])
+        root_parent = par[root]
+        parent_q = np.where(
+            (root_parent >= 0)[:, None], world_q[np.maximum(root_parent, 0)], [0.0, 0.0, 0.0, 1.0]
+        )
+        local = self._local
+        # new world(root) = delta * world(root) = parent * q_root'
+        local[root] = quat_normalize(
+            quat_mul(quat_conjugate(parent_q), quat_mul(sol.root_delta, world_q[root]))
+        )
+        mid_parent_q = quat_mul(sol.root_delta, world_q[par[mid]])
+        local[mid] = quat_normalize(
+            quat_mul(quat_conjugate(mid_parent_q), quat_mul(sol.mid_delta, world_q[mid]))
+        )
+        if np.any(sk.has_limits[root]) or np.any(sk.has_limits[mid]):
+            local[:] = apply_limits(sk, local)
+
+    def _update_palette(self) -> None:
+        np.matmul(self._world, self._inverse_bind, out=self._palette64)
+        self._palette[:] = self._palette64
+        self._palette_dq[:] = dq_from_matrix(self._palette64)
+
+    def _status(self, now: int) -> LiveStatus:
+        driver = self.driver
+        topo = self._topology
+        if driver is None:
+            return LiveStatus(
+                False, "no device", 0.0, 0, 0, None, None, None, 0,
+                filter_enabled=self.filter_enabled,
+            )  # fmt: skip
+        if self._stats is None or now - self._stats_ns >= STATS_INTERVAL_NS:
+            try:
+                self._stats = driver.stats()
+            except Exception:  # noqa: BLE001 - a driver without stats still shows a pose
+                self._stats = None
+            self._stats_ns = now
+        st = self._stats
+        connected = bool(getattr(driver, "connected", self._link == "streaming"))
+        age = None
+        if self._last_new_ns is not None:
+            age = (now - self._last_new_ns) / 1e6
+        error = getattr(driver, "error", None)
+        link = self._link
+        if error is not None and not connected:
+            state = f"failed: {error}"
+        elif link == "unplugged":
+            state = "unplugged - holding last pose"
+        elif link == "reconnecting":
+            state = "reconnecting"
+        elif not self._had_sample:
+            state = "connecting"
+        elif age is not None and age > STALL_S * 1000:
+            state = "stalled - holding last pose"
+        elif self._held:
+            state = f"streaming - holding last pose for {len(self._held)} bones"
+        else:
+            state = "streaming"
+        held = tuple(self.skeleton.names[j] for j in sorted(self._held))
+        return LiveStatus(
+            connected=connected,
+            state=state,
+            device_rate_hz=float(st.rate_hz) if st is not None else 0.0,
+            dropped=int(st.dropped) if st is not None else 0,
+            crc_errors=int(st.crc_errors) if st is not None else 0,
+            latency_p50_ms=st.latency_p50_ms if st is not None else None,
+            latency_p99_ms=st.latency_p99_ms if st is not None else None,
+            topology_generation=None if topo is None else int(topo.generation),
+            num_modules=0 if topo is None else len(topo.modules),
+            held_bones=held,
+            filter_enabled=self.filter_enabled,
+            sample_age_ms=age,
+            warnings=self._warnings,
+        )
+
+    # -- convenience -------------------------------------------------------------------------
+
+    @classmethod
+    def for_mock(
+        cls, character: Any = None, motion: str = "wave", **kwargs: Any
+    ) -> tuple[LivePipeline, Any, Any]:
+        """A pipeline on the simulated humanoid: returns (pipeline, driver, sim); stop both
+        (`driver.stop()`, `sim.close()`) when done, or use `close_device(driver, sim)`."""
+        if character is None:
+            from rig.formats import default_character
+
+            character = default_character()
+        driver, sim = open_device("mock", motion=motion)
+        names = kwargs.pop("module_names", None) or sim_module_names(sim)
+        return cls(character, driver, module_names=names, **kwargs), driver, sim
+
+
+def sim_module_names(sim: Any) -> dict[int, str]:
+    """module id -> assembly name of a SimulatedArmature (empty if it does not say)."""
+    if sim is None:
+        return {}
+    for attr in ("module_names", "names"):
+        v = getattr(sim, attr, None)
+        if callable(v):
+            v = v()
+        if isinstance(v, dict) and v:
+            k0 = next(iter(v))
+            if isinstance(k0, int):
+                return dict(v)
+            return {int(i): str(n) for n, i in v.items()}
+    assembly = getattr(sim, "assembly", None)
+    mods = getattr(assembly, "modules", None) if assembly is not None else None
+    if isinstance(assembly, dict):
+        mods = assembly.get("modules")
+    out: dict[int, str] = {}
+    for m in mods or []:
+        mid = (
+            m.get("id", m.get("module_id"))
+            if isinstance(m, dict)
+            else getattr(m, "module_id", None)
+        )
+        name = m.get("name") if isinstance(m, dict) else getattr(m, "name", None)
+        if mid is not None and name:
+            out[int(mid, 0) if isinstance(mid, str) else int(mid)] = str(name)
+    return out
+
+
+def open_device(
+    spec: str, motion: str | None = "wave", rate_hz: int = 1000, **sim_kwargs: Any
+) -> tuple[Any, Any]:
+    """Open an armature the way every command does: returns (started Driver, sim or None).
+
+    spec: "mock" (the simulated humanoid running the real firmware under MicroPython, with
+    `motion`, behind a pty), a port path ("/dev/ttyACM0", "COM3"), "hid:SERIAL",
+    "serial:SERIAL" or "sim:SERIAL" (an already running `rig sim`). Stop with
+    `close_device(driver, sim)`."""
+    from device.driver import Driver
+
+    if spec == "mock":
+        from device.sim import SimulatedArmature
+
+        kwargs = dict(sim_kwargs)
+        if motion is not None:
+            kwargs["motion"] = motion
+        sim = SimulatedArmature(assembly="humanoid", **kwargs)
+        start = getattr(sim, "start", None)
+        if callable(start):
+            start()
+        try:
+            driver = Driver(sim.port, rate_hz=rate_hz).start()
+        except BaseException:
+            close_device(None, sim)
+            raise
+        return driver, sim
+    return Driver(spec, rate_hz=rate_hz).start(), None
+
+
+def close_device(driver: Any, sim: Any) -> None:
+    """Stop a driver and a simulator from `open_device` (either may be None)."""
+    if driver is not None:
+        driver.stop()
+    if sim is not None:
+        for name in ("close", "stop"):
+            fn = getattr(sim, name, None)
+            if callable(fn):
+                fn()
+                break

@@ -1,0 +1,857 @@
+"""Recorded sessions on the character side: decode a take, describe it (`session_info`) and
+export it (`export_take`) to BVH, glTF (skinned character + clip) or CSV (per-channel angles).
+
+A take (device/recording.py) holds the raw frames; this module rebuilds what the live pipeline
+saw: topologies (device.topology), samples (counts -> radians with the topology's calibration),
+then the recorded mapping, calibration and filter settings, and FK through the character.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from device.recording import (
+    ATTACHED,
+    DETACHED,
+    FRAMES_TOPIC,
+    HELLO,
+    SAMPLE,
+    TOPOLOGY_BEGIN,
+    TOPOLOGY_END,
+    Recovery,
+    SampleArrays,
+    Take,
+    decode_sample_payloads,
+    sample_payload_length,
+)
+from rig.errors import FormatError, RigError
+
+EXPORT_SUFFIXES = (".bvh", ".glb", ".csv")
+
+
+# ---------------------------------------------------------------------------------------------
+# Decoding
+
+
+@dataclass
+class TakeSegment:
+    """The samples of one topology generation, in receive order.
+
+    topology  device.topology.Topology in force; samples SampleArrays (N of them, C channels);
+    angles (N, C) float64 radians (the topology's calibration applied).
+    """
+
+    topology: Any
+    samples: SampleArrays
+    angles: np.ndarray
+
+    @property
+    def host_time_ns(self) -> np.ndarray:
+        return self.samples.host_time_ns
+
+
+@dataclass
+class DecodedTake:
+    """Everything decoded from a take's frames (read-only after `decode_take`)."""
+
+    start_ns: int
+    end_ns: int
+    segments: list[TakeSegment]
+    frame_count: int
+    stale_samples: int  # samples whose generation/channel count did not match the topology
+    malformed_frames: int
+    hellos: int
+    topology_changes: list[tuple[int, int, int, int]]  # (host ns, generation, modules, channels)
+    events: list[tuple[int, str, int]]  # (host ns, "attached"/"detached", module id)
+
+
+def _topology_from_payloads(payloads: Sequence[bytes]) -> Any:
+    from device.messages import decode_message
+    from device.topology import Topology
+
+    messages = [decode_message(p) for p in payloads]
+    return Topology.from_messages(messages[0], messages[1:-1], messages[-1])
+
+
+def decode_take(
+    take: Take,
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> DecodedTake:
+    """Decode the frames of `take` between `start_ns` and `end_ns` (host clock, ns).
+
+    The topology in force at `start_ns` is taken from the take's topology list, later ones
+    from the stream, exactly as the driver assembles them; SAMPLEs whose generation or channel
+    count does not match the current topology are dropped (stale), as the driver drops them.
+    `progress(fraction)` is called now and then with the share of the range decoded.
+    """
+    from device.errors import DeviceError
+    from device.messages import ProtocolError, decode_message
+    from device.topology import TopologyAssembler
+
+    current = None
+    if start_ns is not None:
+        recorded = take.topology_at(start_ns)
+        if recorded is not None:
+            try:
+                current = _topology_from_payloads(recorded.frames)
+            except (DeviceError, ProtocolError, ValueError):
+                current = None
+    assembler = TopologyAssembler()
+    segments: list[TakeSegment] = []
+    payloads: list[bytes] = []
+    times: list[int] = []
+    stale = malformed = frames = hellos = 0
+    changes: list[tuple[int, int, int, int]] = []
+    events: list[tuple[int, str, int]] = []
+
+    def close_segment() -> None:
+        if payloads and current is not None:
+            samples = decode_sample_payloads(payloads, np.asarray(times, np.int64))
+            segments.append(
+                TakeSegment(current, samples, current.counts_to_radians(samples.counts))
+            )
+        payloads.clear()
+        times.clear()
+
+    expected_length = -1
+    generation = -1
+    if current is not None:
+        expected_length = sample_payload_length(current.channel_count)
+        generation = current.generation
+        changes.append(
+            (start_ns or 0, current.generation, len(current.modules), current.channel_count)
+        )
+    first = last = None
+    range_start = take.start_ns if start_ns is None else start_ns
+    range_ns = max(1, (take.end_ns if end_ns is None else min(end_ns, take.end_ns)) - range_start)
+    for t, payload in take.iter_frames(start_ns, end_ns):
+        frames += 1
+        if progress is not None and not frames & 0x3FFF:
+            progress(min(1.0, max(0.0, (t - range_start) / range_ns)))
+        kind = payload[0] if payload else -1
+        if kind == SAMPLE:
+            first = t if first is None else first
+            last = t
+            if len(payload) == expected_length and (payload[13] | (payload[14] << 8)) == generation:
+                payloads.append(payload)
+                times.append(t)
+            else:
+                stale += 1
+            continue
+        if kind == HELLO:
+            hellos += 1
+            continue
+        if TOPOLOGY_BEGIN <= kind <= TOPOLOGY_END or kind in (ATTACHED, DETACHED):
+            try:
+                message = decode_message(payload)
+            except ProtocolError:
+                malformed += 1
+                continue
+            if kind in (ATTACHED, DETACHED):
+                events.append(
+                    (t, "attached" if kind == ATTACHED else "detached", message.module_id)
+                )
+                continue
+            try:
+                topology = assembler.feed(message)
+            except DeviceError:
+                malformed += 1
+                continue
+            if topology is None:
+                continue
+            if current is not None and topology == current:
+                continue  # the same generation again (a repeated REQUEST_TOPOLOGY)
+            close_segment()
+            current = topology
+            expected_length = sample_payload_length(current.channel_count)
+            generation = current.generation
+            changes.append((t, current.generation, len(current.modules), current.channel_count))
+    close_segment()
+    start = first if first is not None else (start_ns or take.start_ns)
+    end = last if last is not None else start
+    return DecodedTake(start, end, segments, frames, stale, malformed, hellos, changes, events)
+
+
+# ---------------------------------------------------------------------------------------------
+# Info
+
+
+@dataclass(frozen=True)
+class Gap:
+    """A hole in the device's sequence numbers: `missing` samples after `after_sequence`."""
+
+    time_s: float
+    after_sequence: int
+    missing: int
+
+
+@dataclass
+class SessionInfo:
+    path: str
+    duration_s: float
+    frame_count: int
+    sample_count: int
+    sample_rate_hz: float
+    gaps: list[Gap]
+    lost_samples: int
+    stale_samples: int
+    topology_changes: list[dict[str, Any]]
+    events: list[dict[str, Any]]
+    markers: list[dict[str, Any]]
+    character: Any
+    hello: dict[str, Any]
+    file_bytes: int
+    health: dict[str, Any]
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _sequence_gaps(decoded: DecodedTake) -> list[Gap]:
+    gaps: list[Gap] = []
+    previous_seq: int | None = None
+    for segment in decoded.segments:
+        seq = segment.samples.sequence.astype(np.int64)
+        t = segment.samples.host_time_ns
+        if seq.size == 0:
+            continue
+        if previous_seq is not None:
+            seq_all = np.concatenate([[previous_seq], seq])
+            t_all = np.concatenate([[t[0]], t])
+        else:
+            seq_all, t_all = seq, t
+        step = (np.diff(seq_all) % (1 << 32)).astype(np.int64)
+        for i in np.flatnonzero(step != 1):
+            if step[i] == 0 or step[i] > (1 << 31):
+                continue  # a repeat or a reboot (restart at 0), not a loss
+            gaps.append(
+                Gap(
+                    round((int(t_all[i + 1]) - decoded.start_ns) / 1e9, 6),
+                    int(seq_all[i]),
+                    int(step[i] - 1),
+                )
+            )
+        previous_seq = int(seq[-1])
+    return gaps
+
+
+def session_info(path: str | os.PathLike[str], progress: bool = False) -> SessionInfo:
+    """Read a whole take and describe it (raises SessionError on an unreadable file)."""
+    from rig.progress import Progress
+
+    with Take.open(path) as take, Progress("reading", total=1.0, enabled=progress) as bar:
+        decoded = decode_take(take, progress=lambda f: bar.update(completed=f))
+        recovery = take.recovery
+        decoded_error = ""
+        samples = sum(len(s.samples) for s in decoded.segments)
+        duration = (decoded.end_ns - decoded.start_ns) / 1e9 if samples else 0.0
+        rate = (samples - 1) / duration if samples > 1 and duration > 0 else 0.0
+        gaps = _sequence_gaps(decoded)
+        hello: dict[str, Any] = {}
+        if take.hello_frame is not None:
+            from device.messages import decode_message, message_to_json
+
+            try:
+                hello = message_to_json(decode_message(take.hello_frame))
+            except Exception:
+                hello = {"frame": take.hello_frame.hex()}
+        markers = [
+            {"time_s": round((m.host_time_ns - decoded.start_ns) / 1e9, 6), "label": m.label}
+            for m in take.markers()
+        ]
+        return SessionInfo(
+            path=str(path),
+            duration_s=round(duration, 6),
+            frame_count=decoded.frame_count,
+            sample_count=samples,
+            sample_rate_hz=round(rate, 3),
+            gaps=gaps,
+            lost_samples=sum(g.missing for g in gaps),
+            stale_samples=decoded.stale_samples,
+            topology_changes=[
+                {
+                    "time_s": round(max(0, t - decoded.start_ns) / 1e9, 6),
+                    "generation": g,
+                    "modules": m,
+                    "channels": c,
+                }
+                for t, g, m, c in decoded.topology_changes
+            ],
+            events=[
+                {"time_s": round((t - decoded.start_ns) / 1e9, 6), "event": e, "module_id": mid}
+                for t, e, mid in decoded.events
+            ],
+            markers=markers,
+            character=take.metadata.get("character"),
+            hello=hello,
+            file_bytes=recovery.file_bytes,
+            health=_health(recovery, decoded_error),
+            metadata={k: v for k, v in take.metadata.items() if k != "character"},
+        )
+
+
+def _health(recovery: Recovery, error: str) -> dict[str, Any]:
+    if recovery.complete and not error:
+        return {"status": "ok", "recovered": False}
+    return {
+        "status": "recovered",
+        "recovered": True,
+        "recovered_bytes": recovery.recovered_bytes,
+        "file_bytes": recovery.file_bytes,
+        "reason": error or recovery.reason,
+    }
+
+
+def format_info(info: SessionInfo) -> str:
+    """A human-readable summary (what `rig session info` prints)."""
+    lines = [
+        f"session     {info.path}",
+        f"duration    {info.duration_s:.3f} s",
+        f"frames      {info.frame_count} ({info.sample_count} samples)",
+        f"sample rate {info.sample_rate_hz:.1f} Hz",
+    ]
+    if info.hello:
+        lines.append(
+            "device      {} (serial {}, firmware {}.{}.{})".format(
+                info.hello.get("device_name", "?"),
+                info.hello.get("serial_number", "?"),
+                info.hello.get("firmware_major", "?"),
+                info.hello.get("firmware_minor", "?"),
+                info.hello.get("firmware_patch", "?"),
+            )
+        )
+    character = info.character
+    if isinstance(character, dict):
+        character = character.get("name") or character.get("path")
+    lines.append(f"character   {character or '(not recorded: exports use the default)'}")
+    lines.append(f"gaps        {len(info.gaps)} ({info.lost_samples} samples lost)")
+    for gap in info.gaps[:20]:
+        lines.append(
+            f"  at {gap.time_s:10.3f} s: {gap.missing} missing after sequence {gap.after_sequence}"
+        )
+    if len(info.gaps) > 20:
+        lines.append(f"  ... {len(info.gaps) - 20} more (see --json)")
+    if info.stale_samples:
+        lines.append(f"stale       {info.stale_samples} samples of another topology (dropped)")
+    lines.append(f"topologies  {len(info.topology_changes)}")
+    for change in info.topology_changes:
+        lines.append(
+            f"  at {change['time_s']:10.3f} s: generation {change['generation']}, "
+            f"{change['modules']} modules, {change['channels']} channels"
+        )
+    for event in info.events:
+        lines.append(
+            f"  at {event['time_s']:10.3f} s: module 0x{event['module_id']:08X} {event['event']}"
+        )
+    lines.append(f"markers     {len(info.markers)}")
+    for marker in info.markers:
+        lines.append(f"  at {marker['time_s']:10.3f} s: {marker['label']}")
+    health = info.health
+    if health["recovered"]:
+        lines.append(
+            f"health      RECOVERED: {health['recovered_bytes']} of {health['file_bytes']} bytes "
+            f"readable; {health['reason']}"
+        )
+    else:
+        lines.append(f"health      ok ({info.file_bytes} bytes, summary and indexes intact)")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# Export
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    path: Path
+    kind: str  # "bvh" | "gltf" | "csv"
+    frames: int
+    fps: float
+    duration_s: float
+    character: str
+
+
+def parse_trim(text: str | None) -> tuple[float | None, float | None]:
+    """ "A:B" seconds -> (A, B); either side may be empty ("2:", ":10")."""
+    if not text:
+        return None, None
+    if ":" not in text:
+        raise RigError(f"--trim {text!r}: expected A:B in seconds, e.g. 1.5:10")
+    a, b = text.split(":", 1)
+    try:
+        start = float(a) if a.strip() else None
+        end = float(b) if b.strip() else None
+    except ValueError:
+        raise RigError(f"--trim {text!r}: A and B must be numbers of seconds") from None
+    if start is not None and end is not None and end <= start:
+        raise RigError(f"--trim {text!r}: the end must come after the start")
+    if (start is not None and start < 0) or (end is not None and end < 0):
+        raise RigError(f"--trim {text!r}: times are seconds from the start, not negative")
+    return start, end
+
+
+def resample_indices(sample_times_ns: np.ndarray, frame_times_ns: np.ndarray) -> np.ndarray:
+    """For each frame time the index of the newest sample at or before it (the first sample
+    for frames before it): sample_times_ns (N,) sorted, frame_times_ns (T,) -> (T,) int64."""
+    index = np.searchsorted(sample_times_ns, frame_times_ns, side="right") - 1
+    return np.clip(index, 0, max(len(sample_times_ns) - 1, 0))
+
+
+def channel_names(topology: Any) -> list[str]:
+    """Column names of a topology's channels: `kind-MODULEID/AXIS` (an index is appended when
+    a module has the same axis twice, e.g. the two twists of a universal joint)."""
+    names: list[str] = []
+    for module in topology.modules:
+        letters = [a.name for a in module.axes]
+        kind = module.kind.name.lower()
+        for k, letter in enumerate(letters):
+            suffix = letter if letters.count(letter) == 1 else f"{letter}{k}"
+            names.append(f"{kind}-{module.module_id:08X}/{suffix}")
+    return names
+
+
+def _channel_keys(topology: Any) -> list[tuple[int, int]]:
+    return [(m.module_id, k) for m in topology.modules for k in range(len(m.axes))]
+
+
+def resample_angles(
+    decoded: DecodedTake, fps: float, start_ns: int, end_ns: int
+) -> tuple[np.ndarray, list[tuple[int, int]], list[str], np.ndarray, list[tuple[Any, np.ndarray]]]:
+    """Angles at `fps` from `start_ns` to `end_ns` (sample-and-hold of the newest sample).
+
+    Returns frame_times_s (T,), channel keys (K,) of (module id, axis index) over every
+    topology, their names, angles (T, K) radians (NaN where a channel is absent), and per frame
+    range the topology in force: [(topology, frame indices (n,) int64), ...].
+    """
+    count = max(1, int(math.floor((end_ns - start_ns) / 1e9 * fps + 1e-6)) + 1)
+    frame_ns = start_ns + np.round(np.arange(count) / fps * 1e9).astype(np.int64)
+    keys: list[tuple[int, int]] = []
+    names: list[str] = []
+    for segment in decoded.segments:
+        for key, name in zip(
+            _channel_keys(segment.topology), channel_names(segment.topology), strict=True
+        ):
+            if key not in keys:
+                keys.append(key)
+                names.append(name)
+    column = {key: i for i, key in enumerate(keys)}
+    angles = np.full((count, len(keys)), np.nan)
+    owner = np.full(count, -1, np.int64)
+    segment_starts = np.array([s.host_time_ns[0] for s in decoded.segments], np.int64)
+    if len(segment_starts):
+        owner = np.clip(np.searchsorted(segment_starts, frame_ns, side="right") - 1, 0, None)
+    ranges: list[tuple[Any, np.ndarray]] = []
+    for i, segment in enumerate(decoded.segments):
+        frames = np.flatnonzero(owner == i)
+        if frames.size == 0:
+            continue
+        index = resample_indices(segment.host_time_ns, frame_ns[frames])
+        cols = [column[k] for k in _channel_keys(segment.topology)]
+        angles[np.ix_(frames, cols)] = segment.angles[index]
+        ranges.append((segment.topology, frames))
+    return (frame_ns - start_ns) / 1e9, keys, names, angles, ranges
+
+
+def load_take_character(spec: str | None, take: Take) -> tuple[Any, str]:
+    """The character to export/replay with: `spec` (a file or "default"), else the one
+    recorded with the take if its file still exists, else the default humanoid."""
+    return _load_character(spec, take)
+
+
+def live_settings(take: Take) -> dict[str, Any]:
+    """LivePipeline keyword arguments that reproduce the recorded session: the mapping file,
+    calibration, filter state and parameters, module names."""
+    settings: dict[str, Any] = {}
+    overrides = _recorded_overrides(take)
+    if overrides is not None:
+        settings["mapping_overrides"] = overrides
+    calibration = _recorded_calibration(take)
+    if calibration is not None:
+        settings["calibration"] = calibration
+    else:
+        settings["calibration"] = False  # not the replaying user's calibration file
+    filters = take.metadata.get("filters")
+    if isinstance(filters, dict):
+        if "enabled" in filters:
+            settings["filter_enabled"] = bool(filters["enabled"])
+        for key in ("min_cutoff", "beta"):
+            if isinstance(filters.get(key), (int, float)):
+                settings[key] = float(filters[key])
+    names = _recorded_module_names(take)
+    if names:
+        settings["module_names"] = names
+    return settings
+
+
+def _load_character(spec: str | None, take: Take) -> tuple[Any, str]:
+    from rig.formats import default_character, load_character
+
+    if spec:
+        if spec == "default":
+            return default_character(), "default"
+        return load_character(spec), spec
+    recorded = take.metadata.get("character")
+    path = None
+    if isinstance(recorded, dict):
+        path = recorded.get("path")
+    elif isinstance(recorded, str):
+        path = recorded
+    if path and path != "default" and Path(path).exists():
+        return load_character(path), str(path)
+    return default_character(), "default"
+
+
+def _recorded_calibration(take: Take) -> Any:
+    """The host rest-pose calibration recorded with the take (metadata "calibration":
+    {"toml": text}), or None."""
+    recorded = take.metadata.get("calibration")
+    text = recorded.get("toml") if isinstance(recorded, dict) else None
+    if not text:
+        return None
+    import tempfile
+
+    from rig.calibration import Calibration
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "calibration.toml"
+        path.write_text(str(text), encoding="utf-8")
+        return Calibration.load(path)
+
+
+def apply_recorded_calibration(decoded: DecodedTake, calibration: Any) -> None:
+    """Subtract the rest-pose offsets of `calibration` from every segment's angles (in place),
+    as the live pipeline does before the mapping."""
+    if calibration is None:
+        return
+    from rig.calibration import apply_offsets
+
+    for segment in decoded.segments:
+        offsets = calibration.channel_offsets(segment.topology)
+        segment.angles = apply_offsets(segment.angles, offsets[None, :])
+
+
+def _filter_frames(angles: np.ndarray, times_s: np.ndarray, settings: Any) -> np.ndarray:
+    """One Euro filter over resampled frames (T, K) with the recorded settings."""
+    from rig.filters import OneEuroFilter
+
+    kwargs: dict[str, Any] = {}
+    if isinstance(settings, dict):
+        for key in ("min_cutoff", "beta", "d_cutoff"):
+            value = settings.get(key)
+            if isinstance(value, (int, float)):
+                kwargs[key] = float(value)
+            elif isinstance(value, list) and len(value) == angles.shape[1]:
+                kwargs[key] = np.asarray(value, np.float64)
+    out = angles.copy()
+    valid = ~np.isnan(angles)
+    filt = OneEuroFilter(angles.shape[1], **kwargs)
+    for i in range(angles.shape[0]):
+        row = np.where(valid[i], angles[i], 0.0)
+        out[i] = np.where(valid[i], filt.step(row, float(times_s[i])), np.nan)
+    return out
+
+
+def export_take(
+    take_path: str | os.PathLike[str],
+    output: str | os.PathLike[str],
+    *,
+    character: str | None = None,
+    fps: float = 30.0,
+    trim: tuple[float | None, float | None] = (None, None),
+    use_filter: bool = False,
+    progress: bool = True,
+) -> ExportResult:
+    """Export a take to BVH, glTF/GLB or CSV (chosen by the output's suffix)."""
+    out = Path(output)
+    suffix = out.suffix.lower()
+    if suffix not in EXPORT_SUFFIXES:
+        raise RigError(
+            f"{out}: unknown export format {suffix or '(no suffix)'}; use .bvh, .glb or .csv"
+        )
+    if not out.parent.resolve().is_dir():
+        raise RigError(f"{out}: the folder {out.parent} does not exist")
+    if not fps > 0 or not math.isfinite(fps):
+        raise RigError(f"--fps {fps}: must be a positive number of frames per second")
+    from rig.progress import Progress
+
+    with (
+        Take.open(take_path) as take,
+        Progress(f"exporting {out.name}", total=100, enabled=progress) as bar,
+    ):
+        origin = take.start_ns
+        start_ns = origin + int(round((trim[0] or 0.0) * 1e9))
+        end_ns = take.end_ns if trim[1] is None else origin + int(round(trim[1] * 1e9))
+        end_ns = min(end_ns, take.end_ns)
+        if end_ns < start_ns:
+            raise RigError(
+                f"--trim: the take is {take.duration_s:.3f} s long; nothing left to export"
+            )
+        bar.update(description="decoding")  # the long part: 80 % of the bar
+        decoded = decode_take(
+            take, start_ns, end_ns + 1, progress=lambda f: bar.update(completed=80 * f)
+        )
+        if not decoded.segments:
+            raise FormatError(f"{take_path}: the take holds no samples to export")
+        apply_recorded_calibration(decoded, _recorded_calibration(take))
+        bar.update(completed=80, description="resampling")
+        times_s, keys, names, angles, ranges = resample_angles(decoded, fps, start_ns, end_ns)
+        if use_filter:
+            angles = _filter_frames(angles, times_s, take.metadata.get("filters"))
+        bar.update(completed=85)
+        if suffix == ".csv":
+            _write_csv(out, times_s, names, angles)
+            bar.update(completed=100)
+            return ExportResult(out, "csv", len(times_s), fps, float(times_s[-1]), "")
+        char, char_name = _load_character(character, take)
+        bar.update(description="mapping")
+        rotations = _local_rotations(char, take, keys, angles, ranges)
+        bar.update(completed=92, description="writing")
+        skeleton = char.skeleton
+        translations = np.broadcast_to(
+            skeleton.rest_translations, (len(times_s), skeleton.num_joints, 3)
+        ).copy()
+        if suffix == ".bvh":
+            from rig.formats import save_bvh
+
+            save_bvh(out, skeleton, (translations, rotations), fps=fps)
+            kind = "bvh"
+        else:
+            from rig.animation import Animation
+            from rig.formats import save_gltf
+
+            clip = Animation.from_frames(
+                out.stem or "take", fps, translations, rotations, list(skeleton.names)
+            )
+            save_gltf(out, char, [clip])
+            kind = "gltf"
+        bar.update(completed=100)
+        return ExportResult(out, kind, len(times_s), fps, float(times_s[-1]), char_name)
+
+
+def _write_csv(path: Path, times_s: np.ndarray, names: list[str], angles: np.ndarray) -> None:
+    """time_s, then one column per channel (radians); empty cells where a channel is absent."""
+    try:
+        with open(path, "w", encoding="utf-8", newline="") as f:
+            f.write(",".join(["time_s", *names]) + "\n")
+            for t, row in zip(times_s, angles, strict=True):
+                cells = ["" if np.isnan(v) else repr(float(v)) for v in row]
+                f.write(f"{t:.6f}," + ",".join(cells) + "\n")
+    except OSError as exc:
+        raise RigError(f"{path}: cannot write the CSV file: {exc}") from exc
+
+
+def _recorded_overrides(take: Take) -> Any:
+    """The mapping file recorded with the take (metadata "mapping": {"text", "source"})."""
+    from rig.mapping import parse_mapping_text
+
+    recorded = take.metadata.get("mapping")
+    if isinstance(recorded, dict) and recorded.get("text"):
+        return parse_mapping_text(str(recorded["text"]), str(recorded.get("source", "<take>")))
+    return None
+
+
+def _recorded_module_names(take: Take) -> dict[int, str]:
+    recorded = take.metadata.get("mapping")
+    names = recorded.get("module_names") if isinstance(recorded, dict) else None
+    out: dict[int, str] = {}
+    for key, value in (names or {}).items():
+        try:
+            out[int(str(key), 0)] = str(value)
+        except ValueError:
+            continue
+    return out
+
+
+def _local_rotations(
+    character: Any,
+    take: Take,
+    keys: list[tuple[int, int]],
+    angles: np.ndarray,
+    ranges: list[tuple[Any, np.ndarray]],
+) -> np.ndarray:
+    """(T, J, 4) local rotations of the character's joints for every exported frame: the
+    rest pose, with the bones the mapping drives set from the frame's channel angles."""
+    from rig.mapping import Mapping
+
+    skeleton = character.skeleton
+    count = angles.shape[0]
+    out = np.broadcast_to(skeleton.rest_rotations, (count, skeleton.num_joints, 4)).copy()
+    column = {key: i for i, key in enumerate(keys)}
+    overrides = _recorded_overrides(take)
+    names = _recorded_module_names(take)
+    pose = skeleton.rest_rotations.copy()
+    for topology, frames in ranges:
+        mapping = Mapping(topology, skeleton, overrides, names)
+        cols = np.array([column[k] for k in _channel_keys(topology)], np.int64)
+        for f in frames:
+            # Bones a mapping does not drive keep the previous frame's pose (as live).
+            out[f] = mapping.apply(np.ascontiguousarray(angles[f, cols]), pose)
+    return out
+
+
+def take_path_factory(folder: str | os.PathLike[str] = ".", prefix: str = "take"):
+    """A path factory for `SessionRecorder` (the viewer's R key): each call gives a new
+    `FOLDER/PREFIX-YYYYmmdd-HHMMSS[-N].mcap` (the folder is created)."""
+    import time as _time
+
+    base = Path(folder)
+
+    def next_path() -> Path:
+        base.mkdir(parents=True, exist_ok=True)
+        stamp = _time.strftime("%Y%m%d-%H%M%S")
+        path = base / f"{prefix}-{stamp}.mcap"
+        n = 2
+        while path.exists():
+            path = base / f"{prefix}-{stamp}-{n}.mcap"
+            n += 1
+        return path
+
+    return next_path
+
+
+def describe_export(result: ExportResult) -> str:
+    what = {"bvh": "BVH motion", "gltf": "glTF character + clip", "csv": "CSV angles"}[result.kind]
+    extra = f", character {result.character}" if result.character else ""
+    return (
+        f"wrote {result.path} ({what}: {result.frames} frames at {result.fps:g} fps, "
+        f"{result.duration_s:.3f} s{extra})"
+    )
+
+
+def recorded_metadata(
+    *,
+    character: Any = None,
+    mapping: Any = None,
+    filters: Any = None,
+    calibration: Any = None,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The rig-level metadata records of a take as plain JSON values (device/recording.py
+    knows no rig objects).
+
+    character    a path, "default", or a Character (its `source` path and name)
+    mapping      a mapping file path, `MappingOverrides` or `Mapping` -> {"text", "source",
+                 "module_names"}
+    filters      a OneEuroFilter or a dict -> {"min_cutoff", "beta", "d_cutoff", "enabled"}
+    calibration  a `Calibration` or a calibration file path -> {"toml"}
+    """
+    out: dict[str, Any] = {"character": _character_record(character)}
+    if mapping is not None:
+        out["mapping"] = _mapping_record(mapping)
+    if filters is not None:
+        out["filters"] = _filter_record(filters)
+    if calibration is not None:
+        out["calibration"] = _calibration_record(calibration)
+    out.update(extra or {})
+    return out
+
+
+def _character_record(character: Any) -> dict[str, Any]:
+    if character is None or character == "default":
+        return {"path": "default", "name": "default"}
+    if isinstance(character, (str, os.PathLike)):
+        path = Path(character)
+        return {"path": str(path.resolve()), "name": path.stem}
+    source = getattr(character, "source", None)
+    return {
+        "path": str(Path(source).resolve()) if source else "default",
+        "name": str(getattr(character, "name", "")),
+    }
+
+
+def _mapping_record(mapping: Any) -> dict[str, Any]:
+    names: dict[str, str] = {}
+    if hasattr(mapping, "module_names"):  # a built Mapping
+        names = {f"0x{int(k):08X}": str(v) for k, v in mapping.module_names.items()}
+        mapping = mapping.overrides
+    if mapping is None:
+        return {"text": "", "source": "", "module_names": names}
+    if isinstance(mapping, (str, os.PathLike)):
+        path = Path(mapping)
+        try:
+            return {"text": path.read_text(encoding="utf-8"), "source": str(path),
+                    "module_names": names}  # fmt: skip
+        except OSError as exc:
+            raise RigError(f"mapping file {path}: cannot be read: {exc.strerror or exc}") from None
+    return {
+        "text": str(getattr(mapping, "text", "")),
+        "source": str(getattr(mapping, "source", "")),
+        "module_names": names,
+    }
+
+
+def _filter_record(filters: Any) -> dict[str, Any]:
+    if isinstance(filters, dict):
+        return _plain(filters)
+    out: dict[str, Any] = {}
+    for key in ("min_cutoff", "beta", "d_cutoff"):
+        value = getattr(filters, key, None)
+        if value is not None:
+            array = np.asarray(value, np.float64)
+            out[key] = float(array.flat[0]) if np.all(array == array.flat[0]) else array.tolist()
+    if hasattr(filters, "enabled"):
+        out["enabled"] = bool(filters.enabled)
+    return out
+
+
+def _calibration_record(calibration: Any) -> dict[str, Any]:
+    if isinstance(calibration, (str, os.PathLike)):
+        from rig.calibration import Calibration
+
+        calibration = Calibration.load(calibration)
+    return {"toml": calibration.to_toml()}
+
+
+def _plain(value: Any) -> Any:
+    """Dataclasses, numpy arrays and paths -> JSON-able values."""
+    import dataclasses
+
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if hasattr(value, "to_dict"):
+        return _plain(value.to_dict())
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    try:
+        json.dumps(value)
+        return value
+    except TypeError:
+        return str(value)
+
+
+__all__ = [
+    "DecodedTake",
+    "ExportResult",
+    "FRAMES_TOPIC",
+    "Gap",
+    "SessionInfo",
+    "TakeSegment",
+    "channel_names",
+    "decode_take",
+    "describe_export",
+    "export_take",
+    "format_info",
+    "parse_trim",
+    "recorded_metadata",
+    "resample_angles",
+    "session_info",
+]

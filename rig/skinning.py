@@ -1,0 +1,418 @@
+"""CPU skinning: linear blend skinning (LBS) and dual quaternion skinning (DQS).
+
+A skinner is built once per mesh from its influences and bind pose, then called once per frame
+with a bone palette (`rig.skeleton.skinning_palette(joint_world, inverse_bind)`, (J, 4, 4): bind
+model space -> posed model space, column vectors):
+
+    skinner = DualQuaternionSkinner(mesh.joints, mesh.weights, skeleton.num_joints,
+                                    mesh.positions, mesh.normals)
+    positions, normals = skinner(palette)            # (V, 3) float32 each
+    skinner(palette, out=(positions, normals))       # live loop: no allocation of outputs
+
+Shapes and units: joints (V, K) integer joint indices (K <= 8), weights (V, K) (rows are
+normalized at build time; a vertex whose weights are all zero stays at its bind position),
+rest_positions (V, 3) metres, rest_normals (V, 3) unit. Everything per frame is float32.
+
+How it is fast (numpy only, one core; see bench/bench_skinning.py):
+- The weights are one CSR matrix W (V x columns) built once. Per frame the palette becomes a
+  small dense right-hand side (columns x 12 for LBS: the 3x4 matrix column by column; x 12 for
+  DQS: the dual quaternion with its vector parts repeated, see below) and one sparse product
+  gives every vertex's blended transform. That product is scipy's compiled CSR kernel called on
+  preallocated buffers.
+- DQS needs each influence flipped to the hemisphere of the vertex's pivot (max-weight) joint.
+  The sign depends only on the pair (pivot joint, influence joint), so the CSR columns are those
+  distinct pairs (a few hundred at most) rather than joints: the per-frame right-hand side is
+  `sign(pair) * dq(joint of pair)`, and the sparse product yields the correctly signed blend
+  with no per-vertex sign work at all.
+- Vertices are processed in chunks of `chunk_size` (8192) so that every temporary stays in
+  the CPU cache; all temporaries are allocated once, at build time.
+- Per-vertex arithmetic works on (3, n) stacked rows; vectors are stored as rows (x, y, z, x, y)
+  so that a cross product a x b is `a[1:4] * b[2:5] - a[2:5] * b[1:4]`, three numpy calls.
+
+Normals: LBS applies the blended 3x3 matrix and renormalizes (what GPU skinning shaders do; exact
+for rigid and uniformly scaled bones). DQS rotates them by the blended rotation (unit length by
+construction). DQS uses only the rigid part of the palette (scale is dropped by
+`rig.transforms.dq_from_matrix`); use LBS for scaled bones.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import _sparsetools
+
+from rig import transforms
+from rig.errors import RigError
+
+__all__ = [
+    "LinearBlendSkinner",
+    "DualQuaternionSkinner",
+    "skin_lbs",
+    "skin_dqs",
+    "MAX_INFLUENCES",
+]
+
+MAX_INFLUENCES = 8
+_CHUNK = 8192
+
+
+def _csr_matvecs(
+    n_row: int, n_col: int, n_vecs: int, indptr, indices, data, x, y
+) -> None:  # pragma: no cover - thin alias, exercised by every skinning test
+    _sparsetools.csr_matvecs(n_row, n_col, n_vecs, indptr, indices, data, x, y)
+
+
+def _check_sparse_kernel() -> bool:
+    """True if scipy's private CSR kernel accumulates y += A x as expected (it is private API:
+    if a scipy release changes it we fall back to the public `A @ x`)."""
+    try:
+        a = sp.csr_matrix(np.array([[1.0, 2.0], [0.0, 3.0]], dtype=np.float32))
+        x = np.array([[1.0, 10.0], [100.0, 1000.0]], dtype=np.float32)
+        y = np.ones((2, 2), dtype=np.float32)
+        _csr_matvecs(2, 2, 2, a.indptr, a.indices, a.data, x.ravel(), y.ravel())
+        return bool(np.array_equal(y, np.array([[202.0, 2011.0], [301.0, 3001.0]])))
+    except Exception:  # noqa: BLE001 - any failure means: do not use it
+        return False
+
+
+_FAST_KERNEL = _check_sparse_kernel()
+
+
+def _prepare_influences(
+    joints, weights, num_joints: int, rest_positions, rest_normals, what: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Validate the influences and bind pose. Returns (joints (V, K) int64 with the zero-weight
+    vertices pointing at the extra identity joint `num_joints`, normalized weights (V, K)
+    float64, rest_positions (V, 3) float32, rest_normals (V, 3) float32)."""
+    joints = np.asarray(joints)
+    weights = np.asarray(weights, dtype=np.float64)
+    if joints.ndim == 1:
+        joints = joints[:, None]
+    if weights.ndim == 1:
+        weights = weights[:, None]
+    if joints.shape != weights.shape or joints.ndim != 2:
+        raise RigError(
+            f"{what}: joints {joints.shape} and weights {weights.shape} must both be (V, K)"
+        )
+    v, k = joints.shape
+    if not 1 <= k <= MAX_INFLUENCES:
+        raise RigError(f"{what}: {k} influences per vertex; 1 to {MAX_INFLUENCES} are supported")
+    if not np.issubdtype(joints.dtype, np.integer):
+        raise RigError(f"{what}: joint indices must be integers, got {joints.dtype}")
+    num_joints = int(num_joints)
+    if num_joints < 1:
+        raise RigError(f"{what}: num_joints must be at least 1, got {num_joints}")
+    rest_positions = np.asarray(rest_positions, dtype=np.float32)
+    rest_normals = np.asarray(rest_normals, dtype=np.float32)
+    if rest_positions.shape != (v, 3) or rest_normals.shape != (v, 3):
+        raise RigError(
+            f"{what}: rest positions {rest_positions.shape} and normals {rest_normals.shape} "
+            f"must both be (V={v}, 3)"
+        )
+    if not (np.all(np.isfinite(weights)) and np.all(np.isfinite(rest_positions))):
+        raise RigError(f"{what}: weights or rest positions contain NaN or infinity")
+    joints = joints.astype(np.int64)
+    used = weights != 0
+    bad = used & ((joints < 0) | (joints >= num_joints))
+    if np.any(bad):
+        vi = int(np.flatnonzero(bad.any(axis=1))[0])
+        raise RigError(
+            f"{what}: vertex {vi} uses joint {int(joints[vi][bad[vi]][0])}, but the skeleton "
+            f"has {num_joints} joints (indices 0..{num_joints - 1})"
+        )
+    joints = np.where(used, joints, 0)
+    total = weights.sum(axis=1)
+    empty = np.abs(total) < 1e-12
+    # vertices without weights follow the extra identity joint, i.e. stay at the bind pose
+    joints[empty, 0] = num_joints
+    weights[empty, 0] = 1.0
+    total[empty] = 1.0
+    weights = weights / total[:, None]
+    return joints, weights, rest_positions, rest_normals
+
+
+def _rows5(a: np.ndarray) -> np.ndarray:
+    """(V, 3) -> (5, V) float32 rows x, y, z, x, y (cross products become slices)."""
+    out = np.empty((5, len(a)), dtype=np.float32)
+    out[0:3] = a.T
+    out[3:5] = a.T[0:2]
+    return out
+
+
+def _write_rows(out: np.ndarray, rows: np.ndarray) -> None:
+    """out (n, 3) = rows (3, n).T; three strided 1-D copies beat numpy's 2-D transposed copy."""
+    np.copyto(out[:, 0], rows[0])
+    np.copyto(out[:, 1], rows[1])
+    np.copyto(out[:, 2], rows[2])
+
+
+class _SparseBlend:
+    """y (n, C) = W[rows] @ rhs (columns, C) for chunks of rows of a CSR matrix, into buffers."""
+
+    def __init__(self, matrix: sp.csr_matrix, width: int) -> None:
+        self.matrix = matrix
+        self.width = width
+        self.indptr = matrix.indptr.astype(np.int32)
+        self.indices = matrix.indices.astype(np.int32)
+        self.data = matrix.data.astype(np.float32)
+        self.num_columns = matrix.shape[1]
+
+    def chunk(self, start: int, stop: int, rhs: np.ndarray, out: np.ndarray) -> None:
+        """out (stop - start, width) float32 C-contiguous = W[start:stop] @ rhs."""
+        if _FAST_KERNEL:
+            a, b = int(self.indptr[start]), int(self.indptr[stop])
+            out.fill(0.0)
+            _csr_matvecs(
+                stop - start,
+                self.num_columns,
+                self.width,
+                self.indptr[start : stop + 1] - a,
+                self.indices[a:b],
+                self.data[a:b],
+                rhs.ravel(),
+                out.ravel(),
+            )
+        else:
+            out[...] = self.matrix[start:stop] @ rhs
+
+
+def _allocate_out(v: int, out) -> tuple[np.ndarray, np.ndarray]:
+    if out is None:
+        return np.empty((v, 3), dtype=np.float32), np.empty((v, 3), dtype=np.float32)
+    positions, normals = out
+    for name, a in (("positions", positions), ("normals", normals)):
+        if a.shape != (v, 3) or a.dtype != np.float32 or not a.flags.c_contiguous:
+            raise RigError(
+                f"skinning: out {name} must be a C-contiguous float32 (V={v}, 3) array, got "
+                f"{a.dtype} {a.shape}"
+            )
+    return positions, normals
+
+
+def _check_palette(palette, columns: int, what: str) -> np.ndarray:
+    palette = np.asarray(palette)
+    if palette.shape != (columns, 4, 4):
+        raise RigError(f"{what}: palette must be (J={columns}, 4, 4), got {palette.shape}")
+    return palette
+
+
+class LinearBlendSkinner:
+    """Linear blend skinning p' = sum_k w_k M_{j_k} p for one mesh; built once, called per frame.
+
+    joints (V, K) int, weights (V, K), num_joints J, rest_positions (V, 3), rest_normals (V, 3).
+    `skinner(palette (J, 4, 4), out=None) -> (positions (V, 3) float32, normals (V, 3) float32)`.
+    """
+
+    def __init__(
+        self,
+        joints,
+        weights,
+        num_joints: int,
+        rest_positions,
+        rest_normals,
+        chunk_size: int = _CHUNK,
+    ) -> None:
+        joints, weights, positions, normals = _prepare_influences(
+            joints, weights, num_joints, rest_positions, rest_normals, "linear blend skinning"
+        )
+        v, k = joints.shape
+        self.num_vertices = v
+        self.num_joints = int(num_joints)
+        w = sp.csr_matrix(
+            (weights.ravel(), joints.ravel(), np.arange(0, v * k + 1, k)),
+            shape=(v, self.num_joints + 1),
+        )
+        w.sum_duplicates()
+        w.eliminate_zeros()
+        self._blend = _SparseBlend(w, 12)
+        # bind positions and normals, (3 coordinates, 2 = position/normal, V)
+        self._rest = np.ascontiguousarray(np.stack([positions.T, normals.T], axis=1))
+        self._chunk = max(1, min(int(chunk_size), v)) if v else 1
+        c = self._chunk
+        # per-frame right-hand side: per joint the 3x4 matrix column by column (+ identity)
+        self._rhs = np.zeros((self.num_joints + 1, 4, 3), dtype=np.float32)
+        self._rhs[-1, 0:3] = np.eye(3, dtype=np.float32)
+        self._y = np.empty((c, 12), dtype=np.float32)
+        self._cols = np.empty((12, c), dtype=np.float32)
+        self._o = np.empty((2, 3, c), dtype=np.float32)  # skinned positions, normals
+        self._t = np.empty((2, 3, c), dtype=np.float32)
+        self._s = np.empty(c, dtype=np.float32)
+
+    def __call__(self, palette, out=None) -> tuple[np.ndarray, np.ndarray]:
+        """palette (J, 4, 4) -> (positions (V, 3), normals (V, 3)) float32 (written into `out`
+        = (positions, normals) when given)."""
+        palette = _check_palette(palette, self.num_joints, "linear blend skinning")
+        positions, normals = _allocate_out(self.num_vertices, out)
+        rhs = self._rhs
+        rhs[:-1] = palette[:, :3, :].transpose(0, 2, 1)
+        rhs2 = rhs.reshape(-1, 12)
+        c = self._chunk
+        for start in range(0, self.num_vertices, c):
+            stop = min(start + c, self.num_vertices)
+            n = stop - start
+            y = self._y[:n]
+            self._blend.chunk(start, stop, rhs2, y)
+            m = self._cols[:, None, :n]
+            np.copyto(m[:, 0], y.T)  # rows: column 0 (3), column 1, column 2, translation
+            v = self._rest[:, :, None, start:stop]  # (3 coordinates, 2 = position/normal)
+            o, t, s = self._o[:, :, :n], self._t[:, :, :n], self._s[:n]
+            # positions and normals at once: o = col0 x + col1 y + col2 z
+            np.multiply(m[0:3, 0], v[0], out=o)
+            np.multiply(m[3:6, 0], v[1], out=t)
+            o += t
+            np.multiply(m[6:9, 0], v[2], out=t)
+            o += t
+            o[0] += m[9:12, 0]
+            _write_rows(positions[start:stop], o[0])
+            nn = o[1]
+            np.multiply(nn, nn, out=t[0])
+            np.add(t[0, 0], t[0, 1], out=s)
+            s += t[0, 2]
+            np.sqrt(s, out=s)
+            np.maximum(s, 1e-30, out=s)
+            nn /= s
+            _write_rows(normals[start:stop], nn)
+        return positions, normals
+
+
+class DualQuaternionSkinner:
+    """Dual quaternion skinning (Kavan et al. 2008) for one mesh; built once, called per frame.
+
+    Same interface as `LinearBlendSkinner`. Each vertex blends its influences' unit dual
+    quaternions after flipping them to the hemisphere of its pivot (max-weight) joint,
+    normalizes, and applies the result to its position; normals are rotated by the blended
+    rotation.
+    """
+
+    def __init__(
+        self,
+        joints,
+        weights,
+        num_joints: int,
+        rest_positions,
+        rest_normals,
+        chunk_size: int = _CHUNK,
+    ) -> None:
+        joints, weights, positions, normals = _prepare_influences(
+            joints, weights, num_joints, rest_positions, rest_normals, "dual quaternion skinning"
+        )
+        v, k = joints.shape
+        self.num_vertices = v
+        self.num_joints = int(num_joints)
+        pivot = joints[np.arange(v), np.argmax(weights, axis=1)] if v else joints[:, 0]
+        # columns are the distinct (pivot joint, influence joint) pairs
+        key = pivot[:, None] * (self.num_joints + 1) + joints
+        pairs, column = np.unique(key.ravel(), return_inverse=True)
+        self._pair_pivot = (pairs // (self.num_joints + 1)).astype(np.intp)
+        self._pair_joint = (pairs % (self.num_joints + 1)).astype(np.intp)
+        w = sp.csr_matrix(
+            (weights.ravel(), column.ravel(), np.arange(0, v * k + 1, k)),
+            shape=(v, len(pairs)),
+        )
+        w.sum_duplicates()
+        w.eliminate_zeros()
+        self._blend = _SparseBlend(w, 8)
+        # bind positions and normals stacked, (2, 5, V), rows x y z x y
+        self._rest = np.stack([_rows5(positions), _rows5(normals)])
+        self._chunk = max(1, min(int(chunk_size), v)) if v else 1
+        c = self._chunk
+        self._dq = np.zeros((self.num_joints + 1, 8), dtype=np.float32)
+        self._dq[-1, 3] = 1.0  # the identity joint of weightless vertices
+        self._rhs = np.empty((len(pairs), 8), dtype=np.float32)
+        self._y = np.empty((c, 8), dtype=np.float32)
+        # blended dual quaternion as rows: real x y z x y w, dual x y z x y w
+        self._q = np.empty((12, c), dtype=np.float32)
+        self._a = np.empty((2, 5, c), dtype=np.float32)  # 2 (u x v), 5-row layout
+        self._b = np.empty((2, 3, c), dtype=np.float32)
+        self._o = np.empty((2, 3, c), dtype=np.float32)  # skinned positions, normals
+        self._tr = np.empty((3, c), dtype=np.float32)
+        self._s = np.empty((4, c), dtype=np.float32)
+
+    @property
+    def num_pairs(self) -> int:
+        """Distinct (pivot, influence) joint pairs: the width of the sparse blend."""
+        return len(self._pair_joint)
+
+    def __call__(self, palette, out=None) -> tuple[np.ndarray, np.ndarray]:
+        """palette (J, 4, 4) -> (positions (V, 3), normals (V, 3)) float32 (written into `out`
+        = (positions, normals) when given)."""
+        palette = _check_palette(palette, self.num_joints, "dual quaternion skinning")
+        positions, normals = _allocate_out(self.num_vertices, out)
+        dq = self._dq
+        dq[:-1] = transforms.dq_from_matrix(np.asarray(palette, dtype=np.float64))
+        real = dq[:, :4]
+        flip = np.einsum("ij,ij->i", real[self._pair_pivot], real[self._pair_joint]) < 0
+        rhs = self._rhs
+        np.take(dq, self._pair_joint, axis=0, out=rhs)
+        rhs[flip] *= -1.0
+        c = self._chunk
+        for start in range(0, self.num_vertices, c):
+            stop = min(start + c, self.num_vertices)
+            n = stop - start
+            y = self._y[:n]
+            self._blend.chunk(start, stop, rhs, y)
+            q = self._q[:, :n]
+            r, d = q[0:6], q[6:12]
+            np.copyto(r[0:3], y[:, 0:3].T)
+            np.copyto(r[5], y[:, 3])
+            np.copyto(d[0:3], y[:, 4:7].T)
+            np.copyto(d[5], y[:, 7])
+            r[3:5] = r[0:2]
+            d[3:5] = d[0:2]
+            s, tr = self._s[:, :n], self._tr[:, :n]
+            a, b, o = self._a[:, :, :n], self._b[:, :, :n], self._o[:, :, :n]
+            # divide by the real part's norm (never zero: the influences are on one hemisphere
+            # and the weights are positive)
+            np.multiply(r[2:6], r[2:6], out=s)
+            np.add.reduce(s, axis=0, out=s[0])
+            np.sqrt(s[0], out=s[0])
+            np.maximum(s[0], 1e-30, out=s[0])
+            np.divide(1.0, s[0], out=s[0])
+            q *= s[0]
+            # translation t = 2 (w_r d_v - w_d r_v + r_v x d_v)
+            np.multiply(r[1:4], d[2:5], out=tr)
+            np.multiply(r[2:5], d[1:4], out=b[0])
+            tr -= b[0]
+            np.multiply(d[0:3], r[5], out=b[0])
+            tr += b[0]
+            np.multiply(r[0:3], d[5], out=b[0])
+            tr -= b[0]
+            tr += tr
+            # rotate positions and normals at once: a = 2 (u x v); v' = v + w a + u x a
+            u, w = r[0:5], r[5]
+            v = self._rest[:, :, start:stop]
+            np.multiply(u[1:4], v[:, 2:5], out=a[:, 0:3])
+            np.multiply(u[2:5], v[:, 1:4], out=b)
+            np.subtract(a[:, 0:3], b, out=a[:, 0:3])
+            a[:, 0:3] += a[:, 0:3]
+            a[:, 3:5] = a[:, 0:2]
+            np.multiply(a[:, 0:3], w, out=o)
+            o += v[:, 0:3]
+            np.multiply(u[1:4], a[:, 2:5], out=b)
+            o += b
+            np.multiply(u[2:5], a[:, 1:4], out=b)
+            o -= b
+            o[0] += tr
+            _write_rows(positions[start:stop], o[0])
+            _write_rows(normals[start:stop], o[1])
+        return positions, normals
+
+
+def skin_lbs(
+    palette, joints, weights, rest_positions, rest_normals, out=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """One-shot linear blend skinning: palette (J, 4, 4), joints/weights (V, K), rest positions
+    and normals (V, 3) -> (positions (V, 3), normals (V, 3)) float32. Build a
+    `LinearBlendSkinner` instead when skinning the same mesh every frame."""
+    palette = np.asarray(palette)
+    skinner = LinearBlendSkinner(joints, weights, len(palette), rest_positions, rest_normals)
+    return skinner(palette, out=out)
+
+
+def skin_dqs(
+    palette, joints, weights, rest_positions, rest_normals, out=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """One-shot dual quaternion skinning; see `skin_lbs` and `DualQuaternionSkinner`."""
+    palette = np.asarray(palette)
+    skinner = DualQuaternionSkinner(joints, weights, len(palette), rest_positions, rest_normals)
+    return skinner(palette, out=out)

@@ -1,0 +1,136 @@
+"""Headless viewing with EGL (no display needed): a fixed number of frames or seconds into an
+offscreen framebuffer, with a PNG snapshot, an MP4 video (imageio-ffmpeg) and JSON stats.
+
+Never mix with `rig.view.window` in one process (EGL and GLX contexts do not coexist).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from rig.character import Character
+from rig.errors import DisplayError, RigError
+from rig.view.app import Viewer, ViewOptions, save_png
+
+
+def create_egl_context():
+    """A standalone OpenGL 3.3+ context through EGL (Mesa llvmpipe works); DisplayError saying
+    what to install when EGL or Mesa is missing."""
+    import moderngl
+
+    try:
+        return moderngl.create_standalone_context(require=330, backend="egl")
+    except Exception as exc:  # moderngl/glcontext raise plain Exceptions
+        raise DisplayError(
+            f"offscreen rendering needs EGL with OpenGL 3.3 ({exc}); install Mesa's EGL "
+            "(e.g. apt install libegl1 libgl1-mesa-dri) or run with a display"
+        ) from None
+
+
+class VideoWriter:
+    """Frames (RGB, rows bottom-up as OpenGL reads them) into an H.264 MP4 via imageio-ffmpeg."""
+
+    def __init__(self, path: Path, size: tuple[int, int], fps: float) -> None:
+        import imageio_ffmpeg
+
+        self.path = Path(path)
+        if not self.path.parent.exists():
+            raise RigError(f"video {self.path}: folder {self.path.parent} does not exist")
+        self._gen = imageio_ffmpeg.write_frames(
+            str(self.path),
+            size,
+            fps=fps,
+            pix_fmt_in="rgb24",
+            quality=7,
+            macro_block_size=1,
+            output_params=["-vf", "vflip"],  # OpenGL rows are bottom-up
+        )
+        self._gen.send(None)
+
+    def add(self, frame: bytes) -> None:
+        self._gen.send(frame)
+
+    def close(self) -> None:
+        self._gen.close()
+
+
+def run_offscreen(
+    character: Character,
+    source,
+    options: ViewOptions,
+    *,
+    playback=None,
+    recorder=None,
+    on_frame=None,
+    ctx=None,
+) -> dict:
+    """Draw options.frames frames (or for options.exit_after seconds; 60 frames if neither) at
+    options.size, paced to options.fps (None: 60; 0: as fast as possible). on_frame(i, viewer) is
+    called before each frame (tests drive the simulated armature from it). Returns the stats."""
+    own_ctx = ctx is None
+    ctx = ctx or create_egl_context()
+    width, height = options.size
+    color = ctx.renderbuffer((width, height), 4)
+    depth = ctx.depth_renderbuffer((width, height))
+    fbo = ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
+    viewer = Viewer(ctx, character, source, options, playback=playback, recorder=recorder)
+    fps = 60.0 if options.fps is None else float(options.fps)
+    period_ns = int(1e9 / fps) if fps > 0 else 0
+    frames = options.frames
+    if frames is None and options.exit_after is None:
+        frames = 60
+    video = VideoWriter(options.video, (width, height), fps or 60.0) if options.video else None
+    keys: dict[int, list[str]] = {}
+    for at, key in options.keys:
+        keys.setdefault(int(at), []).append(key)
+    start = time.monotonic_ns()
+    deadline = start + int(options.exit_after * 1e9) if options.exit_after is not None else None
+    next_ns = start
+    i = 0
+    try:
+        while (frames is None or i < frames) and (
+            deadline is None or time.monotonic_ns() < deadline
+        ):
+            for key in keys.get(i, ()):
+                viewer.handle_key(key)
+            if on_frame is not None:
+                on_frame(i, viewer)
+            if viewer.quit_requested:
+                break
+            fbo.use()
+            draw_ns = viewer.draw((width, height))
+            ctx.finish()  # "drawn": the GPU (llvmpipe) has finished the frame
+            viewer.frame_done(draw_ns)
+            request = viewer.take_snapshot_request()
+            if request is not None:
+                viewer.snapshot_saved(save_png(request, fbo.read(components=3), (width, height)))
+            if video is not None:
+                video.add(fbo.read(components=3))
+            i += 1
+            if period_ns:
+                next_ns += period_ns
+                delay = next_ns - time.monotonic_ns()
+                if delay > 0:
+                    time.sleep(delay * 1e-9)
+                else:
+                    next_ns = time.monotonic_ns()  # fell behind: do not try to catch up
+        if options.snapshot is not None:
+            # One more frame, with the HUD's numbers brought up to date, for the picture.
+            fbo.use()
+            viewer.refresh_hud()
+            viewer.draw((width, height))
+            ctx.finish()
+            viewer.snapshots.append(
+                save_png(options.snapshot, fbo.read(components=3), (width, height))
+            )
+    finally:
+        if video is not None:
+            video.close()
+    stats = viewer.write_stats(options.stats) if options.stats else viewer.stats_dict()
+    viewer.release()
+    for obj in (fbo, color, depth):
+        obj.release()
+    if own_ctx:
+        ctx.release()
+    return stats

@@ -1,0 +1,501 @@
+"""GPU skinning renderer: the character's meshes skinned in the vertex shader (linear blend or
+dual quaternion, switchable per frame), lit shading, floor grid, skeleton and device-module
+overlays, and a transform-feedback path that returns the skinned vertices.
+
+Importing this module creates no OpenGL context; `Renderer` draws with whatever moderngl
+context it is given (EGL offscreen in `rig.view.offscreen`, a window's in `rig.view.window`).
+
+Per frame the caller uploads the bone palette once (`upload_palette`): J mat4 (joint_world @
+inverse_bind, row-major float32 exactly as numpy holds it) into one uniform block and J x 2 vec4
+(unit dual quaternions) into another. Vertex data (up to 8 influences as JOINTS_0/1 and
+WEIGHTS_0/1, ivec4/vec4 attributes) is uploaded once. Nothing is allocated per frame except
+for small uniform writes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+
+import numpy as np
+
+from rig.character import Character, SkinnedMesh
+from rig.errors import RigError
+from rig.view.camera import OrbitCamera, gl_bytes
+
+SKINNING_MODES = ("lbs", "dqs")
+
+VERTEX_DTYPE = np.dtype(
+    [
+        ("position", np.float32, 3),
+        ("normal", np.float32, 3),
+        ("uv", np.float32, 2),
+        ("joints", np.int32, 8),
+        ("weights", np.float32, 8),
+    ]
+)
+VERTEX_FORMAT = "3f 3f 2f 4i 4i 4f 4f"
+VERTEX_ATTRIBUTES = (
+    "in_position",
+    "in_normal",
+    "in_uv",
+    "in_joints0",
+    "in_joints1",
+    "in_weights0",
+    "in_weights1",
+)
+
+# Colours of the overlays (linear RGBA).
+BONE_COLOR = (0.95, 0.85, 0.25, 1.0)
+DRIVEN_BONE_COLOR = (0.20, 0.85, 1.00, 1.0)
+PINNED_BONE_COLOR = (1.00, 0.35, 0.30, 1.0)
+HELD_BONE_COLOR = (1.00, 0.60, 0.15, 1.0)
+
+KEY_LIGHT = np.array([0.45, 0.80, 0.55])
+FILL_LIGHT = np.array([-0.6, 0.25, -0.45])
+
+
+def shader_source(name: str) -> str:
+    """The text of rig/view/shaders/NAME."""
+    return resources.files("rig.view").joinpath("shaders", name).read_text(encoding="utf-8")
+
+
+def skinning_header(num_joints: int, influences: int = 8, version: int = 330) -> str:
+    """The version line and defines, then skinning.glsl (see its header)."""
+    return (
+        f"#version {version} core\n#define JOINT_COUNT {max(num_joints, 1)}\n"
+        f"#define INFLUENCES {4 if influences <= 4 else 8}\n"
+        + shader_source("skinning.glsl")
+        + "\n"
+    )
+
+
+def pack_vertices(mesh: SkinnedMesh, num_joints: int) -> np.ndarray:
+    """The mesh's vertex attributes interleaved: (V,) VERTEX_DTYPE, influences padded to 8.
+
+    Raises RigError naming the mesh if an influence refers to a joint the skeleton lacks."""
+    v = mesh.num_vertices
+    out = np.zeros(v, dtype=VERTEX_DTYPE)
+    out["position"] = mesh.positions
+    out["normal"] = mesh.normals
+    if mesh.uvs is not None:
+        out["uv"] = mesh.uvs
+    k = mesh.joints.shape[1]
+    joints = np.asarray(mesh.joints, dtype=np.int64)
+    weights = np.asarray(mesh.weights, dtype=np.float32)
+    used = weights > 0
+    if v and np.any(joints[used] >= num_joints):
+        bad = int(joints[used].max())
+        raise RigError(
+            f"mesh {mesh.name!r}: a vertex is weighted to joint {bad} but the skeleton has "
+            f"{num_joints} joints; re-export the character with its skin"
+        )
+    out["joints"][:, :k] = np.where(used, joints, 0)
+    # Rows normalized as rig.skinning does; an all-zero row stays zero (the vertex stays put).
+    total = weights.sum(axis=1, keepdims=True)
+    out["weights"][:, :k] = np.where(total > 0, weights / np.where(total > 0, total, 1), 0)
+    return out
+
+
+def is_closed_consistent(faces: np.ndarray) -> bool:
+    """True if the triangles (F, 3) form closed surfaces with consistent winding: every directed
+    edge occurs once and its reverse once. Such a mesh can be drawn with back faces culled."""
+    faces = np.asarray(faces, dtype=np.int64)
+    if faces.size == 0:
+        return False
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    n = int(faces.max()) + 1
+    key = directed[:, 0] * n + directed[:, 1]
+    reverse = directed[:, 1] * n + directed[:, 0]
+    key_sorted = np.sort(key)
+    if np.any(key_sorted[1:] == key_sorted[:-1]):
+        return False  # an edge used twice in the same direction: flipped or non-manifold
+    found = np.searchsorted(key_sorted, reverse)
+    found = np.minimum(found, len(key_sorted) - 1)
+    return bool(np.all(key_sorted[found] == reverse))
+
+
+@dataclass
+class _GpuMesh:
+    mesh: SkinnedMesh
+    vbo: object
+    ibo: object
+    vao: object
+    feedback_vao: object
+    texture: object | None
+    num_vertices: int
+    num_indices: int
+    cull_back_faces: bool
+
+
+class Renderer:
+    """Draws one character with GPU skinning into the bound framebuffer.
+
+    ctx        a moderngl.Context (GL 3.3 core or newer)
+    character  the Character (skeleton + meshes); vertex data is uploaded here, once
+    skinning   "lbs" or "dqs" (change it any time with `skinning = ...`)
+    """
+
+    def __init__(self, ctx, character: Character, skinning: str = "lbs") -> None:
+        import moderngl
+
+        self.ctx = ctx
+        self.character = character
+        self.num_joints = character.skeleton.num_joints
+        max_block = int(ctx.info.get("GL_MAX_UNIFORM_BLOCK_SIZE", 16384))
+        if self.num_joints * 64 > max_block:
+            raise RigError(
+                f"{character.name}: {self.num_joints} joints do not fit this GPU's uniform block "
+                f"({max_block} bytes = {max_block // 64} joints)"
+            )
+        self.skinning = skinning
+        self.influences = max((m.joints.shape[1] for m in character.meshes), default=4)
+        head = skinning_header(self.num_joints, self.influences)
+        self.mesh_program = ctx.program(
+            vertex_shader=head + shader_source("mesh.vert"),
+            fragment_shader="#version 330 core\n" + shader_source("mesh.frag"),
+        )
+        self.feedback_program = ctx.program(
+            vertex_shader=head + shader_source("feedback.vert"),
+            varyings=["out_position", "out_normal"],
+        )
+        plain = "#version 330 core\n"
+        self.grid_program = ctx.program(
+            vertex_shader=plain + shader_source("grid.vert"),
+            fragment_shader=plain + shader_source("grid.frag"),
+        )
+        self.lines_program = ctx.program(
+            vertex_shader=plain + shader_source("lines.vert"),
+            fragment_shader=plain + shader_source("lines.frag"),
+        )
+        self.hud_program = ctx.program(
+            vertex_shader=plain + shader_source("hud.vert"),
+            fragment_shader=plain + shader_source("hud.frag"),
+        )
+        for program in (self.mesh_program, self.feedback_program):
+            program["Palette"].binding = 0
+            program["PaletteDQ"].binding = 1
+
+        j = self.num_joints
+        self.palette_ubo = ctx.buffer(reserve=j * 64, dynamic=True)
+        self.dq_ubo = ctx.buffer(reserve=j * 32, dynamic=True)
+        # Staging copies, used only if the caller's arrays are not float32 C-contiguous.
+        self._palette_staging = np.zeros((j, 4, 4), dtype=np.float32)
+        self._dq_staging = np.zeros((j, 8), dtype=np.float32)
+        identity = np.broadcast_to(np.eye(4, dtype=np.float32), (j, 4, 4))
+        dq_identity = np.zeros((j, 8), dtype=np.float32)
+        dq_identity[:, 3] = 1.0
+        self.upload_palette(identity, dq_identity)
+
+        self.meshes: list[_GpuMesh] = []
+        for mesh in character.meshes:
+            self.meshes.append(self._upload_mesh(mesh))
+        self.num_vertices = sum(m.num_vertices for m in self.meshes)
+        self.feedback_buffer = ctx.buffer(reserve=max(self.num_vertices, 1) * 24)
+        self._feedback_fbo = ctx.simple_framebuffer((4, 4))
+
+        # Floor: grid lines (fading out with distance) and a contact shadow quad.
+        lower, upper = character.bounds()
+        size = float(np.linalg.norm(upper - lower)) or 1.0
+        self.bounds = (lower, upper)
+        self.floor_y = float(lower[1])
+        height = max(float(upper[1] - lower[1]), size * 0.3)
+        self.grid_cell = float(10.0 ** np.round(np.log10(height / 10.0)))
+        centre = (lower + upper) / 2.0
+        grid = floor_grid(
+            (float(centre[0]), self.floor_y, float(centre[2])), self.grid_cell, size * 2.5
+        )
+        self.grid_vbo = ctx.buffer(grid.tobytes())
+        self.grid_vertices = len(grid)
+        self.grid_vao = ctx.vertex_array(
+            self.lines_program, [(self.grid_vbo, "3f 4f", "in_position", "in_color")]
+        )
+        corners = np.array([[-1, -1], [1, -1], [1, 1], [-1, -1], [1, 1], [-1, 1]], dtype="f4")
+        self.shadow_vbo = ctx.buffer(corners.tobytes())
+        self.shadow_vao = ctx.vertex_array(
+            self.grid_program, [(self.shadow_vbo, "2f", "in_corner")]
+        )
+        self.shadow_radius = (
+            max(float(upper[0] - lower[0]), float(upper[2] - lower[2]), size * 0.2) * 0.6
+        )
+
+        # Skeleton overlay: J bone lines (joint -> parent) and J points; colours per joint.
+        self._overlay = np.zeros((j * 2 + j, 7), dtype=np.float32)
+        self._overlay[:, 3:7] = BONE_COLOR
+        self.overlay_vbo = ctx.buffer(reserve=self._overlay.nbytes, dynamic=True)
+        self.overlay_vao = ctx.vertex_array(
+            self.lines_program, [(self.overlay_vbo, "3f 4f", "in_position", "in_color")]
+        )
+        parents = np.asarray(character.skeleton.parents)
+        self._bone_child = np.flatnonzero(parents >= 0)
+        self._bone_parent = parents[self._bone_child]
+        self.joint_colors = np.tile(np.array(BONE_COLOR, dtype=np.float32), (j, 1))
+        self._moderngl = moderngl
+
+    # -- set-up --------------------------------------------------------------------------
+    def _upload_mesh(self, mesh: SkinnedMesh) -> _GpuMesh:
+        ctx = self.ctx
+        vertices = pack_vertices(mesh, self.num_joints)
+        faces = np.ascontiguousarray(mesh.faces, dtype=np.uint32)
+        vbo = ctx.buffer(vertices.tobytes() if len(vertices) else b"\0" * VERTEX_DTYPE.itemsize)
+        ibo = ctx.buffer(faces.tobytes() if faces.size else b"\0\0\0\0")
+        layout = [(vbo, VERTEX_FORMAT, *VERTEX_ATTRIBUTES)]
+        vao = ctx.vertex_array(self.mesh_program, _used(self.mesh_program, layout), ibo, 4)
+        feedback_vao = ctx.vertex_array(self.feedback_program, _used(self.feedback_program, layout))
+        texture = None
+        if mesh.base_color_texture is not None and mesh.uvs is not None:
+            image = np.ascontiguousarray(mesh.base_color_texture, dtype=np.uint8)
+            h, w = image.shape[:2]
+            channels = image.shape[2] if image.ndim == 3 else 1
+            texture = ctx.texture((w, h), channels, image.tobytes())
+            texture.build_mipmaps()
+            import moderngl
+
+            texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+            texture.repeat_x = texture.repeat_y = True
+        return _GpuMesh(
+            mesh, vbo, ibo, vao, feedback_vao, texture, len(vertices), faces.size,
+            is_closed_consistent(faces),
+        )  # fmt: skip
+
+    @property
+    def skinning(self) -> str:
+        return self._skinning
+
+    @skinning.setter
+    def skinning(self, mode: str) -> None:
+        if mode not in SKINNING_MODES:
+            raise RigError(f"skinning must be one of {', '.join(SKINNING_MODES)}, not {mode!r}")
+        self._skinning = mode
+
+    def toggle_skinning(self) -> str:
+        self.skinning = "dqs" if self._skinning == "lbs" else "lbs"
+        return self._skinning
+
+    def set_joint_colors(
+        self,
+        driven: np.ndarray | None = None,
+        pinned: np.ndarray | None = None,
+        held: np.ndarray | None = None,
+    ) -> None:
+        """Overlay colours from (J,) bool masks: bones a device module drives (cyan), bones
+        holding their last pose after their module was unplugged (orange), pinned (red)."""
+        self.joint_colors[:] = BONE_COLOR
+        if driven is not None:
+            self.joint_colors[np.asarray(driven, dtype=bool)] = DRIVEN_BONE_COLOR
+        if held is not None:
+            self.joint_colors[np.asarray(held, dtype=bool)] = HELD_BONE_COLOR
+        if pinned is not None:
+            self.joint_colors[np.asarray(pinned, dtype=bool)] = PINNED_BONE_COLOR
+
+    # -- per frame -----------------------------------------------------------------------
+    def upload_palette(self, palette: np.ndarray, palette_dq: np.ndarray) -> None:
+        """Upload the bone data of this frame.
+
+        palette     (J, 4, 4) joint_world @ inverse_bind (float32 preferred: then no copy)
+        palette_dq  (J, 8) unit dual quaternions of the same transforms (real xyzw, dual xyzw)
+        """
+        if palette.dtype != np.float32 or not palette.flags.c_contiguous:
+            np.copyto(self._palette_staging, palette)
+            palette = self._palette_staging
+        if palette_dq.dtype != np.float32 or not palette_dq.flags.c_contiguous:
+            np.copyto(self._dq_staging, palette_dq)
+            palette_dq = self._dq_staging
+        self.palette_ubo.write(palette)
+        self.dq_ubo.write(palette_dq)
+
+    def _bind_bones(self, program) -> None:
+        self.palette_ubo.bind_to_uniform_block(0)
+        self.dq_ubo.bind_to_uniform_block(1)
+        program["u_skinning"].value = 1 if self._skinning == "dqs" else 0
+
+    def skinned_vertices(self) -> tuple[np.ndarray, np.ndarray]:
+        """Transform feedback: the GPU-skinned (positions (V, 3), normals (V, 3)) float32 of all
+        meshes concatenated in mesh order, for the palette last uploaded."""
+        # EGL has no default framebuffer: without one bound the feedback output is all zero.
+        self._feedback_fbo.use()
+        self._bind_bones(self.feedback_program)
+        offset = 0
+        for m in self.meshes:
+            if m.num_vertices:
+                m.feedback_vao.transform(
+                    self.feedback_buffer,
+                    mode=self._moderngl.POINTS,
+                    vertices=m.num_vertices,
+                    buffer_offset=offset,
+                )
+            offset += m.num_vertices * 24
+        data = np.frombuffer(self.feedback_buffer.read(size=max(offset, 0)), dtype=np.float32)
+        data = data.reshape(-1, 6)
+        return data[:, :3].copy(), data[:, 3:].copy()
+
+    def render(
+        self,
+        camera: OrbitCamera,
+        viewport: tuple[int, int],
+        joint_world: np.ndarray | None = None,
+        show_skeleton: bool = False,
+        show_grid: bool = True,
+        clear_color: tuple[float, float, float] = (0.075, 0.08, 0.095),
+    ) -> None:
+        """Draw grid, character and (optionally) the skeleton into the framebuffer in use.
+
+        joint_world  (J, 4, 4) model-space joint transforms, for the overlay and the shadow
+        """
+        mgl = self._moderngl
+        ctx = self.ctx
+        ctx.viewport = (0, 0, int(viewport[0]), int(viewport[1]))
+        ctx.clear(*clear_color, 1.0, depth=1.0)
+        camera.aspect = viewport[0] / max(viewport[1], 1)
+        vp = gl_bytes(camera.view_projection())
+        eye = tuple(float(x) for x in camera.eye)
+
+        ctx.enable(mgl.DEPTH_TEST)
+        ctx.front_face = "ccw"
+        prog = self.mesh_program
+        self._bind_bones(prog)
+        prog["u_view_projection"].write(vp)
+        prog["u_eye"].value = eye
+        prog["u_key_direction"].value = tuple(KEY_LIGHT / np.linalg.norm(KEY_LIGHT))
+        prog["u_fill_direction"].value = tuple(FILL_LIGHT / np.linalg.norm(FILL_LIGHT))
+        prog["u_tint"].value = (1.0, 1.0, 1.0)
+        for m in self.meshes:
+            if not m.num_indices:
+                continue
+            # Closed meshes skip their back faces (a sixth of the frame on llvmpipe); open or
+            # double-sided skins draw both sides (the shader flips back-facing normals).
+            if m.cull_back_faces:
+                ctx.enable(mgl.CULL_FACE)
+            else:
+                ctx.disable(mgl.CULL_FACE)
+            prog["u_base_color"].value = tuple(float(c) for c in m.mesh.base_color)
+            prog["u_has_texture"].value = m.texture is not None
+            if m.texture is not None:
+                prog["u_base_texture"].value = 0
+                m.texture.use(0)
+            m.vao.render(mgl.TRIANGLES, vertices=m.num_indices)
+
+        ctx.disable(mgl.CULL_FACE)
+        if show_grid:
+            # After the mesh, so the depth test hides the floor behind the character.
+            ctx.enable(mgl.BLEND)
+            ctx.blend_func = mgl.SRC_ALPHA, mgl.ONE_MINUS_SRC_ALPHA
+            ctx.depth_mask = False
+            root = (
+                joint_world[0, :3, 3]
+                if joint_world is not None and len(joint_world)
+                else (self.bounds[0] + self.bounds[1]) / 2
+            )
+            g = self.grid_program
+            g["u_view_projection"].write(vp)
+            g["u_center"].value = (float(root[0]), self.floor_y, float(root[2]))
+            g["u_radius"].value = self.shadow_radius
+            self.shadow_vao.render(mgl.TRIANGLES)
+            self.lines_program["u_view_projection"].write(vp)
+            self.lines_program["u_point_size"].value = 1.0
+            self.grid_vao.render(mgl.LINES, vertices=self.grid_vertices)
+            ctx.depth_mask = True
+            ctx.disable(mgl.BLEND)
+
+        if show_skeleton and joint_world is not None and self.num_joints:
+            self._draw_skeleton(joint_world, vp)
+
+    def _draw_skeleton(self, joint_world: np.ndarray, vp: bytes) -> None:
+        mgl = self._moderngl
+        j = self.num_joints
+        n_lines = len(self._bone_child) * 2
+        o = self._overlay
+        heads = joint_world[:, :3, 3]
+        o[0:n_lines:2, :3] = heads[self._bone_child]
+        o[1:n_lines:2, :3] = heads[self._bone_parent]
+        o[0:n_lines:2, 3:7] = self.joint_colors[self._bone_child]
+        o[1:n_lines:2, 3:7] = self.joint_colors[self._bone_child]
+        o[n_lines : n_lines + j, :3] = heads
+        o[n_lines : n_lines + j, 3:7] = self.joint_colors
+        self.overlay_vbo.write(o[: n_lines + j])
+        self.ctx.disable(mgl.DEPTH_TEST)  # the skeleton shows through the skin
+        self.ctx.enable(mgl.PROGRAM_POINT_SIZE)
+        self.lines_program["u_view_projection"].write(vp)
+        self.lines_program["u_point_size"].value = 6.0
+        if n_lines:
+            self.overlay_vao.render(mgl.LINES, vertices=n_lines)
+        self.overlay_vao.render(mgl.POINTS, vertices=j, first=n_lines)
+        self.ctx.disable(mgl.PROGRAM_POINT_SIZE)
+
+    def release(self) -> None:
+        for m in self.meshes:
+            for obj in (m.vao, m.feedback_vao, m.vbo, m.ibo, m.texture):
+                if obj is not None:
+                    obj.release()
+        for obj in (
+            self.palette_ubo,
+            self.dq_ubo,
+            self.feedback_buffer,
+            self._feedback_fbo,
+            self.grid_vao,
+            self.grid_vbo,
+            self.shadow_vao,
+            self.shadow_vbo,
+            self.overlay_vao,
+            self.overlay_vbo,
+            self.mesh_program,
+            self.feedback_program,
+            self.grid_program,
+            self.lines_program,
+            self.hud_program,
+        ):
+            obj.release()
+
+
+def floor_grid(centre: tuple[float, float, float], cell: float, extent: float) -> np.ndarray:
+    """Line vertices (N, 7) float32 (x, y, z, r, g, b, a) of a floor grid around `centre`
+    (metres): minor lines every `cell`, major ones every 10 cells, the X axis red and the Z axis
+    blue; each line is cut into segments whose alpha fades with the distance from the centre."""
+    cx, cy, cz = centre
+    n = int(np.ceil(extent / cell))
+    offsets = np.arange(-n, n + 1)
+    segments = 16
+    t = np.linspace(-n * cell, n * cell, segments + 1)
+    a, b = t[:-1], t[1:]
+    rows = []
+    for axis in (0, 1):  # lines parallel to Z (varying x), then parallel to X
+        for k in offsets:
+            coordinate = (
+                (np.floor(cx / cell) + k) * cell if axis == 0 else (np.floor(cz / cell) + k) * cell
+            )
+            on_axis = abs(coordinate) < cell * 1e-3
+            major = (round(coordinate / cell) % 10) == 0
+            if on_axis:
+                color = (0.80, 0.28, 0.28) if axis == 1 else (0.30, 0.45, 0.85)
+                alpha = 0.9
+            elif major:
+                color, alpha = (0.60, 0.62, 0.67), 0.7
+            else:
+                color, alpha = (0.40, 0.42, 0.46), 0.35
+            for s0, s1 in zip(a, b, strict=True):
+                for s in (s0, s1):
+                    if axis == 0:
+                        x, z = coordinate, cz + s
+                    else:
+                        x, z = cx + s, coordinate
+                    d = np.hypot(x - cx, z - cz) / (n * cell)
+                    fade = float(np.clip(1.0 - (d - 0.35) / 0.65, 0.0, 1.0))
+                    rows.append((x, cy, z, *color, alpha * fade))
+    return np.array(rows, dtype=np.float32)
+
+
+def _used(program, layout):
+    """Keep only the attributes the program actually uses (the compiler drops unused ones);
+    others are skipped with moderngl's '/x' padding notation."""
+    buffer, fmt, *names = layout[0]
+    parts = fmt.split()
+    kept_fmt, kept_names = [], []
+    for part, name in zip(parts, names, strict=True):
+        if name in program:
+            kept_fmt.append(part)
+            kept_names.append(name)
+        else:
+            count, kind = part[:-1], part[-1]
+            size = {"f": 4, "i": 4}[kind] * int(count)
+            kept_fmt.append(f"{size}x")
+    return [(buffer, " ".join(kept_fmt), *kept_names)]

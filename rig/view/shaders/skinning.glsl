@@ -1,0 +1,98 @@
+// GPU skinning shared by the drawing and the transform-feedback programs.
+// The renderer defines before this text:
+//   JOINT_COUNT  the character's joint count (the uniform arrays' length)
+//   INFLUENCES   4 or 8: how many influences the character's vertices use (4: one ivec4)
+// The palette is joint_world @ inverse_bind, uploaded once per frame exactly as numpy holds it
+// (row-major (J, 4, 4) float32), hence `row_major`; the dual quaternions are (J, 8) float32:
+// u_dq[2j] = real (x, y, z, w), u_dq[2j + 1] = dual (x, y, z, w).
+// Written without local arrays or loops: llvmpipe runs unrolled straight-line code fastest.
+
+layout(std140, row_major) uniform Palette {
+    mat4 u_palette[JOINT_COUNT];
+};
+layout(std140) uniform PaletteDQ {
+    vec4 u_dq[2 * JOINT_COUNT];
+};
+
+uniform int u_skinning;  // 0 linear blend, 1 dual quaternion
+
+in vec3 in_position;
+in vec3 in_normal;
+in ivec4 in_joints0;
+in vec4 in_weights0;
+#if INFLUENCES > 4
+in ivec4 in_joints1;
+in vec4 in_weights1;
+#endif
+
+void skin_linear_blend(out vec3 position, out vec3 normal) {
+    ivec4 j0 = in_joints0;
+    vec4 w0 = in_weights0;
+    mat4 m = w0.x * u_palette[j0.x] + w0.y * u_palette[j0.y]
+           + w0.z * u_palette[j0.z] + w0.w * u_palette[j0.w];
+    float total = w0.x + w0.y + w0.z + w0.w;
+#if INFLUENCES > 4
+    ivec4 j1 = in_joints1;
+    vec4 w1 = in_weights1;
+    m += w1.x * u_palette[j1.x] + w1.y * u_palette[j1.y]
+       + w1.z * u_palette[j1.z] + w1.w * u_palette[j1.w];
+    total += w1.x + w1.y + w1.z + w1.w;
+#endif
+    if (total <= 0.0) {  // an unweighted vertex stays at its bind position
+        position = in_position;
+        normal = in_normal;
+        return;
+    }
+    position = (m * vec4(in_position, 1.0)).xyz;
+    // The blended 3x3 renormalized, as rig.skinning does (exact for rigid and uniformly scaled
+    // bones, and much cheaper per vertex than an inverse transpose).
+    normal = normalize(mat3(m) * in_normal);
+}
+
+// Accumulate influence (joint J, weight W) into (real, dual), flipped to the pivot's hemisphere
+// (q and -q are the same rotation).
+#define DQ_ADD(J, W) { vec4 r_ = u_dq[2 * (J)]; float w_ = dot(r_, pivot) < 0.0 ? -(W) : (W); \
+                       real += w_ * r_; dual += w_ * u_dq[2 * (J) + 1]; }
+// Keep the first influence of largest weight as the pivot (rig.skinning's choice, np.argmax).
+#define PIVOT(J, W) if ((W) > pivot_weight) { pivot_weight = (W); pivot_joint = (J); }
+
+void skin_dual_quaternion(out vec3 position, out vec3 normal) {
+    ivec4 j0 = in_joints0;
+    vec4 w0 = in_weights0;
+    int pivot_joint = j0.x;
+    float pivot_weight = w0.x;
+    PIVOT(j0.y, w0.y) PIVOT(j0.z, w0.z) PIVOT(j0.w, w0.w)
+#if INFLUENCES > 4
+    ivec4 j1 = in_joints1;
+    vec4 w1 = in_weights1;
+    PIVOT(j1.x, w1.x) PIVOT(j1.y, w1.y) PIVOT(j1.z, w1.z) PIVOT(j1.w, w1.w)
+#endif
+    if (pivot_weight <= 0.0) {
+        position = in_position;
+        normal = in_normal;
+        return;
+    }
+    vec4 pivot = u_dq[2 * pivot_joint];
+    vec4 real = vec4(0.0);
+    vec4 dual = vec4(0.0);
+    DQ_ADD(j0.x, w0.x) DQ_ADD(j0.y, w0.y) DQ_ADD(j0.z, w0.z) DQ_ADD(j0.w, w0.w)
+#if INFLUENCES > 4
+    DQ_ADD(j1.x, w1.x) DQ_ADD(j1.y, w1.y) DQ_ADD(j1.z, w1.z) DQ_ADD(j1.w, w1.w)
+#endif
+    float inv_len = inversesqrt(dot(real, real));
+    real *= inv_len;
+    dual *= inv_len;
+    vec3 p = in_position;
+    vec3 t = 2.0 * (real.w * dual.xyz - dual.w * real.xyz + cross(real.xyz, dual.xyz));
+    position = p + 2.0 * cross(real.xyz, cross(real.xyz, p) + real.w * p) + t;
+    vec3 n = in_normal;
+    normal = normalize(n + 2.0 * cross(real.xyz, cross(real.xyz, n) + real.w * n));
+}
+
+void skin(out vec3 position, out vec3 normal) {
+    if (u_skinning == 1) {
+        skin_dual_quaternion(position, normal);
+    } else {
+        skin_linear_blend(position, normal);
+    }
+}

@@ -1,0 +1,178 @@
+"""The interactive window (moderngl-window, glfw backend, pyglet as a fallback).
+
+This is the only module of the viewer that opens a window (a GLX/WGL/... context); importing
+`rig.view.renderer` or `rig.view.offscreen` never does. Do not use both in one process: EGL and
+GLX contexts do not coexist (tests run window tests in a subprocess).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+from rig.character import Character
+from rig.errors import DisplayError
+from rig.view.app import Viewer, ViewOptions, save_png
+
+BACKENDS = ("glfw", "pyglet")
+
+
+def create_window(options: ViewOptions, backend: str | None = None):
+    """A moderngl-window window of options.size; DisplayError (pointing to --offscreen) when
+    there is no display or no backend can open one."""
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise DisplayError(
+            "no display (DISPLAY and WAYLAND_DISPLAY are unset): use --offscreen to render "
+            "headless, or start a display (Xvfb :1 & export DISPLAY=:1)"
+        )
+    import importlib
+
+    errors = []
+    for name in (backend,) if backend else BACKENDS:
+        try:
+            module = importlib.import_module(f"moderngl_window.context.{name}")
+            return module.Window(
+                title=options.title,
+                size=options.size,
+                resizable=True,
+                vsync=True,
+                gl_version=(3, 3),
+            )
+        except Exception as exc:  # each backend fails in its own way (no GLX, no X server, ...)
+            errors.append(f"{name}: {exc}")
+    raise DisplayError(
+        f"could not open a window on {os.environ.get('DISPLAY') or os.environ.get('WAYLAND_DISPLAY')} "
+        f"({'; '.join(errors)}); use --offscreen to render headless"
+    )
+
+
+def _key_names(window) -> dict:
+    """Backend key code -> the Viewer's key names."""
+    k = window.keys
+    names = {
+        "L": "l",
+        "C": "c",
+        "F": "f",
+        "P": "p",
+        "S": "s",
+        "R": "r",
+        "K": "k",
+        "H": "h",
+        "Q": "q",
+        "M": "m",
+        "NUMBER_1": "1",
+        "NUMBER_2": "2",
+        "NUMBER_3": "3",
+        "NUMBER_4": "4",
+        "SPACE": "space",
+        "LEFT": "left",
+        "RIGHT": "right",
+        "HOME": "home",
+        "F10": "f10",
+        "LEFT_BRACKET": "[",
+        "RIGHT_BRACKET": "]",
+        "ESCAPE": "escape",
+    }
+    return {getattr(k, attr): name for attr, name in names.items() if hasattr(k, attr)}
+
+
+def run_window(
+    character: Character,
+    source,
+    options: ViewOptions,
+    *,
+    playback=None,
+    recorder=None,
+    on_frame=None,
+    window=None,
+) -> dict:
+    """Open a window and run the live loop until it is closed (or options.frames /
+    options.exit_after); returns the stats (written to options.stats if set)."""
+    window = window or create_window(options)
+    viewer = Viewer(window.ctx, character, source, options, playback=playback, recorder=recorder)
+    key_names = _key_names(window)
+    keys = window.keys
+
+    def scale() -> tuple[float, float]:
+        bw, bh = window.buffer_size
+        w, h = window.size
+        return bw / max(w, 1), bh / max(h, 1)
+
+    def on_key(key, action, modifiers) -> None:
+        if action == keys.ACTION_PRESS and key in key_names:
+            viewer.handle_key(key_names[key])
+
+    def on_press(x, y, button) -> None:
+        sx, sy = scale()
+        viewer.mouse_press(x * sx, y * sy, button)
+
+    def on_release(x, y, button) -> None:
+        sx, sy = scale()
+        viewer.mouse_release(x * sx, y * sy, button)
+
+    def on_drag(x, y, dx, dy) -> None:
+        sx, sy = scale()
+        states = window.mouse_states
+        button = 1 if states.left else 2 if states.right else 3
+        shift = bool(getattr(window.modifiers, "shift", False))
+        viewer.mouse_drag(x * sx, y * sy, dx * sx, dy * sy, button, shift)
+
+    def on_scroll(x_offset, y_offset) -> None:
+        viewer.scroll(y_offset)
+
+    def on_resize(width, height) -> None:
+        viewer.resize(*window.buffer_size)
+
+    window.key_event_func = on_key
+    window.mouse_press_event_func = on_press
+    window.mouse_release_event_func = on_release
+    window.mouse_drag_event_func = on_drag
+    window.mouse_scroll_event_func = on_scroll
+    window.resize_func = on_resize
+
+    start = time.monotonic()
+    frames = 0
+    fps = 60.0 if options.fps is None else float(options.fps)
+    period_ns = int(1e9 / fps) if fps > 0 else 0
+    next_ns = time.monotonic_ns()
+    pending_keys = sorted(options.keys)
+    try:
+        while not window.is_closing and not viewer.quit_requested:
+            if options.frames is not None and frames >= options.frames:
+                break
+            if options.exit_after is not None and time.monotonic() - start >= options.exit_after:
+                break
+            while pending_keys and pending_keys[0][0] <= frames:
+                viewer.handle_key(pending_keys.pop(0)[1])
+            if on_frame is not None:
+                on_frame(frames, viewer)
+            window.use()
+            size = tuple(window.buffer_size)
+            draw_ns = viewer.draw(size)
+            request = viewer.take_snapshot_request()
+            if request is not None:
+                viewer.snapshot_saved(save_png(request, window.fbo.read(components=3), size))
+            window.swap_buffers()  # also polls the window's events
+            viewer.frame_done(draw_ns)
+            frames += 1
+            if period_ns:
+                # Cap the rate where vsync does not (Xvfb, some drivers). Sleeping here, before
+                # the next update, keeps the sample it takes as fresh as possible.
+                next_ns += period_ns
+                delay = next_ns - time.monotonic_ns()
+                if delay > 0:
+                    time.sleep(delay * 1e-9)
+                else:
+                    next_ns = time.monotonic_ns()
+        if options.snapshot is not None:
+            # The back buffer is undefined after a swap: draw the frame once more to read it.
+            window.use()
+            size = tuple(window.buffer_size)
+            viewer.refresh_hud()
+            viewer.draw(size)
+            viewer.snapshot_saved(save_png(options.snapshot, window.fbo.read(components=3), size))
+    finally:
+        stats = viewer.write_stats(options.stats) if options.stats else viewer.stats_dict()
+        viewer.release()
+        window.destroy()
+    return stats

@@ -1,0 +1,1 @@
+"""Tangible Rig test suite (run with `python3 -m pytest`)."""

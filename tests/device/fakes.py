@@ -1,0 +1,455 @@
+"""An in-process fake hub speaking PROTOCOL.md through the host codec, for driver tests.
+
+It is not the firmware (that is `device.sim`, tested against the same vectors); it lets the
+driver tests run without MicroPython and control every byte: static counts known in advance,
+unplug/replug, hot plug, bit errors, another protocol version, a silent device.
+"""
+
+from __future__ import annotations
+
+import random
+import threading
+import time
+
+from device.errors import DisconnectedError
+from device.framing import FrameDecoder, encode_frame
+from device.messages import Ack as AckMsg
+from device.messages import (
+    AckStatus,
+    Attached,
+    AxisInfo,
+    Detached,
+    Hello,
+    HelloRequest,
+    ModuleInfo,
+    Ping,
+    Pong,
+    PortInfo,
+    RequestTopology,
+    SampleMessage,
+    SetRate,
+    StartStream,
+    StopStream,
+    TopologyBegin,
+    TopologyEnd,
+    ZeroCalibrate,
+    decode_message,
+    encode_message,
+)
+from device.transport import TransportInfo
+
+IDENTITY_PORT = PortInfo((0, 0, 0, 16384), (0, 50, 0))
+
+
+def small_tree() -> list[ModuleInfo]:
+    """hub(2 ports) -> [port 0: twist -> bend -> terminal, port 1: twist-universal-twist]."""
+    g = 0
+    return [
+        ModuleInfo(g, 0, 0x100, 0, 0, 0xFF, (), (IDENTITY_PORT, IDENTITY_PORT)),
+        ModuleInfo(g, 1, 0x201, 1, 0x100, 0, (AxisInfo(1, 14, 100, 1),), (IDENTITY_PORT,)),
+        ModuleInfo(g, 2, 0x202, 2, 0x201, 0, (AxisInfo(0, 12, 4000, -1),), (IDENTITY_PORT,)),
+        ModuleInfo(g, 3, 0x600, 6, 0x202, 0, (), ()),
+        ModuleInfo(
+            g,
+            4,
+            0x401,
+            4,
+            0x100,
+            1,
+            tuple(AxisInfo(a, 14, 8192, 1) for a in (1, 0, 2, 1)),
+            (IDENTITY_PORT,),
+        ),
+    ]
+
+
+def arm_subtree() -> list[ModuleInfo]:
+    """A subtree to hot-plug on the TUT's port: bend -> twist."""
+    return [
+        ModuleInfo(0, 0, 0x701, 2, 0x401, 0, (AxisInfo(2, 14, 0, 1),), (IDENTITY_PORT,)),
+        ModuleInfo(0, 0, 0x702, 1, 0x701, 0, (AxisInfo(1, 14, 0, 1),), (IDENTITY_PORT,)),
+    ]
+
+
+def known_counts(channel_count: int, bits: int = 12) -> tuple[int, ...]:
+    return tuple((1000 + 37 * i) % (1 << bits) for i in range(channel_count))
+
+
+class FakeArmature:
+    """A hub model; `transport()` returns a new connection to it (as after a replug)."""
+
+    def __init__(
+        self,
+        serial_number: str = "FAKE-0001",
+        protocol: tuple[int, int] = (1, 0),
+        modules: list[ModuleInfo] | None = None,
+        max_rate_hz: int = 1000,
+        answer_hello: bool = True,
+        seed: int = 1,
+    ) -> None:
+        self.serial_number = serial_number
+        self.protocol = protocol
+        self.modules = list(modules if modules is not None else small_tree())
+        self.max_rate_hz = max_rate_hz
+        self.answer_hello = answer_hello
+        self.generation = 1
+        self.sequence = 0
+        self.rate_hz = 0
+        self.streaming = False
+        self.bit_error_rate = 0.0
+        self.unplugged = False
+        self.stalled_until = 0.0
+        self.received: list[object] = []
+        self._lock = threading.Lock()
+        self._cond = threading.Condition(self._lock)
+        self._out = bytearray()
+        self._decoder = FrameDecoder()
+        self._next_sample = 0.0
+        self._boot = time.monotonic()
+        self._rng = random.Random(seed)
+        self._connection = 0
+        self.sent_samples: list[SampleMessage] = []
+
+    # -- the device's state --------------------------------------------------------------
+
+    @property
+    def channel_count(self) -> int:
+        return sum(len(m.axes) for m in self.modules)
+
+    def counts(self) -> tuple[int, ...]:
+        return known_counts(self.channel_count)
+
+    def _now_us(self) -> int:
+        return int((time.monotonic() - self._boot) * 1e6)
+
+    def _emit(self, msg: object) -> None:
+        frame = encode_frame(encode_message(msg))  # type: ignore[arg-type]
+        if self.bit_error_rate > 0.0:
+            frame = bytearray(frame)
+            for i in range(len(frame)):
+                for b in range(8):
+                    if self._rng.random() < self.bit_error_rate:
+                        frame[i] ^= 1 << b
+            frame = bytes(frame)
+        self._out += frame
+        self._cond.notify_all()
+
+    def _emit_topology(self) -> None:
+        g = self.generation
+        self._emit(TopologyBegin(g, len(self.modules), self.channel_count))
+        for i, m in enumerate(self.modules):
+            self._emit(
+                ModuleInfo(g, i, m.module_id, m.kind, m.parent_id, m.parent_port, m.axes, m.ports)
+            )
+        self._emit(TopologyEnd(g, len(self.modules)))
+
+    def _hello(self) -> Hello:
+        major, minor = self.protocol
+        return Hello(major, minor, 0, 1, 0, 0x100, self.max_rate_hz, 0, self.serial_number, "fake")
+
+    def _handle(self, msg: object) -> None:
+        self.received.append(msg)
+        token = getattr(msg, "token", 0)
+        status = AckStatus.OK
+        if isinstance(msg, HelloRequest):
+            if not self.answer_hello:
+                return
+            self._emit(self._hello())
+        elif isinstance(msg, RequestTopology):
+            self._emit_topology()
+        elif isinstance(msg, StartStream | SetRate):
+            if not 1 <= msg.rate_hz <= self.max_rate_hz:
+                status = AckStatus.BAD_ARGUMENT
+            else:
+                self.rate_hz = msg.rate_hz
+                if isinstance(msg, StartStream):
+                    self.streaming = True
+                    self._next_sample = time.monotonic()
+        elif isinstance(msg, StopStream):
+            self.streaming = False
+        elif isinstance(msg, Ping):
+            self._emit(Pong(msg.ping_token, self._now_us()))
+        elif isinstance(msg, ZeroCalibrate):
+            ids = [m.module_id for m in self.modules]
+            if msg.module_id != 0xFFFFFFFF and msg.module_id not in ids:
+                status = AckStatus.UNKNOWN_MODULE
+            else:
+                self._zero(msg.module_id)
+        else:
+            return
+        self._emit(AckMsg(int(msg.TYPE), token, int(status)))
+        if isinstance(msg, ZeroCalibrate) and status == AckStatus.OK:
+            self.generation = (self.generation + 1) & 0xFFFF
+            self._emit_topology()
+
+    def _zero(self, module_id: int) -> None:
+        counts = self.counts()
+        out, offset = [], 0
+        for m in self.modules:
+            axes = m.axes
+            if module_id in (0xFFFFFFFF, m.module_id):
+                axes = tuple(
+                    AxisInfo(a.axis, a.resolution_bits, counts[offset + k], a.polarity)
+                    for k, a in enumerate(m.axes)
+                )
+            out.append(
+                ModuleInfo(
+                    0, m.index, m.module_id, m.kind, m.parent_id, m.parent_port, axes, m.ports
+                )
+            )
+            offset += len(m.axes)
+        self.modules = out
+
+    def _produce_samples(self) -> None:
+        if not self.streaming or self.rate_hz <= 0:
+            return
+        now = time.monotonic()
+        if now < self.stalled_until:
+            self._next_sample = now
+            return
+        period = 1.0 / self.rate_hz
+        n = 0
+        while self._next_sample <= now and n < 200:
+            c = self.channel_count
+            msg = SampleMessage(
+                self.sequence,
+                self._now_us(),
+                self.generation,
+                0,
+                self.counts(),
+                tuple(i == 0 for i in range(c)),
+            )
+            self.sent_samples.append(msg)
+            self._emit(msg)
+            self.sequence = (self.sequence + 1) & 0xFFFFFFFF
+            self._next_sample += period
+            n += 1
+        if n == 200:
+            self._next_sample = now
+
+    # -- test controls -------------------------------------------------------------------
+
+    def unplug(self) -> None:
+        with self._cond:
+            self.unplugged = True
+            self.streaming = False
+            self._out.clear()
+            self._cond.notify_all()
+
+    def replug(self) -> None:
+        with self._cond:
+            self.unplugged = False
+            self._connection += 1
+            self._emit(self._hello())  # unsolicited HELLO after USB connection
+
+    def stall(self, seconds: float) -> None:
+        with self._cond:
+            self.stalled_until = time.monotonic() + seconds
+
+    def attach(self, subtree: list[ModuleInfo]) -> None:
+        with self._cond:
+            root = subtree[0]
+            parent_index = next(
+                i for i, m in enumerate(self.modules) if m.module_id == root.parent_id
+            )
+            insert_at = parent_index + 1
+            self.modules[insert_at:insert_at] = subtree
+            self.modules = [
+                ModuleInfo(0, i, m.module_id, m.kind, m.parent_id, m.parent_port, m.axes, m.ports)
+                for i, m in enumerate(self.modules)
+            ]
+            self.generation = (self.generation + 1) & 0xFFFF
+            self._emit(
+                Attached(
+                    self.generation, root.module_id, root.parent_id, root.parent_port, len(subtree)
+                )
+            )
+            self._emit_topology()
+
+    def detach(self, module_ids: set[int]) -> None:
+        with self._cond:
+            removed = [m for m in self.modules if m.module_id in module_ids]
+            self.modules = [
+                ModuleInfo(0, i, m.module_id, m.kind, m.parent_id, m.parent_port, m.axes, m.ports)
+                for i, m in enumerate(m for m in self.modules if m.module_id not in module_ids)
+            ]
+            self.generation = (self.generation + 1) & 0xFFFF
+            root = removed[0]
+            self._emit(
+                Detached(
+                    self.generation, root.module_id, root.parent_id, root.parent_port, len(removed)
+                )
+            )
+            self._emit_topology()
+
+    def inject(self, raw: bytes) -> None:
+        with self._cond:
+            self._out += raw
+            self._cond.notify_all()
+
+    def transport(self) -> FakeTransport:
+        return FakeTransport(self)
+
+    # -- the host side of the wire --------------------------------------------------------
+
+    def host_write(self, data: bytes, connection: int) -> None:
+        with self._cond:
+            if self.unplugged or connection != self._connection:
+                raise DisconnectedError("fake: unplugged")
+            for payload in self._decoder.feed(data):
+                try:
+                    msg = decode_message(payload)
+                except Exception:  # noqa: BLE001  the device ignores malformed frames
+                    continue
+                self._handle(msg)
+
+    def host_read(self, max_bytes: int, timeout_s: float, connection: int) -> bytes:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                if self.unplugged or connection != self._connection:
+                    raise DisconnectedError("fake: unplugged")
+                self._produce_samples()
+                if self._out:
+                    data = bytes(self._out[:max_bytes])
+                    del self._out[:max_bytes]
+                    return data
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return b""
+                wait = left
+                if self.streaming and self.rate_hz:
+                    wait = min(left, max(0.0, self._next_sample - time.monotonic()) + 1e-4)
+                self._cond.wait(wait)
+
+
+class FakeTransport:
+    def __init__(self, device: FakeArmature) -> None:
+        self.device = device
+        self.connection = -1
+        self.opened = False
+
+    @property
+    def info(self) -> TransportInfo:
+        return TransportInfo("fake", f"fake:{self.device.serial_number}", self.device.serial_number)
+
+    def open(self) -> None:
+        with self.device._cond:
+            if self.device.unplugged:
+                from device.errors import PortNotFoundError
+
+                raise PortNotFoundError("fake: not plugged in")
+            self.connection = self.device._connection
+            self.opened = True
+
+    def read(self, max_bytes: int, timeout_s: float) -> bytes:
+        return self.device.host_read(max_bytes, timeout_s, self.connection)
+
+    def write(self, data: bytes) -> None:
+        self.device.host_write(data, self.connection)
+
+    def close(self) -> None:
+        self.opened = False
+
+
+class FakeHidDevice:
+    """hidapi's `hid.device` API over a FakeArmature: 64-byte reports, `length || data`.
+
+    Like real hidapi, `read(n, timeout_ms=0)` would block forever: here it fails the test."""
+
+    def __init__(self, device: FakeArmature) -> None:
+        self.device = device
+        self.connection = device._connection
+        self.opened_path: bytes | None = None
+        self.written_reports: list[bytes] = []
+        self.closed = False
+
+    def open_path(self, path: bytes) -> None:
+        self.opened_path = path
+        self.connection = self.device._connection
+
+    def read(self, max_length: int, timeout_ms: int = 0) -> list[int]:
+        if timeout_ms <= 0:
+            raise AssertionError("hid read with timeout_ms <= 0 blocks forever in real hidapi")
+        try:
+            data = self.device.host_read(63, timeout_ms / 1000.0, self.connection)
+        except DisconnectedError:
+            raise OSError("read error") from None
+        if not data:
+            return []
+        report = bytes([len(data)]) + data + bytes(63 - len(data))
+        return list(report[:max_length])
+
+    def write(self, data: bytes | list[int]) -> int:
+        data = bytes(data)
+        assert data[0] == 0 and len(data) == 65, "report ID 0 + 64-byte report"
+        report = data[1:]
+        self.written_reports.append(report)
+        length = report[0]
+        try:
+            self.device.host_write(report[1 : 1 + length], self.connection)
+        except DisconnectedError:
+            return -1
+        return len(data)
+
+    def close(self) -> None:
+        self.closed = True
+
+
+class PtyBridge:
+    """Serves a FakeArmature on the master side of a real pseudo-terminal (`.port`)."""
+
+    def __init__(self, device: FakeArmature) -> None:
+        import os
+        import tty
+
+        self.device = device
+        self.master, slave = os.openpty()
+        tty.setraw(slave)
+        self.port = os.ttyname(slave)
+        os.close(slave)
+        self._stop = threading.Event()
+        self._threads = [
+            threading.Thread(target=self._to_host, daemon=True),
+            threading.Thread(target=self._to_device, daemon=True),
+        ]
+        for t in self._threads:
+            t.start()
+
+    def _to_host(self) -> None:
+        import os
+
+        while not self._stop.is_set():
+            try:
+                data = self.device.host_read(4096, 0.05, self.device._connection)
+            except DisconnectedError:
+                time.sleep(0.01)
+                continue
+            if data:
+                try:
+                    os.write(self.master, data)
+                except OSError:
+                    time.sleep(0.01)
+
+    def _to_device(self) -> None:
+        import os
+        import select
+
+        while not self._stop.is_set():
+            try:
+                ready, _, _ = select.select([self.master], [], [], 0.05)
+                if ready:
+                    data = os.read(self.master, 4096)
+                    self.device.host_write(data, self.device._connection)
+            except (OSError, DisconnectedError):
+                time.sleep(0.01)
+
+    def close(self) -> None:
+        import os
+
+        self._stop.set()
+        for t in self._threads:
+            t.join(1.0)
+        try:
+            os.close(self.master)
+        except OSError:
+            pass

@@ -1,0 +1,266 @@
+"""The driver against an in-process fake hub (tests/device/fakes.py)."""
+
+from __future__ import annotations
+
+import queue
+import time
+
+import numpy as np
+import pytest
+
+from device.driver import (
+    Connected,
+    Disconnected,
+    Driver,
+    Reconnected,
+    Sample,
+    TopologyChanged,
+)
+from device.errors import DeviceError, HandshakeError, PortNotFoundError, ProtocolVersionError
+from device.framing import encode_frame
+from device.messages import (
+    MessageType,
+    SampleMessage,
+    SetRate,
+    StartStream,
+    ZeroCalibrate,
+    decode_message,
+    encode_message,
+)
+
+from .fakes import FakeArmature, arm_subtree, known_counts
+
+
+def wait_for(predicate, timeout: float = 3.0, what: str = "condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.01)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def next_event(driver: Driver, kind: type, timeout: float = 3.0):
+    deadline = time.monotonic() + timeout
+    seen = []
+    while time.monotonic() < deadline:
+        try:
+            event = driver.events.get(timeout=0.05)
+        except queue.Empty:
+            continue
+        if isinstance(event, kind):
+            return event
+        seen.append(event)
+    raise AssertionError(f"no {kind.__name__} event; saw {seen}")
+
+
+@pytest.fixture
+def device() -> FakeArmature:
+    return FakeArmature()
+
+
+def test_handshake_and_stream(device: FakeArmature) -> None:
+    with Driver(device.transport, rate_hz=500) as driver:
+        connected = next_event(driver, Connected)
+        assert connected.hello.serial_number == "FAKE-0001"
+        assert driver.topology is not None and driver.topology.channel_count == 6
+        got = []
+        for sample in driver.samples(timeout=1.0):
+            got.append(sample)
+            if len(got) == 50:
+                break
+        assert len(got) == 50
+        assert all(isinstance(s, Sample) for s in got)
+        seqs = [s.sequence for s in got]
+        assert seqs == list(range(seqs[0], seqs[0] + 50))
+        for s in got:
+            assert s.counts.tolist() == list(known_counts(6))
+            np.testing.assert_array_equal(s.angles, driver.topology.counts_to_radians(s.counts))
+            assert s.faults.tolist() == [True] + [False] * 5
+            assert s.topology_generation == 1
+        assert got[-1].host_time_ns >= got[0].host_time_ns
+        latest = driver.latest()
+        assert latest is not None and latest.sequence >= got[-1].sequence
+        stats = wait_for(
+            lambda: (s := driver.stats()).latency_p50_ms is not None and s, what="latency"
+        )
+        assert stats.samples >= 50 and stats.dropped == 0 and stats.crc_errors == 0
+        assert stats.rtt_ms is not None
+    # The handshake followed PROTOCOL.md section 3: HELLO_REQUEST, REQUEST_TOPOLOGY, START_STREAM.
+    types = [m.TYPE for m in device.received]
+    first = [t for t in types if t != MessageType.PING][:3]
+    assert first == [
+        MessageType.HELLO_REQUEST,
+        MessageType.REQUEST_TOPOLOGY,
+        MessageType.START_STREAM,
+    ]
+    start = next(m for m in device.received if isinstance(m, StartStream))
+    assert start.rate_hz == 500
+    assert types[-1] == MessageType.STOP_STREAM
+
+
+def test_listeners_see_frames_and_samples(device: FakeArmature) -> None:
+    frames: list[tuple[bytes, int]] = []
+    samples: list[Sample] = []
+    driver = Driver(device.transport, rate_hz=1000)
+    driver.add_frame_listener(lambda f, t: frames.append((f, t)))
+    driver.add_sample_listener(samples.append)
+    with driver:
+        wait_for(lambda: len(samples) >= 20, what="samples")
+    kinds = {f[0] for f, _ in frames}
+    assert {
+        MessageType.HELLO,
+        MessageType.TOPOLOGY_BEGIN,
+        MessageType.MODULE,
+        MessageType.SAMPLE,
+    } <= kinds
+    sample_frames = [f for f, _ in frames if f[0] == MessageType.SAMPLE]
+    decoded = decode_message(sample_frames[0])
+    assert isinstance(decoded, SampleMessage) and decoded.counts == known_counts(6)
+    assert all(isinstance(t, int) and t > 0 for _, t in frames)
+
+
+def test_unplug_replug_reconnects_and_reports_gap(device: FakeArmature) -> None:
+    with Driver(device.transport, rate_hz=500) as driver:
+        next_event(driver, Connected)
+        wait_for(lambda: driver.stats().samples > 20, what="samples")
+        device.unplug()
+        gone = next_event(driver, Disconnected)
+        assert "unplugged" in gone.reason
+        time.sleep(0.3)
+        device.replug()
+        back = next_event(driver, Reconnected)
+        assert 0.25 < back.gap_s < 3.0
+        assert back.lost_samples >= 0
+        before = driver.stats().samples
+        wait_for(lambda: driver.stats().samples > before + 20, what="samples after reconnect")
+        stats = driver.stats()
+        assert stats.reconnects == 1 and stats.connected
+
+
+def test_hot_plug_reports_topology_change(device: FakeArmature) -> None:
+    with Driver(device.transport, rate_hz=200) as driver:
+        next_event(driver, Connected)
+        device.attach(arm_subtree())
+        change = next_event(driver, TopologyChanged, timeout=1.5)
+        assert change.added == (0x701, 0x702) and change.removed == ()
+        assert change.new.channel_count == 8 and change.old.channel_count == 6
+        assert driver.topology is change.new
+        wait_for(lambda: (s := driver.latest()) and s.topology_generation == change.new.generation)
+        assert driver.latest().counts.shape == (8,)
+        device.detach({0x701, 0x702})
+        change = next_event(driver, TopologyChanged, timeout=1.5)
+        assert change.removed == (0x701, 0x702) and change.added == ()
+
+
+def test_bit_errors_never_deliver_a_corrupted_sample(device: FakeArmature) -> None:
+    device.bit_error_rate = 1e-4  # per bit, from the first byte (handshake included)
+    delivered: list[Sample] = []
+    with Driver(device.transport, rate_hz=1000) as driver:
+        driver.add_sample_listener(delivered.append)
+        wait_for(lambda: driver.stats().crc_errors + driver.stats().malformed >= 5, 5.0, "errors")
+        wait_for(lambda: len(delivered) > 300, 5.0, "samples")
+        stats = driver.stats()
+    expected = list(known_counts(6))
+    assert all(s.counts.tolist() == expected for s in delivered)
+    assert stats.dropped > 0  # the corrupted samples show up as sequence gaps
+    seqs = [s.sequence for s in delivered]
+    assert seqs == sorted(seqs)
+
+
+def test_resynchronises_after_garbage(device: FakeArmature) -> None:
+    with Driver(device.transport, rate_hz=500) as driver:
+        wait_for(lambda: driver.stats().samples > 10)
+        device.inject(b"\x13\x37" * 900 + b"\x05\x01")  # an oversize run, then a bad frame
+        before = driver.stats().samples
+        wait_for(lambda: driver.stats().samples > before + 50, what="samples after garbage")
+        stats = driver.stats()
+        assert stats.oversize >= 1
+
+
+def test_stale_samples_are_counted_not_delivered(device: FakeArmature) -> None:
+    with Driver(device.transport, rate_hz=100) as driver:
+        wait_for(lambda: driver.stats().samples > 2)
+        bogus = SampleMessage(123, 1, 99, 0, (1, 2, 3, 4, 5, 6))
+        device.inject(encode_frame(encode_message(bogus)))
+        wait_for(lambda: driver.stats().stale >= 1, what="stale")
+        assert all(s.sequence != 123 for s in [driver.latest()])
+
+
+def test_version_mismatch_is_refused_with_both_versions() -> None:
+    device = FakeArmature(protocol=(2, 1))
+    with pytest.raises(ProtocolVersionError) as info:
+        Driver(device.transport).start()
+    text = str(info.value)
+    assert "2.1" in text and "1.0" in text and "update" in text
+
+
+def test_silent_device_times_out() -> None:
+    device = FakeArmature(answer_hello=False)
+    driver = Driver(device.transport, handshake_timeout_s=0.5)
+    t0 = time.monotonic()
+    with pytest.raises(HandshakeError, match="no HELLO"):
+        driver.start()
+    assert time.monotonic() - t0 < 3.0
+    requests = [m for m in device.received if m.TYPE == MessageType.HELLO_REQUEST]
+    assert 2 <= len(requests) <= 5  # every 200 ms
+
+
+def test_set_rate_and_zero_calibrate(device: FakeArmature) -> None:
+    with Driver(device.transport, rate_hz=200) as driver:
+        next_event(driver, Connected)
+        driver.set_rate(400)
+        assert device.rate_hz == 400 and driver.rate_hz == 400
+        assert any(isinstance(m, SetRate) and m.rate_hz == 400 for m in device.received)
+        with pytest.raises(DeviceError, match="5000 Hz refused"):
+            driver.set_rate(5000)
+        old = driver.topology
+        new = driver.zero_calibrate()
+        assert new.generation == old.generation + 1
+        assert any(
+            isinstance(m, ZeroCalibrate) and m.module_id == 0xFFFFFFFF for m in device.received
+        )
+        wait_for(lambda: (s := driver.latest()) and s.topology_generation == new.generation)
+        np.testing.assert_allclose(driver.latest().angles, 0.0)
+        with pytest.raises(DeviceError, match="no module 0x00000BAD"):
+            driver.zero_calibrate(0xBAD)
+
+
+def test_command_timeout_raises_device_error(device: FakeArmature) -> None:
+    with Driver(device.transport, rate_hz=100, command_timeout_s=0.3) as driver:
+        next_event(driver, Connected)
+        device.answer_hello = False
+        original = device._handle
+        device._handle = lambda msg: None  # the device stops answering commands
+        with pytest.raises(DeviceError, match="no answer to SET_RATE"):
+            driver.set_rate(50)
+        device._handle = original
+
+
+def test_stall_is_detected_and_recovered(device: FakeArmature) -> None:
+    with Driver(device.transport, rate_hz=200, silence_timeout_s=0.4, ping_interval_s=5.0) as d:
+        next_event(d, Connected)
+        wait_for(lambda: d.stats().samples > 10)
+        original = device._handle
+        device._handle = lambda msg: None  # no answers either: the hub is stuck
+        device.stall(0.8)
+        next_event(d, Disconnected)
+        device._handle = original
+        next_event(d, Reconnected, timeout=4.0)
+        assert d.stats().reconnects == 1
+
+
+def test_no_reconnect_reports_error(device: FakeArmature) -> None:
+    with Driver(device.transport, reconnect=False) as driver:
+        next_event(driver, Connected)
+        device.unplug()
+        next_event(driver, Disconnected)
+        wait_for(lambda: driver.error is not None, what="error")
+
+
+def test_first_connection_errors_propagate() -> None:
+    device = FakeArmature()
+    device.unplug()
+    with pytest.raises(PortNotFoundError):
+        Driver(device.transport).start()

@@ -1,0 +1,328 @@
+"""LivePipeline with a scripted driver: poses, topology changes, unplug, stalls, pins."""
+
+from __future__ import annotations
+
+import queue
+
+import numpy as np
+import pytest
+from _humanoid import HUMANOID, build_skeleton, build_topology
+
+from device.driver import Disconnected, LinkStats, Reconnected, Sample
+from rig.calibration import Calibration
+from rig.character import Character
+from rig.live import FLOOR, LivePipeline, Pin
+from rig.skeleton import forward_kinematics
+from rig.transforms import dq_to_matrix
+
+
+class StrictQueue(queue.SimpleQueue):
+    """An events queue that fails the test if anyone waits on it."""
+
+    def get(self, block=True, timeout=None):
+        if block:
+            raise AssertionError("update() must not block on driver.events")
+        return super().get(block=False)
+
+
+class ScriptedDriver:
+    """The Driver surface the pipeline uses; samples are set by the test."""
+
+    def __init__(self, topology=None):
+        self.topology = topology
+        self.events = StrictQueue()
+        self.connected = topology is not None
+        self.error = None
+        self._latest = None
+        self.seq = 0
+
+    def latest(self):
+        return self._latest
+
+    def samples(self, timeout=None):
+        raise AssertionError("update() must not iterate samples()")
+
+    def push(self, angles, t_us=None):
+        self.seq += 1
+        angles = np.asarray(angles, dtype=np.float64)
+        c = angles.shape[0]
+        self._latest = Sample(
+            self.seq, t_us if t_us is not None else self.seq * 16_667, self.seq,
+            self.topology.generation, np.zeros(c, np.uint16), angles, np.zeros(c, bool), 0,
+        )  # fmt: skip
+
+    def stats(self):
+        return LinkStats(
+            self.connected, self.seq, self.seq, 3, 1, 0, 0, 0, 0, 0, 0, 1000.0, 2.0, 5.0, 0.3,
+            None if self.topology is None else self.topology.generation,
+        )  # fmt: skip
+
+
+def channel(topo, module_id, axis=0):
+    m = next(m for m in topo.modules if m.module_id == module_id)
+    return m.channel_offset + axis
+
+
+@pytest.fixture
+def character():
+    return Character("test", build_skeleton(), [])
+
+
+@pytest.fixture(autouse=True)
+def cfg(tmp_path, monkeypatch):
+    monkeypatch.setenv("RIG_CONFIG_DIR", str(tmp_path / "cfg"))
+
+
+def pos(frame, skeleton, name):
+    return frame.joint_world[skeleton.index(name), :3, 3]
+
+
+def test_no_driver_gives_the_rest_pose(character):
+    live = LivePipeline(character)
+    f = live.update()
+    assert f.status.state == "no device" and not f.status.connected
+    assert np.allclose(f.palette, np.eye(4), atol=1e-6)
+    assert f.palette.dtype == np.float32 and f.palette_dq.dtype == np.float32
+    assert f.palette_dq.shape == (character.skeleton.num_joints, 8)
+
+
+def test_driver_without_samples_does_not_block(character):
+    live = LivePipeline(character, ScriptedDriver(None))
+    for _ in range(3):
+        f = live.update()
+    assert f.status.state == "connecting" and f.sample is None
+    assert np.allclose(f.palette, np.eye(4), atol=1e-6)
+
+
+def test_streaming_pose_palette_and_status(character):
+    topo, names = build_topology()
+    drv = ScriptedDriver(topo)
+    live = LivePipeline(character, drv, module_names=names, filter_enabled=False, pins={})
+    angles = np.zeros(topo.channel_count)
+    angles[channel(topo, 0x106)] = np.pi / 2  # left elbow
+    drv.push(angles)
+    f = live.update()
+    sk = character.skeleton
+    assert f.new_sample and f.status.state == "streaming"
+    assert np.allclose(pos(f, sk, "l_hand"), [0.46, 1.5, 0.26])
+    assert np.allclose(f.palette, f.joint_world @ sk.inverse_bind, atol=1e-6)
+    assert np.allclose(dq_to_matrix(f.palette_dq.astype(np.float64)), f.palette, atol=1e-5)
+    st = f.status
+    assert (st.device_rate_hz, st.dropped, st.crc_errors) == (1000.0, 3, 1)
+    assert (st.latency_p50_ms, st.latency_p99_ms) == (2.0, 5.0)
+    assert st.num_modules == 17 and st.topology_generation == 1
+    assert np.array_equal(f.raw_angles, angles)
+    again = live.update()  # the same sample: nothing new, same pose
+    assert not again.new_sample and np.allclose(pos(again, sk, "l_hand"), [0.46, 1.5, 0.26])
+
+
+def test_samples_of_another_generation_are_ignored(character):
+    topo, names = build_topology()
+    drv = ScriptedDriver(topo)
+    live = LivePipeline(character, drv, module_names=names, filter_enabled=False, pins={})
+    drv.push(np.zeros(topo.channel_count))
+    live.update()
+    drv.push(np.full(topo.channel_count, 0.5))
+    drv._latest = Sample(99, 1, 1, 7, drv._latest.counts, drv._latest.angles, drv._latest.faults, 0)
+    f = live.update()
+    assert not f.new_sample
+    assert np.allclose(f.local_rotations, character.skeleton.rest_rotations)
+
+
+def test_unplug_holds_the_part_and_replug_resumes(character):
+    topo, names = build_topology()
+    drv = ScriptedDriver(topo)
+    sk = character.skeleton
+    live = LivePipeline(character, drv, module_names=names, filter_enabled=False, pins={})
+    angles = np.zeros(topo.channel_count)
+    angles[channel(topo, 0x106)] = np.pi / 2
+    drv.push(angles)
+    held_hand = pos(live.update(), sk, "l_hand").copy()
+    # the left arm is unplugged: a new topology without it; the device keeps streaming
+    small = [s for s in HUMANOID if s[0] not in ("l_shoulder", "l_elbow", "l_wrist")]
+    topo2, _ = build_topology(small, generation=2)
+    drv.topology = topo2
+    a2 = np.zeros(topo2.channel_count)
+    a2[channel(topo2, 0x109)] = np.pi / 2  # the right elbow bends now
+    drv.push(a2)
+    f = live.update()
+    assert f.status.state == "streaming - holding last pose for 4 bones"
+    assert set(f.status.held_bones) == {"l_shoulder", "l_upper_arm", "l_forearm", "l_hand"}
+    assert np.allclose(pos(f, sk, "l_hand"), held_hand)
+    assert np.allclose(pos(f, sk, "r_hand"), [-0.46, 1.5, 0.26])
+    assert f.status.num_modules == 14
+    # plugged back in: the arm follows the device again
+    topo3, _ = build_topology(generation=3)
+    drv.topology = topo3
+    drv.push(np.zeros(topo3.channel_count))
+    f = live.update()
+    assert f.status.state == "streaming" and f.status.held_bones == ()
+    assert np.allclose(pos(f, sk, "l_hand"), [0.72, 1.5, 0.0])
+
+
+def test_disconnect_holds_the_pose_then_resumes(character):
+    topo, names = build_topology()
+    drv = ScriptedDriver(topo)
+    sk = character.skeleton
+    live = LivePipeline(character, drv, module_names=names, filter_enabled=False, pins={})
+    angles = np.zeros(topo.channel_count)
+    angles[channel(topo, 0x106)] = np.pi / 2
+    drv.push(angles)
+    live.update()
+    drv.events.put(Disconnected("unplugged"))
+    drv.connected = False
+    f = live.update()
+    assert f.status.state == "unplugged - holding last pose" and not f.status.connected
+    assert np.allclose(pos(f, sk, "l_hand"), [0.46, 1.5, 0.26])
+    drv.events.put(Reconnected(1.5, 10))
+    drv.connected = True
+    assert live.update().status.state == "reconnecting"
+    drv.push(np.zeros(topo.channel_count), t_us=5)  # the device rebooted: its clock restarted
+    f = live.update()
+    assert f.status.state == "streaming"
+    assert np.allclose(pos(f, sk, "l_hand"), [0.72, 1.5, 0.0])
+
+
+def test_stalled_device_is_reported_and_the_pose_held(character):
+    topo, names = build_topology()
+    drv = ScriptedDriver(topo)
+    live = LivePipeline(character, drv, module_names=names, pins={})
+    drv.push(np.full(topo.channel_count, 0.1))
+    t0 = 1_000_000_000
+    live.update(now_ns=t0)
+    f = live.update(now_ns=t0 + 200_000_000)
+    assert f.status.state == "streaming"
+    f = live.update(now_ns=t0 + 900_000_000)
+    assert f.status.state == "stalled - holding last pose"
+    assert f.status.sample_age_ms == pytest.approx(900.0)
+
+
+def test_filter_toggle_and_raw_vs_filtered(character):
+    topo, names = build_topology()
+    drv = ScriptedDriver(topo)
+    live = LivePipeline(character, drv, module_names=names, pins={})
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        drv.push(0.3 + rng.normal(0, 0.01, topo.channel_count))
+        f = live.update()
+    assert not np.allclose(f.raw_angles, f.filtered_angles)
+    assert np.abs(f.filtered_angles - 0.3).max() < np.abs(f.raw_angles - 0.3).max()
+    assert live.toggle_filter() is False
+    drv.push(0.3 + rng.normal(0, 0.01, topo.channel_count))
+    f = live.update()
+    assert np.allclose(f.raw_angles, f.filtered_angles) and not f.status.filter_enabled
+
+
+def test_calibration_offsets_apply_before_mapping(character, tmp_path):
+    topo, names = build_topology()
+    rest_reading = np.zeros(topo.channel_count)
+    rest_reading[channel(topo, 0x106)] = 0.4  # the elbow reads 0.4 rad in the rest pose
+    cal = Calibration.from_angles(topo, rest_reading)
+    drv = ScriptedDriver(topo)
+    live = LivePipeline(
+        character, drv, module_names=names, filter_enabled=False, calibration=cal, pins={}
+    )
+    drv.push(rest_reading)
+    f = live.update()
+    assert np.allclose(f.local_rotations, character.skeleton.rest_rotations)
+    assert np.allclose(f.filtered_angles, 0.0) and f.raw_angles[channel(topo, 0x106)] == 0.4
+
+
+def test_live_calibrate_captures_and_saves(character, tmp_path):
+    topo, names = build_topology()
+    drv = ScriptedDriver(topo)
+    live = LivePipeline(character, drv, module_names=names, filter_enabled=False, pins={})
+    reading = np.zeros(topo.channel_count)
+    reading[channel(topo, 0x10C)] = -0.2
+
+    # each latest() call produces a fresh sample, as a streaming device would
+    orig = drv.latest
+
+    def latest():
+        drv.push(reading)
+        return orig()
+
+    drv.latest = latest
+    path = live.calibrate(samples=5)
+    assert path.is_file() and "0x0000010C" in path.read_text()
+    f = live.update()
+    assert np.allclose(f.local_rotations, character.skeleton.rest_rotations)
+
+
+def test_floor_pins_ground_the_character(character):
+    topo, names = build_topology()
+    drv = ScriptedDriver(topo)
+    sk = character.skeleton
+    live = LivePipeline(character, drv, module_names=names, filter_enabled=False)
+    assert live.pins["l_foot"].enabled and live.pins["l_foot"].target == FLOOR
+    assert not live.pins["l_hand"].enabled
+    rest = forward_kinematics(sk, sk.rest_rotations)
+    foot_y = rest[sk.index("l_foot"), 1, 3]
+    # crouch: both knees bend 60 degrees -> both feet rise -> the character is lowered
+    angles = np.zeros(topo.channel_count)
+    angles[channel(topo, 0x10C)] = np.radians(60)
+    angles[channel(topo, 0x10F)] = np.radians(60)
+    drv.push(angles)
+    f = live.update()
+    assert np.isclose(pos(f, sk, "l_foot")[1], foot_y) and np.isclose(
+        pos(f, sk, "r_foot")[1], foot_y
+    )
+    assert pos(f, sk, "hips")[1] < rest[sk.index("hips"), 1, 3] - 0.05
+    assert f.root_translation[1] < sk.rest_translations[0, 1]
+    # one knee only: the other foot stays on the floor, the hips stay up
+    angles[channel(topo, 0x10F)] = 0.0
+    drv.push(angles)
+    f = live.update()
+    assert np.isclose(pos(f, sk, "hips")[1], rest[sk.index("hips"), 1, 3])
+    assert pos(f, sk, "l_foot")[1] > foot_y + 0.05
+    # pins off: nothing moves the root
+    live.toggle_pin("l_foot")
+    live.toggle_pin("r_foot")
+    angles[channel(topo, 0x10F)] = np.radians(60)
+    drv.push(angles)
+    f = live.update()
+    assert np.isclose(pos(f, sk, "hips")[1], rest[sk.index("hips"), 1, 3])
+
+
+def test_hand_pin_reaches_its_target(character):
+    topo, names = build_topology()
+    drv = ScriptedDriver(topo)
+    sk = character.skeleton
+    live = LivePipeline(character, drv, module_names=names, filter_enabled=False)
+    drv.push(np.zeros(topo.channel_count))
+    live.update()
+    target = np.array([0.5, 1.3, 0.2])
+    live.set_pin_target("l_hand", target)
+    f = live.update()
+    assert np.allclose(pos(f, sk, "l_hand"), target, atol=1e-4)
+    # the pose still comes from the device elsewhere
+    assert np.allclose(pos(f, sk, "r_hand"), [-0.72, 1.5, 0.0])
+    assert live.toggle_pin("l_hand") is False
+    f = live.update()
+    assert np.allclose(pos(f, sk, "l_hand"), [0.72, 1.5, 0.0])
+    # enabling a pin without a target holds the joint where it is
+    live.pins["r_hand"] = Pin("r_hand", None, False)
+    assert live.toggle_pin("r_hand") is True
+    assert np.allclose(live.pins["r_hand"].target, [-0.72, 1.5, 0.0])
+    with pytest.raises(Exception, match="no pin"):
+        live.toggle_pin("tail")
+
+
+def test_overlapping_pins_are_solved_in_turn(character):
+    """A pin on the forearm and one on the hand share the upper arm: solved one after the
+    other (the later pin wins where they conflict); a pole sets the bend side."""
+    topo, names = build_topology()
+    drv = ScriptedDriver(topo)
+    sk = character.skeleton
+    pins = {
+        "elbow": Pin("l_forearm", np.array([0.3, 1.4, 0.05])),
+        "hand": Pin("l_hand", np.array([0.45, 1.25, 0.2]), pole=np.array([0.3, 1.5, -1.0])),
+        "r_hand": Pin("r_hand", np.array([-0.5, 1.3, 0.2]), pole=np.array([-0.3, 1.5, -1.0])),
+    }
+    live = LivePipeline(character, drv, module_names=names, filter_enabled=False, pins=pins)
+    drv.push(np.zeros(topo.channel_count))
+    f = live.update()
+    assert np.allclose(pos(f, sk, "l_hand"), pins["hand"].target, atol=1e-4)
+    assert np.allclose(pos(f, sk, "r_hand"), pins["r_hand"].target, atol=1e-4)
+    # the elbows bend backwards (toward the pole at -Z)
+    assert pos(f, sk, "r_forearm")[2] < 0.0

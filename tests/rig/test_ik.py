@@ -1,0 +1,380 @@
+"""IK solvers: convergence, unreachable targets, locked joints, limits, orientation, two-bone."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rig import transforms as tf
+from rig.errors import RigError
+from rig.ik import (
+    DLSSolver,
+    IKTarget,
+    solve_ccd,
+    solve_dls,
+    solve_two_bone,
+    solve_two_bone_chain,
+)
+from rig.skeleton import Skeleton, forward_kinematics
+
+LINK = 0.2
+
+
+def chain_skeleton(n_moving: int = 7, limits=None) -> Skeleton:
+    """n_moving joints along +Y, 0.2 m apart, and a tip joint."""
+    n = n_moving + 1
+    pos = np.zeros((n, 3))
+    pos[:, 1] = np.arange(n) * LINK
+    names = [f"j{i}" for i in range(n_moving)] + ["tip"]
+    return Skeleton.from_world_positions(names, [-1, *range(n - 1)], pos, limits)
+
+
+def hinge_limits(n: int, axes: list[int]) -> np.ndarray:
+    limits = np.full((n, 3, 2), np.nan)
+    for j, a in enumerate(axes):
+        for k in range(3):
+            if k != a:
+                limits[j, k] = 0.0
+    return limits
+
+
+def reachable_targets(sk: Skeleton, count: int, seed: int, moving: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    q = tf.quat_identity((count, sk.num_joints))
+    q[:, :moving] = tf.quat_from_euler(rng.uniform(-0.8, 0.8, size=(count, moving, 3)))
+    return forward_kinematics(sk, q)[:, -1, :3, 3]
+
+
+def tip_position(sk: Skeleton, q: np.ndarray, joint: int = -1) -> np.ndarray:
+    return forward_kinematics(sk, q)[joint, :3, 3]
+
+
+# ----------------------------------------------------------------------------- DLS
+
+
+def test_dls_reaches_reachable_targets():
+    sk = chain_skeleton()
+    start = tf.quat_identity(8)
+    for goal in reachable_targets(sk, 8, seed=1, moving=7):
+        res = solve_dls(sk, start, None, [IKTarget("tip", goal)], chain_length=7, tolerance=1e-5)
+        assert res.converged, res
+        assert res.error <= 1e-5
+        assert 0 < res.iterations < 100
+        # the reported error is the real one
+        assert np.linalg.norm(tip_position(sk, res.local_rotations) - goal) == pytest.approx(
+            res.error, abs=1e-12
+        )
+        np.testing.assert_allclose(np.linalg.norm(res.local_rotations, axis=1), 1.0)
+
+
+def test_dls_unreachable_stretches_toward_target():
+    sk = chain_skeleton()
+    goal = np.array([3.0, 0.5, -1.0])  # the chain reaches 1.4 m from j0 at the origin
+    res = solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, goal), chain_length=7)
+    assert not res.converged
+    assert res.error == pytest.approx(np.linalg.norm(goal) - 7 * LINK, abs=1e-3)
+    world = forward_kinematics(sk, res.local_rotations)
+    direction = goal / np.linalg.norm(goal)
+    # every joint lies on the line toward the target: fully stretched
+    for j in range(8):
+        p = world[j, :3, 3]
+        np.testing.assert_allclose(p, np.dot(p, direction) * direction, atol=2e-2)
+    assert res.iterations < 100  # stopped when no longer improving
+
+
+def test_dls_locked_joints_never_change_and_chain_length_respected():
+    sk = chain_skeleton()
+    rng = np.random.default_rng(2)
+    start = tf.quat_from_euler(rng.uniform(-0.3, 0.3, size=(8, 3)))
+    goal = reachable_targets(sk, 1, seed=3, moving=7)[0]
+    res = solve_dls(
+        sk, start, None, IKTarget(7, goal), chain_length=5, locked=["j4", 5], iterations=50
+    )
+    # chain_length=5 moves j6..j2; j4, j5 are locked; j0, j1 are outside; the tip has no rotation
+    for j in (0, 1, 4, 5, 7):
+        np.testing.assert_array_equal(res.local_rotations[j], start[j])
+    assert not np.allclose(res.local_rotations[2], start[2])
+    assert res.error < np.linalg.norm(tip_position(sk, start) - goal)
+
+
+def test_dls_respects_limits():
+    limits = np.full((8, 3, 2), np.nan)
+    limits[:7] = [[-0.3, 0.3], [-0.2, 0.2], [-0.3, 0.3]]
+    sk = chain_skeleton(limits=limits)
+    goal = np.array([0.9, 0.6, 0.0])  # needs more bend than the limits allow
+    res = solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, goal), chain_length=7)
+    euler = tf.quat_to_euler(res.local_rotations[:7], "XYZ")
+    assert np.all(euler >= limits[:7, :, 0] - 1e-9)
+    assert np.all(euler <= limits[:7, :, 1] + 1e-9)
+    # it still got as close as the limits allow, better than the start
+    assert res.error < np.linalg.norm(tip_position(sk, tf.quat_identity(8)) - goal) - 0.3
+
+
+def test_dls_hinges_stay_hinges_and_converge():
+    axes = [1, 0, 1, 0, 1, 0, 1]
+    sk = chain_skeleton(limits=hinge_limits(8, axes))
+    for goal in reachable_targets(chain_skeleton(), 4, seed=4, moving=7) * 0.8:
+        res = solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, goal), chain_length=7)
+        assert res.converged
+        for j, a in enumerate(axes):
+            v = res.local_rotations[j, :3].copy()
+            v[a] = 0.0
+            np.testing.assert_allclose(v, 0.0, atol=1e-12)  # rotation about the hinge axis only
+
+
+def test_dls_orientation_target_met():
+    sk = chain_skeleton()
+    goal_rot = tf.quat_from_euler([0.4, -0.6, 0.9])
+    goal_pos = np.array([0.4, 0.9, 0.3])
+    res = solve_dls(
+        sk,
+        tf.quat_identity(8),
+        None,
+        IKTarget("tip", goal_pos, goal_rot),
+        chain_length=7,
+        tolerance=1e-5,
+        rotation_tolerance=1e-5,
+    )
+    assert res.converged
+    world = forward_kinematics(sk, res.local_rotations)
+    assert tf.quat_angle(tf.quat_from_matrix(world[7]), goal_rot) < 1e-5
+    assert np.linalg.norm(world[7, :3, 3] - goal_pos) < 1e-5
+    # rotation only
+    res = solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, rotation=goal_rot), chain_length=3)
+    assert res.converged and res.error == 0.0 and res.rotation_error < 1e-3
+
+
+def y_skeleton() -> Skeleton:
+    """A trunk with two 3-joint arms: two effectors sharing the trunk."""
+    names = ["root", "spine", "chest", "l1", "l2", "l3", "r1", "r2", "r3"]
+    parents = [-1, 0, 1, 2, 3, 4, 2, 6, 7]
+    pos = [
+        [0, 0, 0],
+        [0, 0.3, 0],
+        [0, 0.6, 0],
+        [0.2, 0.6, 0],
+        [0.5, 0.6, 0],
+        [0.8, 0.6, 0],
+        [-0.2, 0.6, 0],
+        [-0.5, 0.6, 0],
+        [-0.8, 0.6, 0],
+    ]
+    return Skeleton.from_world_positions(names, parents, pos)
+
+
+def test_dls_two_effectors_share_a_trunk():
+    sk = y_skeleton()
+    left, right = np.array([0.5, 1.0, 0.3]), np.array([-0.6, 0.3, -0.2])
+    targets = [IKTarget("l3", left), IKTarget("r3", right)]
+    res = solve_dls(sk, tf.quat_identity(9), None, targets, chain_length=[4, 4], tolerance=1e-5)
+    assert res.converged
+    world = forward_kinematics(sk, res.local_rotations)
+    assert np.linalg.norm(world[5, :3, 3] - left) < 1e-5
+    assert np.linalg.norm(world[8, :3, 3] - right) < 1e-5
+    np.testing.assert_array_equal(res.local_rotations[0], [0, 0, 0, 1])  # root outside both chains
+
+
+def test_dls_weights_decide_conflicts():
+    sk = y_skeleton()
+    # both hands pulled far apart to the same side: they cannot both be met
+    a, b = np.array([2.0, 0.6, 0.0]), np.array([-0.2, -1.5, 0.0])
+
+    def errors(wa, wb):
+        res = solve_dls(
+            sk,
+            tf.quat_identity(9),
+            None,
+            [IKTarget("l3", a, weight=wa), IKTarget("r3", b, weight=wb)],
+            chain_length=None,
+        )
+        world = forward_kinematics(sk, res.local_rotations)
+        return np.linalg.norm(world[5, :3, 3] - a), np.linalg.norm(world[8, :3, 3] - b)
+
+    ea_heavy, eb_light = errors(10.0, 1.0)
+    ea_light, eb_heavy = errors(1.0, 10.0)
+    assert ea_heavy < ea_light
+    assert eb_heavy < eb_light
+
+
+def test_prepared_solver_matches_and_reuses():
+    sk = chain_skeleton()
+    goals = reachable_targets(sk, 3, seed=5, moving=7)
+    solver = DLSSolver(sk, IKTarget(7, goals[0]), chain_length=7)
+    for g in goals:
+        a = solver.solve(tf.quat_identity(8), None, [IKTarget(7, g)])
+        b = solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, g), chain_length=7)
+        np.testing.assert_allclose(a.local_rotations, b.local_rotations)
+        assert a.converged and a.iterations == b.iterations
+    with pytest.raises(RigError, match="must match"):
+        solver.solve(tf.quat_identity(8), None, [IKTarget(7, rotation=[0, 0, 0, 1])])
+
+
+def test_ik_bad_input_raises_rig_error():
+    sk = chain_skeleton()
+    with pytest.raises(RigError, match="no joint 'hand'"):
+        solve_dls(sk, tf.quat_identity(8), None, IKTarget("hand", [0, 1, 0]))
+    with pytest.raises(RigError, match="zero or not finite"):
+        solve_dls(sk, np.zeros((8, 4)), None, IKTarget(7, [0, 1, 0]))
+    with pytest.raises(RigError, match=r"\(8, 4\)"):
+        solve_ccd(sk, tf.quat_identity(7), None, IKTarget(7, [0, 1, 0]))
+    with pytest.raises(RigError, match="neither position nor rotation"):
+        solve_dls(sk, tf.quat_identity(8), None, IKTarget(7))
+
+
+# ----------------------------------------------------------------------------- CCD
+
+
+def test_ccd_reaches_reachable_targets():
+    sk = chain_skeleton()
+    for goal in reachable_targets(sk, 5, seed=6, moving=7):
+        res = solve_ccd(sk, tf.quat_identity(8), None, IKTarget(7, goal), 7, iterations=200)
+        assert res.converged, res
+        assert np.linalg.norm(tip_position(sk, res.local_rotations) - goal) <= 1e-4
+
+
+def test_ccd_unreachable_locked_and_limits():
+    limits = np.full((8, 3, 2), np.nan)
+    limits[2] = [[-0.2, 0.2], [-0.2, 0.2], [-0.2, 0.2]]
+    sk = chain_skeleton(limits=limits)
+    start = tf.quat_identity(8)
+    goal = np.array([0.0, -2.0, 1.0])
+    res = solve_ccd(sk, start, None, IKTarget(7, goal), chain_length=7, locked=[4])
+    assert not res.converged
+    np.testing.assert_array_equal(res.local_rotations[4], start[4])
+    euler = tf.quat_to_euler(res.local_rotations[2], "XYZ")
+    assert np.all(np.abs(euler) <= 0.2 + 1e-9)
+    assert res.error == pytest.approx(
+        np.linalg.norm(tip_position(sk, res.local_rotations) - goal), abs=1e-12
+    )
+    assert res.error < np.linalg.norm(tip_position(sk, start) - goal)
+
+
+def test_ccd_hinges_and_orientation():
+    axes = [1, 0, 1, 0, 1, 0, 1]
+    sk = chain_skeleton(limits=hinge_limits(8, axes))
+    goal = reachable_targets(chain_skeleton(), 1, seed=7, moving=7)[0] * 0.8
+    res = solve_ccd(sk, tf.quat_identity(8), None, IKTarget(7, goal), 7, iterations=500)
+    for j, a in enumerate(axes):
+        v = res.local_rotations[j, :3].copy()
+        v[a] = 0.0
+        np.testing.assert_allclose(v, 0.0, atol=1e-12)
+    assert res.error < 0.05  # CCD on hinges is slow, but gets close
+    # the tip's orientation is met by the tip joint itself
+    rot = tf.quat_from_euler([0.2, 0.3, 0.4])
+    free = chain_skeleton()
+    res = solve_ccd(free, tf.quat_identity(8), None, IKTarget(7, [0.3, 1.0, 0.2], rot), 7)
+    world = forward_kinematics(free, res.local_rotations)
+    assert tf.quat_angle(tf.quat_from_matrix(world[7]), rot) < 1e-9
+    assert res.converged
+
+
+# ----------------------------------------------------------------------------- two-bone
+
+
+def test_two_bone_exact_with_pole_in_plane():
+    a, b, c = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.55, 0.02]), np.array([0.0, 0.1, 0.0])
+    target = np.array([0.3, 0.4, 0.2])
+    pole = np.array([0.5, 1.0, 1.0])
+    sol = solve_two_bone(a, b, c, target, pole)
+    np.testing.assert_allclose(sol.tip_position, target, atol=1e-12)
+    assert sol.error < 1e-12
+    # bone lengths kept
+    assert np.linalg.norm(sol.mid_position - a) == pytest.approx(np.linalg.norm(b - a))
+    assert np.linalg.norm(sol.tip_position - sol.mid_position) == pytest.approx(
+        np.linalg.norm(c - b)
+    )
+    # root, mid, target and pole share a plane, the mid joint on the pole's side
+    normal = np.cross(target - a, pole - a)
+    assert abs(np.dot(sol.mid_position - a, normal)) < 1e-12
+    d = (target - a) / np.linalg.norm(target - a)
+
+    def off_line(p):
+        v = p - a
+        return v - np.dot(v, d) * d
+
+    assert np.dot(off_line(sol.mid_position), off_line(pole)) > 0
+    # the deltas reproduce the positions
+    np.testing.assert_allclose(a + tf.quat_rotate(sol.root_delta, b - a), sol.mid_position)
+    np.testing.assert_allclose(
+        sol.mid_position + tf.quat_rotate(sol.mid_delta, c - b), sol.tip_position, atol=1e-12
+    )
+
+
+def test_two_bone_keeps_a_hinge_a_hinge():
+    # the knee bends about the plane normal: the lower bone's rotation relative to the upper one
+    # is about the original plane normal (rotated with the upper bone)
+    a, b, c = np.zeros(3), np.array([0.0, -0.5, 0.05]), np.array([0.0, -1.0, 0.0])
+    n0 = np.cross(b - a, c - b)
+    n0 /= np.linalg.norm(n0)
+    sol = solve_two_bone(a, b, c, [0.2, -0.6, 0.3], [0.0, -0.5, 1.0])
+    relative = tf.quat_mul(tf.quat_conjugate(sol.root_delta), sol.mid_delta)
+    axis, angle = tf.quat_to_axis_angle(relative)
+    assert angle > 1e-3
+    assert abs(abs(np.dot(axis, n0)) - 1.0) < 1e-9
+
+
+def test_two_bone_out_of_reach_straightens_toward_target():
+    a, b, c = np.zeros(3), np.array([0.0, 0.5, 0.0]), np.array([0.0, 1.0, 0.1])
+    target = np.array([2.0, 1.0, 0.0])
+    sol = solve_two_bone(a, b, c, target, [0.0, 0.0, 1.0])
+    reach = np.linalg.norm(b - a) + np.linalg.norm(c - b)
+    d = target / np.linalg.norm(target)
+    np.testing.assert_allclose(sol.tip_position, reach * d, atol=1e-9)
+    np.testing.assert_allclose(sol.mid_position, 0.5 * d, atol=1e-9)
+    assert sol.error == pytest.approx(np.linalg.norm(target) - reach)
+    # too close: fully folded, still pointing at the target
+    sol = solve_two_bone(a, b, np.array([0.0, 0.8, 0.0]), [0.0, 0.1, 0.0], [0.0, 0.0, 1.0])
+    assert sol.error == pytest.approx(0.1 - 0.2, abs=1e-9) or sol.error == pytest.approx(0.1)
+
+
+def test_two_bone_batched_and_straight_start():
+    rng = np.random.default_rng(8)
+    a = np.zeros((5, 3))
+    b = np.tile([0.0, 0.5, 0.0], (5, 1))
+    c = np.tile([0.0, 1.0, 0.0], (5, 1))  # a straight chain: the pole picks the bend plane
+    targets = rng.normal(size=(5, 3))
+    targets = targets / np.linalg.norm(targets, axis=1, keepdims=True) * 0.7
+    poles = np.tile([0.0, 0.0, 1.0], (5, 1))
+    sol = solve_two_bone(a, b, c, targets, poles)
+    np.testing.assert_allclose(sol.tip_position, targets, atol=1e-9)
+    assert sol.error.shape == (5,)
+
+
+def leg_skeleton(limits=None) -> Skeleton:
+    names = ["hips", "thigh", "thigh_twist", "shin", "foot"]
+    pos = [[0, 1.0, 0], [0.1, 0.95, 0], [0.1, 0.75, 0.0], [0.1, 0.5, 0.02], [0.1, 0.05, 0]]
+    return Skeleton.from_world_positions(names, [-1, 0, 1, 2, 3], pos, limits)
+
+
+def test_two_bone_chain_on_a_skeleton_with_a_twist_joint():
+    sk = leg_skeleton()
+    q = tf.quat_identity(5)
+    q[0] = tf.quat_from_axis_angle([0, 1, 0], 0.3)
+    target = np.array([0.25, 0.3, 0.3])
+    res = solve_two_bone_chain(
+        sk, q, None, "foot", target, pole=[0.2, 0.6, 1.0], mid_joint="shin", root_joint="thigh"
+    )
+    assert res.converged and res.iterations == 1
+    world = forward_kinematics(sk, res.local_rotations)
+    np.testing.assert_allclose(world[4, :3, 3], target, atol=1e-9)
+    for j in (0, 2, 4):  # only thigh and shin change
+        np.testing.assert_array_equal(res.local_rotations[j], q[j])
+    with pytest.raises(RigError, match="must not be locked"):
+        solve_two_bone_chain(sk, q, None, "foot", target, mid_joint="shin", locked=["shin"])
+
+
+def test_two_bone_chain_limits_clamp_and_report():
+    limits = np.full((5, 3, 2), np.nan)
+    limits[3] = [[0.0, 0.5], [0.0, 0.0], [0.0, 0.0]]  # a knee: X in [0, 0.5] only
+    sk = leg_skeleton(limits)
+    target = np.array([0.1, 0.55, 0.4])  # needs a deep knee bend
+    res = solve_two_bone_chain(
+        sk, tf.quat_identity(5), None, "foot", target, pole=[0.1, 0.5, 1.0], mid_joint="shin",
+        root_joint="thigh",
+    )  # fmt: skip
+    euler = tf.quat_to_euler(res.local_rotations[3], "XYZ")
+    assert -1e-9 <= euler[0] <= 0.5 + 1e-9
+    np.testing.assert_allclose(euler[1:], 0.0, atol=1e-9)
+    world = forward_kinematics(sk, res.local_rotations)
+    assert res.error == pytest.approx(np.linalg.norm(world[4, :3, 3] - target))
+    assert not res.converged

@@ -1,0 +1,64 @@
+"""kill -9 the recorder at random moments: every file opens and at most ~200 ms are lost."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from device.recording import SAMPLE, Take
+
+HERE = Path(__file__).resolve().parent
+MAX_LOSS_NS = 200_000_000
+
+
+def _kill_once(tmp_path: Path, i: int, delay_s: float) -> tuple[int, int, Take]:
+    out = tmp_path / f"take{i}.mcap"
+    progress = tmp_path / f"progress{i}"
+    progress.write_bytes(bytes(8))
+    proc = subprocess.Popen(
+        [sys.executable, str(HERE / "kill_recorder.py"), str(out), str(progress)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        line = proc.stdout.readline()
+        assert line.strip() == b"ready", proc.stderr.read().decode()
+        time.sleep(delay_s)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
+        proc.stderr.close()
+    last_received = struct.unpack("<q", progress.read_bytes()[:8])[0]
+    return last_received, proc.returncode, Take.open(out)
+
+
+def test_sigkill_loses_at_most_200_ms(tmp_path):
+    rng = random.Random(1234)
+    losses = []
+    for i in range(20):
+        delay = rng.uniform(0.3, 1.5)
+        last_received, code, take = _kill_once(tmp_path, i, delay)
+        assert code == -signal.SIGKILL
+        with take:
+            assert take.recovery.recovered  # no summary: killed before finishing
+            frames = list(take.iter_frames())
+            samples = [t for t, p in frames if p[0] == SAMPLE]
+            assert take.hello_frame is not None and take.topologies
+            assert samples, f"kill {i} after {delay:.2f} s: no samples recovered"
+            assert samples == sorted(samples)
+            loss = last_received - samples[-1]
+            losses.append(loss)
+            assert 0 <= loss <= MAX_LOSS_NS, (
+                f"kill {i} after {delay:.2f} s lost {loss / 1e6:.1f} ms ({take.recovery.reason})"
+            )
+    print(f"loss over {len(losses)} kills: max {max(losses) / 1e6:.1f} ms")

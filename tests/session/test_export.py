@@ -1,0 +1,135 @@
+"""Exports: CSV angles, BVH (re-imports to the same joint world positions), glTF (validates)."""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from gltf_validator import validate  # noqa: E402
+from synth import HUMANOID_CHANNELS, humanoid_counts, write_humanoid_take  # noqa: E402
+
+from device.recording import Take  # noqa: E402
+from rig.errors import RigError  # noqa: E402
+from rig.session import (  # noqa: E402
+    _local_rotations,
+    decode_take,
+    export_take,
+    parse_trim,
+    resample_angles,
+)
+
+FPS = 30.0
+
+
+@pytest.fixture(scope="module")
+def humanoid_take(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("export") / "humanoid.mcap"
+    write_humanoid_take(path, seconds=4.0)
+    return path
+
+
+def _expected_angles(times_s: np.ndarray) -> np.ndarray:
+    """The angles the synthetic take holds at each frame: the newest 1 kHz sample at or before
+    the frame time (sample-and-hold)."""
+    index = np.floor(np.round(times_s * 1e9) / 1e6 + 1e-9).astype(int)
+    counts = humanoid_counts(4000)[index].astype(np.int64)
+    d = ((counts - 8192 + 8192) % 16384) - 8192
+    return d * 2 * math.pi / 16384
+
+
+def test_csv_has_one_column_per_channel_in_radians(humanoid_take, tmp_path):
+    out = tmp_path / "angles.csv"
+    result = export_take(humanoid_take, out, fps=FPS, progress=False)
+    rows = list(csv.reader(out.open()))
+    header, body = rows[0], rows[1:]
+    assert header[0] == "time_s"
+    assert len(header) == 1 + HUMANOID_CHANNELS
+    assert header[1] == "twist_bend_twist-00001001/Y0"  # the spine's first twist
+    assert "bend-00001006/X" in header
+    assert result.frames == len(body) == int(3.999 * FPS) + 1
+    times = np.array([float(r[0]) for r in body])
+    values = np.array([[float(v) for v in r[1:]] for r in body])
+    np.testing.assert_allclose(times, np.arange(len(body)) / FPS, atol=1e-6)
+    np.testing.assert_allclose(values, _expected_angles(np.arange(len(body)) / FPS), atol=1e-12)
+
+
+def test_trim_exports_only_the_range(humanoid_take, tmp_path):
+    out = tmp_path / "trim.csv"
+    result = export_take(humanoid_take, out, fps=10, trim=parse_trim("1:2.5"), progress=False)
+    body = list(csv.reader(out.open()))[1:]
+    assert result.frames == len(body) == 16
+    values = np.array([[float(v) for v in r[1:]] for r in body])
+    np.testing.assert_allclose(values, _expected_angles(1.0 + np.arange(16) / 10), atol=1e-12)
+
+
+def test_bvh_reimports_to_the_same_joint_world_positions(humanoid_take, tmp_path):
+    from rig.formats import default_character, load_bvh
+    from rig.skeleton import forward_kinematics
+
+    out = tmp_path / "take.bvh"
+    result = export_take(humanoid_take, out, fps=FPS, progress=False)
+    character = default_character()
+    with Take.open(humanoid_take) as take:
+        decoded = decode_take(take)
+        times, keys, _, angles, ranges = resample_angles(decoded, FPS, take.start_ns, take.end_ns)
+        rotations = _local_rotations(character, take, keys, angles, ranges)
+    expected = forward_kinematics(character.skeleton, rotations)[..., :3, 3]
+    # the take moves the character: the export is not the rest pose
+    rest = forward_kinematics(character.skeleton, character.skeleton.rest_rotations)[..., :3, 3]
+    assert np.abs(expected - rest).max() > 0.05
+
+    skeleton, animation, fps = load_bvh(out)
+    assert fps == pytest.approx(FPS, rel=1e-5)
+    translations, local, _ = animation.sample_frames(skeleton, np.arange(result.frames) / fps)
+    world = forward_kinematics(skeleton, local, translations)
+    index = [skeleton.index(name) for name in character.skeleton.names]
+    got = world[:, index][..., :3, 3]
+    joints = expected.reshape(-1, 3)
+    size = float(np.linalg.norm(joints.max(axis=0) - joints.min(axis=0)))
+    assert got.shape == expected.shape
+    assert np.abs(got - expected).max() <= 1e-6 * size
+
+
+def test_gltf_export_passes_the_khronos_validator(humanoid_take, tmp_path):
+    from rig.formats import load_character
+
+    out = tmp_path / "take.glb"
+    result = export_take(humanoid_take, out, fps=FPS, progress=False)
+    issues = validate(out)
+    assert issues["numErrors"] == 0, issues["messages"][:10]
+    back = load_character(out)
+    assert back.meshes and back.animations
+    clip = back.animations[0]
+    assert clip.duration == pytest.approx((result.frames - 1) / FPS, abs=1e-4)
+
+
+def test_filter_smooths_the_exported_angles(humanoid_take, tmp_path):
+    raw, smooth = tmp_path / "raw.csv", tmp_path / "smooth.csv"
+    export_take(humanoid_take, raw, fps=FPS, progress=False)
+    export_take(humanoid_take, smooth, fps=FPS, use_filter=True, progress=False)
+    a = np.loadtxt(raw, delimiter=",", skiprows=1)[:, 1:]
+    b = np.loadtxt(smooth, delimiter=",", skiprows=1)[:, 1:]
+    np.testing.assert_allclose(a[0], b[0], atol=1e-12)  # the first step passes through
+    assert not np.allclose(a, b)
+    # the filter lags a moving joint, it does not invent motion
+    assert np.abs(np.diff(b, axis=0)).sum() < np.abs(np.diff(a, axis=0)).sum()
+
+
+def test_bad_export_arguments_are_clear_errors(humanoid_take, tmp_path):
+    with pytest.raises(RigError, match="unknown export format"):
+        export_take(humanoid_take, tmp_path / "x.fbx", progress=False)
+    with pytest.raises(RigError, match="fps"):
+        export_take(humanoid_take, tmp_path / "x.csv", fps=0, progress=False)
+    with pytest.raises(RigError, match="A:B"):
+        parse_trim("12")
+    with pytest.raises(RigError, match="after the start"):
+        parse_trim("3:1")
+    with pytest.raises(RigError, match="nothing left"):
+        export_take(humanoid_take, tmp_path / "x.csv", trim=(10.0, 12.0), progress=False)

@@ -1,0 +1,254 @@
+"""GPU skinning (EGL, transform feedback and rendered pixels) against the CPU reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rig.errors import RigError
+from rig.skeleton import forward_kinematics, skinning_palette
+from rig.skinning import DualQuaternionSkinner, LinearBlendSkinner
+from rig.transforms import dq_from_matrix, quat_from_axis_angle, quat_mul, quat_normalize
+from rig.view.camera import OrbitCamera
+from rig.view.renderer import Renderer, pack_vertices
+
+SAMPLES = [
+    "gltf/CesiumMan/glTF-Binary/CesiumMan.glb",
+    "gltf/RiggedFigure/glTF-Binary/RiggedFigure.glb",
+    "gltf/RiggedSimple/glTF-Binary/RiggedSimple.glb",
+]
+
+
+def posed_palette(character, seed: int, amplitude: float = 0.6):
+    """A reproducible non-rest pose: every joint turned up to `amplitude` rad about a random
+    axis on top of its rest rotation. Returns (joint_world, palette f32, palette_dq f32)."""
+    sk = character.skeleton
+    rng = np.random.default_rng(seed)
+    axes = rng.normal(size=(sk.num_joints, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    turns = quat_from_axis_angle(axes, rng.uniform(-amplitude, amplitude, sk.num_joints))
+    rotations = quat_normalize(quat_mul(sk.rest_rotations, turns))
+    joint_world = forward_kinematics(sk, rotations)
+    palette = skinning_palette(joint_world, sk.inverse_bind)
+    return (
+        joint_world,
+        palette.astype(np.float32),
+        dq_from_matrix(palette).astype(np.float32),
+    )
+
+
+def cpu_skin(character, palette, mode: str) -> np.ndarray:
+    cls = LinearBlendSkinner if mode == "lbs" else DualQuaternionSkinner
+    out = []
+    for m in character.meshes:
+        skinner = cls(m.joints, m.weights, character.skeleton.num_joints, m.positions, m.normals)
+        out.append(skinner(palette.astype(np.float64))[0])
+    return np.concatenate(out)
+
+
+def diagonal(points: np.ndarray) -> float:
+    return float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+
+
+def load(assets, rel):
+    from rig.formats.gltf import load_gltf
+
+    return load_gltf(assets / rel)
+
+
+@pytest.mark.parametrize("mode", ["lbs", "dqs"])
+@pytest.mark.parametrize("sample", SAMPLES)
+def test_transform_feedback_matches_cpu_skinning(gl, assets, sample, mode):
+    character = load(assets, sample)
+    renderer = Renderer(gl, character, skinning=mode)
+    try:
+        _, palette, palette_dq = posed_palette(character, seed=7)
+        renderer.upload_palette(palette, palette_dq)
+        gpu, gpu_normals = renderer.skinned_vertices()
+        cpu = cpu_skin(character, palette, mode)
+        assert gpu.shape == cpu.shape == (character.num_vertices, 3)
+        rest = np.concatenate([m.positions for m in character.meshes])
+        assert np.abs(cpu - rest).max() > 0.01 * diagonal(rest), "the pose must move vertices"
+        error = np.abs(gpu - cpu).max()
+        assert error <= 1e-5 * diagonal(cpu), f"{mode}: GPU vs CPU off by {error}"
+        np.testing.assert_allclose(np.linalg.norm(gpu_normals, axis=1), 1.0, atol=1e-4)
+    finally:
+        renderer.release()
+
+
+def test_default_character_feedback_matches_cpu(gl):
+    formats = pytest.importorskip("rig.formats")
+    if not hasattr(formats, "default_character"):
+        pytest.skip("rig.formats.default_character not available yet")
+    character = formats.default_character()
+    renderer = Renderer(gl, character)
+    try:
+        _, palette, palette_dq = posed_palette(character, seed=3)
+        renderer.upload_palette(palette, palette_dq)
+        for mode in ("lbs", "dqs"):
+            renderer.skinning = mode
+            gpu, _ = renderer.skinned_vertices()
+            cpu = cpu_skin(character, palette, mode)
+            assert np.abs(gpu - cpu).max() <= 1e-5 * diagonal(cpu), mode
+    finally:
+        renderer.release()
+
+
+def test_feedback_follows_each_upload_and_mode_switch(gl, cylinder):
+    renderer = Renderer(gl, cylinder)
+    try:
+        rest, _ = renderer.skinned_vertices()  # identity palette: bind pose
+        np.testing.assert_allclose(rest, cylinder.meshes[0].positions, atol=1e-6)
+        _, palette, palette_dq = twisted(cylinder, np.radians(150))
+        renderer.upload_palette(palette, palette_dq)
+        lbs, _ = renderer.skinned_vertices()
+        renderer.skinning = "dqs"
+        dqs, _ = renderer.skinned_vertices()
+        assert np.abs(lbs - rest).max() > 0.01
+        # at the middle joint LBS collapses the twisted section (candy wrapper), DQS keeps it
+        mid = np.abs(cylinder.meshes[0].positions[:, 1] - 0.6) < 1e-6
+        r_lbs = np.linalg.norm(lbs[mid][:, [0, 2]], axis=1)
+        r_dqs = np.linalg.norm(dqs[mid][:, [0, 2]], axis=1)
+        assert r_lbs.max() < 0.5 * 0.12
+        np.testing.assert_allclose(r_dqs, 0.12, rtol=1e-4)
+    finally:
+        renderer.release()
+
+
+def twisted(character, angle: float):
+    """The cylinder's middle joint twisted by `angle` about its bone (the Y axis)."""
+    sk = character.skeleton
+    rotations = np.array(sk.rest_rotations)
+    rotations[1] = quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), angle)
+    joint_world = forward_kinematics(sk, rotations)
+    palette = skinning_palette(joint_world, sk.inverse_bind)
+    return joint_world, palette.astype(np.float32), dq_from_matrix(palette).astype(np.float32)
+
+
+def bent(character, angle: float):
+    sk = character.skeleton
+    rotations = np.array(sk.rest_rotations)
+    rotations[1] = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), angle)
+    joint_world = forward_kinematics(sk, rotations)
+    palette = skinning_palette(joint_world, sk.inverse_bind)
+    return joint_world, palette.astype(np.float32), dq_from_matrix(palette).astype(np.float32)
+
+
+def render_mask(gl, renderer, camera, frame, size=(320, 240), grid=False):
+    """RGB image (H, W, 3) uint8 (row 0 at the top) and the mask of pixels the character covers."""
+    fbo = gl.simple_framebuffer(size)
+    try:
+        fbo.use()
+        joint_world, palette, palette_dq = frame
+        renderer.upload_palette(palette, palette_dq)
+        renderer.render(
+            camera, size, joint_world=joint_world, show_grid=grid, clear_color=(0, 0, 0)
+        )
+        image = np.frombuffer(fbo.read(components=3), dtype=np.uint8).reshape(size[1], size[0], 3)
+        image = image[::-1]  # OpenGL rows are bottom-up
+    finally:
+        fbo.release()
+    return image, image.max(axis=2) > 8
+
+
+def framed_camera(character) -> OrbitCamera:
+    camera = OrbitCamera(yaw=0.0, pitch=0.0)
+    camera.aspect = 320 / 240
+    camera.frame(*character.bounds(), margin=1.6)
+    return camera
+
+
+def test_pose_change_moves_the_silhouette(gl, cylinder):
+    renderer = Renderer(gl, cylinder)
+    try:
+        camera = framed_camera(cylinder)
+        _, rest_mask = render_mask(gl, renderer, camera, bent(cylinder, 0.0))
+        _, bent_mask = render_mask(gl, renderer, camera, bent(cylinder, np.radians(70)))
+        assert rest_mask.sum() > 2000, "the character must be visible"
+        changed = np.logical_xor(rest_mask, bent_mask).sum()
+        assert changed > 0.25 * rest_mask.sum()
+        # the upper half swung sideways (towards -X on screen for +Z rotation): left of centre
+        cols = np.flatnonzero(bent_mask.any(axis=0))
+        rest_cols = np.flatnonzero(rest_mask.any(axis=0))
+        assert cols.min() < rest_cols.min() - 20
+    finally:
+        renderer.release()
+
+
+def test_lbs_and_dqs_differ_visibly_at_a_twisted_joint(gl, cylinder):
+    renderer = Renderer(gl, cylinder)
+    try:
+        camera = framed_camera(cylinder)
+        frame = twisted(cylinder, np.radians(160))
+        renderer.skinning = "lbs"
+        lbs_image, lbs_mask = render_mask(gl, renderer, camera, frame)
+        renderer.skinning = "dqs"
+        dqs_image, dqs_mask = render_mask(gl, renderer, camera, frame)
+        differing = (np.abs(lbs_image.astype(int) - dqs_image.astype(int)).max(axis=2) > 30).sum()
+        assert differing > 300
+        # the LBS candy-wrapper pinch makes the silhouette narrower at mid height
+        row = int(np.median(np.flatnonzero(dqs_mask.any(axis=1))))
+        band = slice(row - 3, row + 4)
+        assert lbs_mask[band].sum() < 0.8 * dqs_mask[band].sum()
+    finally:
+        renderer.release()
+
+
+def test_rendering_shows_lit_character_and_grid(gl, cylinder):
+    renderer = Renderer(gl, cylinder)
+    try:
+        camera = framed_camera(cylinder)
+        camera.pitch = 0.3
+        image, _ = render_mask(gl, renderer, camera, bent(cylinder, 0.3), grid=True)
+        h, w, _ = image.shape
+        centre = image[h // 3 : 2 * h // 3, w // 2 - 5 : w // 2 + 5].astype(int)
+        # the lit skin is brighter than the floor and the background, and is shaded (not flat)
+        assert centre.max() > 120
+        column = image[:, w // 2 - 30 : w // 2 + 30].max(axis=2)
+        assert len(np.unique(column)) > 20
+        floor = image[int(h * 0.93) :].astype(int)
+        assert floor.std() > 3, "grid lines vary the floor"
+    finally:
+        renderer.release()
+
+
+def test_skeleton_overlay_draws_bones(gl, cylinder):
+    renderer = Renderer(gl, cylinder)
+    try:
+        camera = framed_camera(cylinder)
+        frame = bent(cylinder, 0.0)
+        plain, _ = render_mask(gl, renderer, camera, frame)
+        fbo = gl.simple_framebuffer((320, 240))
+        fbo.use()
+        renderer.upload_palette(frame[1], frame[2])
+        renderer.render(
+            camera,
+            (320, 240),
+            joint_world=frame[0],
+            show_skeleton=True,
+            show_grid=False,
+            clear_color=(0, 0, 0),
+        )
+        overlay = np.frombuffer(fbo.read(components=3), dtype=np.uint8).reshape(240, 320, 3)
+        fbo.release()
+        yellow = (overlay[..., 0] > 200) & (overlay[..., 1] > 170) & (overlay[..., 2] < 120)
+        assert yellow.sum() > 50 and not ((plain[..., 0] > 200) & (plain[..., 2] < 120)).any()
+    finally:
+        renderer.release()
+
+
+def test_bad_influence_is_a_clear_error(cylinder):
+    mesh = cylinder.meshes[0]
+    with pytest.raises(RigError, match="joint 9 but the skeleton has 3"):
+        bad = mesh.joints.copy()
+        bad[5, 0] = 9
+        from rig.character import SkinnedMesh
+
+        pack_vertices(
+            SkinnedMesh("bad", mesh.positions, mesh.normals, mesh.faces, bad, mesh.weights), 3
+        )
+
+
+def test_unknown_skinning_mode_rejected(gl, cylinder):
+    with pytest.raises(RigError, match="lbs, dqs"):
+        Renderer(gl, cylinder, skinning="cubic")
