@@ -73,61 +73,64 @@ def random_targets(sk: Skeleton, count: int, seed: int = 7) -> np.ndarray:
     return forward_kinematics(sk, q)[:, -1, :3, 3]
 
 
-def best_time(fn, repeat: int) -> float:
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--targets", type=int, default=40)
     ap.add_argument("--tolerance", type=float, default=1e-4)
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
+    tol = args.tolerance
     sk = our_chain()
     tip = sk.num_joints - 1
     goals = random_targets(sk, args.targets)
     start = quat_identity(sk.num_joints)
-    rows = []
-
-    def run_ours(name, solve):
-        results = []
-
-        def go():
-            results.clear()
-            for g in goals:
-                results.append(solve(g))
-
-        t = best_time(go, args.repeat)
-        errs = np.array([r.error for r in results])
-        its = np.array([r.iterations for r in results])
-        conv = np.mean([r.converged for r in results])
-        rows.append((name, 1e3 * t / len(goals), its.mean(), np.median(errs), errs.max(), conv))
+    # warm start, as in a live session: the target moved 1 cm since the last solved frame
+    rng = np.random.default_rng(11)
+    nudge = rng.normal(size=goals.shape)
+    nudged = goals + 0.01 * nudge / np.linalg.norm(nudge, axis=1, keepdims=True)
 
     solver = DLSSolver(sk, IKTarget(tip, goals[0]), chain_length=7)
-    run_ours(
-        "rig.ik DLSSolver.solve (prepared)",
-        lambda g: solver.solve(start, None, [IKTarget(tip, g)], tolerance=args.tolerance),
-    )
-    run_ours(
-        "rig.ik solve_dls (one call)",
-        lambda g: solve_dls(sk, start, None, IKTarget(tip, g), 7, tolerance=args.tolerance),
-    )
-    run_ours(
-        "rig.ik solve_ccd",
-        lambda g: solve_ccd(
-            sk, start, None, IKTarget(tip, g), 7, iterations=200, tolerance=args.tolerance
-        ),
-    )
+    cold = [(start, g) for g in goals]
+    solved = [solver.solve(start, None, [IKTarget(tip, g)], tolerance=tol) for g in goals]
+    warm = [(r.local_rotations, g) for r, g in zip(solved, nudged, strict=True)]
 
+    def ours_error(result, goal):
+        return result.error, result.iterations
+
+    # (name, cases, solve(start, goal), error_of(result, goal) -> (error m, iterations))
+    methods = [
+        (
+            "rig.ik DLSSolver.solve (prepared)",
+            cold,
+            lambda s0, g: solver.solve(s0, None, [IKTarget(tip, g)], tolerance=tol),
+            ours_error,
+        ),
+        (
+            "rig.ik solve_dls (one call)",
+            cold,
+            lambda s0, g: solve_dls(sk, s0, None, IKTarget(tip, g), 7, tolerance=tol),
+            ours_error,
+        ),
+        (
+            "rig.ik solve_ccd (200 passes max)",
+            cold,
+            lambda s0, g: solve_ccd(
+                sk, s0, None, IKTarget(tip, g), 7, iterations=200, tolerance=tol
+            ),
+            ours_error,
+        ),
+        (
+            "rig.ik DLSSolver.solve, warm 1 cm",
+            warm,
+            lambda s0, g: solver.solve(s0, None, [IKTarget(tip, g)], tolerance=tol),
+            ours_error,
+        ),
+    ]
     try:
         chain = ikpy_chain()
     except ImportError:
         chain = None
+        print("ikpy is not installed (pip install ikpy): only rig.ik rows")
     if chain is not None:
         calls = [0]
         fk = chain.forward_kinematics
@@ -136,51 +139,80 @@ def main() -> None:
             calls[0] += 1
             return fk(*a, **k)
 
-        chain.forward_kinematics = counted
-        init = np.zeros(len(AXES) + 2)
-        sols = []
-
-        def go_ikpy():
-            sols.clear()
+        def ikpy_solve(s0, g):
             calls[0] = 0
+            chain.forward_kinematics = counted
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                for g in goals:
-                    sols.append(
-                        chain.inverse_kinematics(g, initial_position=init, tol=args.tolerance)
-                    )
+                sol = chain.inverse_kinematics(g, initial_position=s0, tol=tol)
+            chain.forward_kinematics = fk
+            return sol, calls[0]
 
-        t = best_time(go_ikpy, args.repeat)
-        evals = calls[0] / len(goals)
-        chain.forward_kinematics = fk
-        errs = np.array(
-            [np.linalg.norm(fk(s)[:3, 3] - g) for s, g in zip(sols, goals, strict=True)]
-        )
-        conv = np.mean(errs <= args.tolerance)
-        rows.append(
+        def ikpy_error(result, goal):
+            sol, evals = result
+            return float(np.linalg.norm(fk(sol)[:3, 3] - goal)), evals
+
+        zeros = np.zeros(len(AXES) + 2)
+        ikpy_start = [ikpy_solve(zeros, g)[0] for g in goals]
+        methods += [
             (
                 "ikpy inverse_kinematics (FK evals)",
-                1e3 * t / len(goals),
-                evals,
-                np.median(errs),
-                errs.max(),
-                conv,
-            )
-        )
+                [(zeros, g) for g in goals],
+                ikpy_solve,
+                ikpy_error,
+            ),
+            (
+                "ikpy, warm 1 cm (FK evals)",
+                list(zip(ikpy_start, nudged, strict=True)),
+                ikpy_solve,
+                ikpy_error,
+            ),
+        ]
+
+    # interleaved timing: every repeat runs every method, each solve timed alone and the best
+    # time per solve kept, so that load from other processes hits all methods alike
+    best = np.full((len(methods), len(goals)), np.inf)
+    outcome: list[list] = [[None] * len(goals) for _ in methods]
+    for _ in range(args.repeat):
+        for m, (_, cases, solve, _) in enumerate(methods):
+            for i, (s0, g) in enumerate(cases):
+                t0 = time.perf_counter()
+                r = solve(s0, g)
+                best[m, i] = min(best[m, i], time.perf_counter() - t0)
+                outcome[m][i] = r
 
     print(
-        f"7-joint chain, {len(goals)} reachable targets, tolerance {args.tolerance:g} m, best of {args.repeat}"
+        f"7-joint hinge chain, {len(goals)} reachable targets, tolerance {tol:g} m, "
+        f"best of {args.repeat} per solve, interleaved (shared machine: noisy)"
     )
-    head = f"{'solver':38s} {'ms/solve':>9s} {'iters':>7s} {'median err m':>13s} {'max err m':>10s} {'conv':>5s}"
+    head = (
+        f"{'solver':38s} {'ms/solve':>9s} {'iters':>7s} {'median err m':>13s} "
+        f"{'max err m':>10s} {'conv':>5s}"
+    )
     print(head)
     print("-" * len(head))
-    for name, ms, its, med, mx, conv in rows:
-        print(f"{name:38s} {ms:9.3f} {its:7.1f} {med:13.2e} {mx:10.2e} {conv:5.0%}")
+    ms = {}
+    for m, (name, cases, _, error_of) in enumerate(methods):
+        stats = [error_of(r, g) for r, (_, g) in zip(outcome[m], cases, strict=True)]
+        errs = np.array([e for e, _ in stats])
+        its = np.mean([n for _, n in stats])
+        ms[name] = 1e3 * best[m].mean()
+        print(
+            f"{name:38s} {ms[name]:9.3f} {its:7.1f} {np.median(errs):13.2e} "
+            f"{errs.max():10.2e} {np.mean(errs <= tol):5.0%}"
+        )
     if chain is not None:
-        ikpy_ms = rows[-1][1]
+        cold_ikpy = ms["ikpy inverse_kinematics (FK evals)"]
         print()
-        for name, ms, *_ in rows[:-1]:
-            print(f"speedup of {name} over ikpy: {ikpy_ms / ms:.1f}x")
+        print(
+            f"speedup over ikpy, cold start: prepared "
+            f"{cold_ikpy / ms['rig.ik DLSSolver.solve (prepared)']:.1f}x, one call "
+            f"{cold_ikpy / ms['rig.ik solve_dls (one call)']:.1f}x"
+        )
+        print(
+            "speedup over ikpy, warm start (1 cm): "
+            f"{ms['ikpy, warm 1 cm (FK evals)'] / ms['rig.ik DLSSolver.solve, warm 1 cm']:.1f}x"
+        )
 
 
 if __name__ == "__main__":

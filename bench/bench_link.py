@@ -8,7 +8,8 @@
 2. Sample-to-host latency over a pseudo-terminal at 1 kHz: the simulated armature (the real
    firmware under MicroPython, device.sim) if installed, else the in-process fake hub of the
    tests behind a real pty (labelled). Latency = host receipt time - the sample's device
-   timestamp mapped to the host clock through the minimum-RTT PING offset.
+   timestamp mapped to the host clock through the minimum-RTT PING offset. The peer is a
+   naive pyserial reader (read(1) per byte, per-byte COBS) on the same port and clock sync.
 
 Timings on a shared machine are noisy; the best of several repetitions is printed.
 """
@@ -185,7 +186,7 @@ def bench_throughput(frames: int) -> list[tuple[str, str, str]]:
 # --- latency ------------------------------------------------------------------------------
 
 
-def bench_latency(seconds: float) -> tuple[str, list[tuple[str, str]]]:
+def bench_latency(seconds: float) -> tuple[str, list[tuple[str, str, str]]]:
     from device.driver import Driver
     from device.transport import SerialTransport
 
@@ -222,6 +223,8 @@ def bench_latency(seconds: float) -> tuple[str, list[tuple[str, str]]]:
             driver.add_sample_listener(on_sample)
             time.sleep(seconds)
             stats = driver.stats()
+        time.sleep(0.2)
+        peer = np.array(naive_latency(port, seconds))
     finally:
         if sim is not None:
             for name in ("stop", "close"):
@@ -232,15 +235,82 @@ def bench_latency(seconds: float) -> tuple[str, list[tuple[str, str]]]:
         if bridge is not None:
             bridge.close()
     lat = np.array(latencies)
+
+    def pct(a: np.ndarray, q: float) -> str:
+        return f"{np.percentile(a, q):.3f}" if a.size else "-"
+
     rows = [
-        ("samples measured", f"{lat.shape[0]}"),
-        ("sample rate (Hz)", f"{stats.rate_hz:.0f}"),
-        ("latency median (ms)", f"{np.median(lat):.3f}" if lat.size else "-"),
-        ("latency p99 (ms)", f"{np.percentile(lat, 99):.3f}" if lat.size else "-"),
-        ("PING RTT min (ms)", f"{stats.rtt_ms}"),
-        ("dropped / crc errors", f"{stats.dropped} / {stats.crc_errors}"),
+        ("samples measured", f"{lat.shape[0]}", f"{peer.shape[0]}"),
+        ("latency median (ms)", pct(lat, 50), pct(peer, 50)),
+        ("latency p99 (ms)", pct(lat, 99), pct(peer, 99)),
+        ("sample rate (Hz)", f"{stats.rate_hz:.0f}", f"{peer.shape[0] / seconds:.0f}"),
+        ("PING RTT min (ms)", f"{stats.rtt_ms}", ""),
+        ("dropped / crc errors", f"{stats.dropped} / {stats.crc_errors}", ""),
     ]
     return label, rows
+
+
+def naive_latency(port: str, seconds: float) -> list[float]:
+    """The peer: pyserial read(1) per byte, per-byte COBS, the same PING clock offset."""
+    import serial
+
+    from device.messages import HelloRequest, Ping, RequestTopology, StartStream, StopStream
+
+    ser = serial.Serial(port, timeout=0.05)
+    ser.reset_input_buffer()
+
+    def send(msg) -> None:
+        ser.write(encode_frame(encode_message(msg)))
+
+    send(HelloRequest(1))
+    send(RequestTopology(2))
+    time.sleep(0.3)
+    send(StartStream(3, 1000))
+    pings: dict[int, int] = {}
+    best: tuple[int, int] | None = None  # (rtt, offset)
+    latencies: list[float] = []
+    frame = bytearray()
+    end = time.monotonic() + seconds
+    next_ping = 0.0
+    token = 10
+    while time.monotonic() < end:
+        if time.monotonic() >= next_ping:
+            token += 1
+            pings[token] = time.monotonic_ns()
+            send(Ping(token & 0xFFFF, token))
+            next_ping = time.monotonic() + 0.2
+        byte = ser.read(1)
+        if not byte:
+            continue
+        if byte != b"\x00":
+            frame += byte
+            continue
+        now = time.monotonic_ns()
+        decoded = bytearray()
+        i = 0
+        while i < len(frame):
+            code = frame[i]
+            decoded += frame[i + 1 : i + code]
+            i += code
+            if code != 0xFF and i < len(frame):
+                decoded.append(0)
+        frame = bytearray()
+        if len(decoded) < 5 or zlib.crc32(decoded[:-4]) != struct.unpack("<I", decoded[-4:])[0]:
+            continue
+        kind = decoded[0]
+        if kind == 0x20:  # PONG
+            ping_token, device_us = struct.unpack_from("<IQ", decoded, 1)
+            sent = pings.pop(ping_token, None)
+            if sent is not None:
+                rtt = now - sent
+                candidate = (rtt, device_us * 1000 - (sent + rtt // 2))
+                best = candidate if best is None or candidate < best else best
+        elif kind == 0x10 and best is not None:
+            device_us = struct.unpack_from("<Q", decoded, 5)[0]
+            latencies.append((now - (device_us * 1000 - best[1])) / 1e6)
+    send(StopStream(4))
+    ser.close()
+    return latencies
 
 
 def main() -> int:
@@ -257,9 +327,10 @@ def main() -> int:
     if not args.no_latency:
         label, rows = bench_latency(args.seconds)
         print()
-        print(f"Sample-to-host latency at 1 kHz, {label}, {args.seconds:g} s")
-        for name, value in rows:
-            print(f"{name:34} {value:>12}")
+        print(f"Sample-to-host latency at 1 kHz, {label}, {args.seconds:g} s each")
+        print(f"{'':34} {'Driver':>12} {'naive read(1)':>14}")
+        for name, value, peer_value in rows:
+            print(f"{name:34} {value:>12} {peer_value:>14}")
     return 0
 
 

@@ -8,7 +8,9 @@ Rows: per-update cost (median, p99 ms) with a new sample every update (the usual
 ground the character) / with all four pins enabled and targets (two-bone IK each), plus
 mapping.apply alone. Then CPU use of an update loop paced at 60 Hz: pipeline only (scripted
 in-process driver), and with the real driver reading the simulated armature over its pty
-(reader thread + MicroPython firmware process excluded: only this process's CPU).
+(this process: update loop + the driver's reader thread, with the One Euro filter run once
+per frame or for every sample on the reader thread; the MicroPython firmware process is not
+counted).
 Timings on a shared machine are noisy; compare runs side by side.
 """
 
@@ -22,9 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "live"))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests" / "live"))
 
-from _humanoid import build_topology  # noqa: E402
+from _humanoid import topology_from_assembly  # noqa: E402
 
 from device.driver import LinkStats, Sample  # noqa: E402
 from rig.calibration import Calibration  # noqa: E402
@@ -94,7 +98,7 @@ def main() -> int:
     args = ap.parse_args()
     os.environ.setdefault("RIG_CONFIG_DIR", "/tmp/rig-bench-config")
     character = default_character()
-    topo, names = build_topology()
+    topo, names = topology_from_assembly()
     rows = []
 
     def pipeline(pins):
@@ -142,12 +146,15 @@ def main() -> int:
             print(f"{'simulated armature':44s} skipped: {exc}")
         else:
             try:
-                live = LivePipeline(character, driver, module_names=sim_module_names(sim),
-                                    calibration=Calibration())  # fmt: skip
-                cpu, n = cpu_at_60hz(live, args.seconds)
-                st = live.update().status
-                print(f"{'sim + real driver (reader thread incl.)':44s} {cpu:9.1f} %  ({n} "
-                      f"updates; device {st.device_rate_hz:.0f} Hz, state {st.state!r})")  # fmt: skip
+                for rate in ("frame", "device"):
+                    live = LivePipeline(character, driver, module_names=sim_module_names(sim),
+                                        calibration=Calibration(), filter_rate=rate)  # fmt: skip
+                    cpu, n = cpu_at_60hz(live, args.seconds)
+                    st = live.update().status
+                    live.close()
+                    label = f"sim + real driver, filter per {rate}"
+                    print(f"{label:44s} {cpu:9.1f} %  ({n} updates; device "
+                          f"{st.device_rate_hz:.0f} Hz, {st.state!r})")  # fmt: skip
             finally:
                 close_device(driver, sim)
     return 0

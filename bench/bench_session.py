@@ -22,17 +22,16 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests" / "session"))
 
 import numpy as np  # noqa: E402
-from synth import (  # noqa: E402
+
+from device.recording import ReplayTransport, SessionRecorder, Take  # noqa: E402
+from tests.session.synth import (  # noqa: E402
     hello_payload,
     humanoid_sample_block,
     humanoid_topology_payloads,
     write_humanoid_take,
 )
-
-from device.recording import ReplayTransport, SessionRecorder, Take  # noqa: E402
 
 
 def feed(seconds: float, on_frame) -> tuple[int, float]:

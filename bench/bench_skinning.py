@@ -6,14 +6,16 @@ Mesh: a synthetic tube-like cloud of V vertices whose K influences are drawn fro
 near each vertex (spatially coherent, like exported meshes), random normalized weights, and a
 random rigid palette of J bones. Every row computes positions and unit normals except the libigl
 rows (`igl.lbs_matrix`: positions only, V' = M @ T). Each row is checked against ours before it
-is timed. Times are the median (and best) of repeated frames on one core: on a shared machine
-they are noisy, compare the rows of one run.
+is timed. Times are per frame on one core: the median over rounds of the median of a burst of 5 frames
+(and the best round); the rounds alternate between the rows so that load changes hit them
+alike. On a shared machine they are noisy: compare the rows of one run.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import platform
 import statistics
 import time
 
@@ -22,15 +24,16 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+import scipy  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
 
 from rig import transforms as tf  # noqa: E402
 from rig.skinning import DualQuaternionSkinner, LinearBlendSkinner  # noqa: E402
 
 
-def make_mesh(v: int, j: int, k: int, seed: int = 0):
+def make_mesh(v: int, j: int, k: int, seed: int = 0, shuffle: bool = False):
     rng = np.random.default_rng(seed)
-    u = np.sort(rng.random(v))  # position along the "body", vertices in file order
+    u = rng.random(v) if shuffle else np.sort(rng.random(v))  # position along the "body"
     theta = rng.random(v) * 2 * np.pi
     positions = np.stack([0.1 * np.cos(theta), 2.0 * u, 0.1 * np.sin(theta)], axis=1)
     normals = np.stack([np.cos(theta), 0 * u, np.sin(theta)], axis=1)
@@ -89,18 +92,29 @@ def dqs_transforms_reference(palette, joints, weights, positions, normals, pivot
     return tf.dq_transform_points(blended, positions), tf.quat_rotate(blended[:, :4], normals)
 
 
-def time_frames(fn, frames: int, min_seconds: float = 1.0) -> tuple[float, float]:
-    """(median, best) seconds per call over at least `frames` calls and `min_seconds`."""
-    fn()
-    times = []
-    start = time.perf_counter()
-    while len(times) < frames or time.perf_counter() - start < min_seconds:
-        t = time.perf_counter()
+def time_rows(
+    fns: list, frames: int, burst: int = 5, min_seconds: float = 3.0
+) -> list[tuple[float, float]]:
+    """(median, best) seconds per call of each function. Each round calls every function
+    `burst` times in a row (warm caches, like a live loop) and keeps the median of the burst;
+    rounds alternate between the functions so that a change of machine load hits all rows."""
+    for fn in fns:
         fn()
-        times.append(time.perf_counter() - t)
-        if len(times) > 2000:
-            break
-    return statistics.median(times), min(times)
+    per_round: list[list[float]] = [[] for _ in fns]
+    start = time.perf_counter()
+    rounds = 0
+    while rounds < max(1, frames // burst) or (
+        time.perf_counter() - start < min_seconds and rounds < 200
+    ):
+        for i, fn in enumerate(fns):
+            burst_times = []
+            for _ in range(burst):
+                t = time.perf_counter()
+                fn()
+                burst_times.append(time.perf_counter() - t)
+            per_round[i].append(statistics.median(burst_times))
+        rounds += 1
+    return [(statistics.median(t), min(t)) for t in per_round]
 
 
 def main() -> None:
@@ -110,9 +124,12 @@ def main() -> None:
     ap.add_argument("--influences", type=int, default=4)
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--no-igl", action="store_true", help="skip the libigl rows")
+    ap.add_argument(
+        "--shuffle", action="store_true", help="vertices in random order (worst case for caches)"
+    )
     args = ap.parse_args()
     v, j, k = args.vertices, args.joints, args.influences
-    positions, normals, joints, weights, palette = make_mesh(v, j, k)
+    positions, normals, joints, weights, palette = make_mesh(v, j, k, shuffle=args.shuffle)
     out = (np.empty((v, 3), np.float32), np.empty((v, 3), np.float32))
 
     t = time.perf_counter()
@@ -126,6 +143,9 @@ def main() -> None:
     rows: list[tuple[str, str, object]] = []
     ref_lbs = lbs(palette)
     rows.append(("LBS", "ours (rig.skinning.LinearBlendSkinner)", lambda: lbs(palette, out=out)))
+    rows.append(
+        ("LBS", "ours, positions only (.positions)", lambda: lbs.positions(palette, out=out[0]))
+    )
     check = lbs_gather_einsum(palette, joints, weights, positions, normals)
     assert np.allclose(check[0], ref_lbs[0], atol=1e-4) and np.allclose(
         check[1], ref_lbs[1], atol=1e-4
@@ -163,6 +183,9 @@ def main() -> None:
 
     ref_dqs = dqs(palette)
     rows.append(("DQS", "ours (rig.skinning.DualQuaternionSkinner)", lambda: dqs(palette, out=out)))
+    rows.append(
+        ("DQS", "ours, positions only (.positions)", lambda: dqs.positions(palette, out=out[0]))
+    )
     pivot = joints[np.arange(v), pivot_order[:, 0]].astype(np.intp)
     for fn, name in (
         (
@@ -181,18 +204,23 @@ def main() -> None:
         assert np.allclose(check[1], ref_dqs[1], atol=1e-4)
         rows.append(("DQS", name, fn))
 
-    results = []
-    for kind, name, fn in rows:
-        med, best = time_frames(fn, args.frames)
-        results.append((kind, name, med, best))
+    timed = time_rows([fn for _, _, fn in rows], args.frames)
+    results = [
+        (kind, name, med, best) for (kind, name, _), (med, best) in zip(rows, timed, strict=True)
+    ]
 
     print(
         f"\nskinning {v:,} vertices, {j} bones, {k} influences, one core "
         f"(build: LBS {build_lbs * 1e3:.0f} ms, DQS {build_dqs * 1e3:.0f} ms, "
-        f"{dqs.num_pairs} pivot/joint pairs)\n"
+        f"{dqs.num_pairs} pivot/joint pairs{', shuffled vertex order' if args.shuffle else ''})\n"
     )
     header = (
         f"| {'method':<60} | {'ms/frame':>8} | {'best ms':>7} | {'Mvert/s':>7} | {'speedup':>7} |"
+    )
+    print(
+        f"(numpy {np.__version__}, scipy {scipy.__version__}, "
+        f"{platform.machine()}, {os.cpu_count()} cpus, load average "
+        f"{os.getloadavg()[0]:.2f})\n"
     )
     print(header)
     print("|" + "-" * 62 + "|" + "-" * 10 + "|" + "-" * 9 + "|" + "-" * 9 + "|" + "-" * 9 + "|")
@@ -207,7 +235,7 @@ def main() -> None:
                 f"| {label:<60} | {med * 1e3:8.2f} | {best * 1e3:7.2f} | {v / med / 1e6:7.1f} | "
                 f"{med / ours:6.2f}x |"
             )
-    print("\nspeedup = that row's time / ours (higher = ours faster); median of the frames.")
+    print("\nspeedup = that row's time / ours (higher = ours faster), medians.")
 
 
 if __name__ == "__main__":

@@ -99,6 +99,8 @@ def live_latency(ctx, character: Character, size, seconds: float) -> dict:
         "latency_ms_p99": stats["latency_ms_p99"],
         "loop_ms_p50": stats["loop_ms_p50"],
         "loop_ms_p99": stats["loop_ms_p99"],
+        "loop_cpu_ms_p50": stats["loop_cpu_ms_p50"],
+        "loop_cpu_ms_p99": stats["loop_cpu_ms_p99"],
         "fps": stats["fps"],
         "dropped": stats["dropped"],
         "cpu_percent": 100.0 * (time.process_time() - cpu0) / wall,
@@ -125,6 +127,7 @@ def main() -> None:
     print(f"renderer: {ctx.info['GL_RENDERER']}  size {size[0]}x{size[1]}")
     base = default_character()
     heavy = tiled_character(base)
+    frame_time(ctx, base, size, 1.0, "lbs")  # warm-up: llvmpipe compiles its shader variants
     rows = [
         frame_time(ctx, base, size, args.seconds, "lbs"),
         frame_time(ctx, base, size, args.seconds, "dqs"),
@@ -153,6 +156,10 @@ def main() -> None:
         f"{live['what']:44s} {fmt(live['latency_ms_p50']):>8s} {fmt(live['latency_ms_p99']):>8s} "
         f"{fmt(live['loop_ms_p50']):>9s} {fmt(live['loop_ms_p99']):>9s} {fmt(live['fps']):>6s} "
         f"{fmt(live['cpu_percent']):>6s}"
+    )
+    print(
+        f"loop CPU time (this thread only, without waiting for a core): p50 "
+        f"{fmt(live['loop_cpu_ms_p50'])} ms, p99 {fmt(live['loop_cpu_ms_p99'])} ms"
     )
     print(
         f"(loop = pipeline.update() + palette upload, goal < 2 ms p99; dropped {live['dropped']})"

@@ -13,6 +13,7 @@ machine.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 from pathlib import Path
@@ -96,6 +97,7 @@ def main() -> None:
         print(f"| {k:<12} | {med[k]:8.3f} |")
     print(f"| {'total':<12} | {med['total']:8.3f} |  (best of {args.repeats}: {best:.3f} s)")
     print(f"\nfallbacks: {'; '.join(notes)}; goal: under 2 s")
+    print(f"(load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus)")
 
 
 if __name__ == "__main__":

@@ -327,6 +327,8 @@ class Driver:
         self._last_rx_ns = 0
         self._next_ping_ns = 0
         self._handshake_hello: Hello | None = None
+        self._pending_reconnected: Reconnected | None = None
+        self._expected_serial: str | None = None
         self._topology_received = False
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -664,15 +666,8 @@ class Driver:
         self._clock.reset()
         self._last_sequence = None
         old_topology = self._topology
-        old_hello = self._hello
+        self._expected_serial = None if first or self._hello is None else self._hello.serial_number
         self._handshake(transport)
-        if old_hello is not None and self._hello is not None:
-            if old_hello.serial_number != self._hello.serial_number:
-                log.warning(
-                    "reconnected to a different hub (%s, was %s)",
-                    self._hello.serial_number,
-                    old_hello.serial_number,
-                )
         self._connected = True
         topology = self._topology
         assert topology is not None and self._hello is not None
@@ -684,6 +679,9 @@ class Driver:
             if old_topology is not None and not old_topology.same_layout(topology):
                 added, removed = old_topology.diff(topology)
                 self.events.put(TopologyChanged(old_topology, topology, added, removed))
+            pending, self._pending_reconnected = self._pending_reconnected, None
+            if pending is not None:
+                self.events.put(pending)
 
     def _pump(self, timeout_s: float) -> None:
         """Read once and handle whatever frames completed."""
@@ -713,8 +711,7 @@ class Driver:
     def _handshake(self, transport: Transport) -> None:
         """HELLO (every 200 ms, 2 s), REQUEST_TOPOLOGY, START_STREAM; raises on failure."""
         transport.write(b"\x00")  # flush the device's partial frame
-        self._hello = None
-        self._handshake_hello = None
+        self._handshake_hello = None  # self._hello keeps the last one: its serial finds the hub
         start = time.monotonic()
         next_request = start
         while self._handshake_hello is None:
@@ -732,6 +729,18 @@ class Driver:
             if self._stop.is_set():
                 raise DisconnectedError("stopping")
         hello = self._handshake_hello
+        expected = self._expected_serial
+        if expected and hello.serial_number != expected:
+            if self._factory is None:
+                # Found again by a port name that now belongs to another hub (a reused pty,
+                # a stale listing): not ours, keep looking; never stream from it.
+                raise DisconnectedError(
+                    f"{transport.info.path}: hub {hello.serial_number!r} is not "
+                    f"{expected!r}; still looking for it"
+                )
+            log.warning(
+                "reconnected to a different hub (%s, was %s)", hello.serial_number, expected
+            )
         if hello.protocol_major != PROTOCOL_MAJOR:
             raise ProtocolVersionError(
                 f"{transport.info.path}: the armature speaks protocol "
@@ -838,9 +847,10 @@ class Driver:
             count=c,
             bitorder="little",
         ).view(np.bool_)
-        sample = Sample(
-            seq, t_us, host_ns, gen, counts, topology.counts_to_radians(counts), faults, flags
-        )
+        angles = topology.counts_to_radians(counts)
+        angles.flags.writeable = False  # a Sample is shared between threads: read-only
+        faults.flags.writeable = False  # (counts is a view of the immutable payload)
+        sample = Sample(seq, t_us, host_ns, gen, counts, angles, faults, flags)
         last = self._last_sequence
         if last is not None:
             gap = (seq - last - 1) & 0xFFFFFFFF
@@ -878,7 +888,10 @@ class Driver:
             else:
                 lost = max(0, round(gap_s * self.rate_hz) - 1)  # rebooted: estimate
         self._lost_in_reconnects += lost
-        self.events.put(Reconnected(gap_s, lost))
+        if self._connected:
+            self.events.put(Reconnected(gap_s, lost))
+        else:  # a sample during the handshake: report once the handshake is complete
+            self._pending_reconnected = Reconnected(gap_s, lost)
 
     def _on_message(self, payload: bytes, host_ns: int) -> None:
         try:

@@ -1,7 +1,8 @@
 """Sessions on disk: record the driver's raw frames into MCAP, read takes back (with recovery),
 and replay a take through the very same `Driver` as a live device (`ReplayTransport`).
 
-File layout (MCAP, chunked, zstd, chunk CRCs, message/chunk/attachment/metadata indexes):
+File layout (MCAP, chunked, zstd, chunk CRCs; chunk, attachment and metadata indexes, no
+per-message indexes: a seek bisects the chunk index and scans one ~50 ms chunk):
 
 - channel ``/armature/frames``, message encoding ``tangible-rig-frame``, no schema: one message
   per received frame, ``data`` = the frame's payload (type byte + body, PROTOCOL.md section 1,
@@ -12,6 +13,8 @@ File layout (MCAP, chunked, zstd, chunk CRCs, message/chunk/attachment/metadata 
 - attachment ``hello.json`` and one attachment ``topology/NNNN-genG.json`` per assembled
   topology (``log_time`` = receive time of its TOPOLOGY_END): the decoded message fields plus
   the raw payloads in hex (``"frames"``), so other tools need no protocol codec.
+- attachment ``character/NAME`` (optional): the character file itself (.glb/.bvh, <= 32 MiB),
+  so a take exported or replayed on another machine still finds it.
 - metadata ``recording`` (clock, wall-clock epoch, library versions) and whatever rig-level
   metadata the caller passes (``mapping``, ``filters``, ``calibration``, ``character``): each a
   record whose single key ``"json"`` holds a JSON document (MCAP metadata is str -> str).
@@ -161,9 +164,12 @@ class SessionWriter:
         path: str | os.PathLike[str],
         *,
         metadata: Mapping[str, Any] | None = None,
+        attachments: Mapping[str, tuple[str, bytes]] | None = None,
         chunk_size: int = 64 * 1024,
         compression: str = "zstd",
     ) -> None:
+        """metadata: {record name: JSON value}; attachments: {name: (media type, bytes)}
+        (e.g. the character file, so a take stays usable on another machine)."""
         from mcap.writer import CompressionType, IndexType, Writer
 
         self.path = Path(path)
@@ -210,6 +216,9 @@ class SessionWriter:
         self._mcap.add_metadata("recording", _json_metadata(recording))
         for name, value in (metadata or {}).items():
             self.add_metadata(name, value)
+        now = time.monotonic_ns()
+        for name, (media_type, data) in (attachments or {}).items():
+            self.add_attachment(name, media_type, data, now)
         self.flush()
 
     def add_metadata(self, name: str, value: Any) -> None:
@@ -385,6 +394,9 @@ class SessionRecorder:
         path: str | os.PathLike[str] | Callable[[], str | os.PathLike[str]] | None = None,
         *,
         metadata: Mapping[str, Any] | Callable[[], Mapping[str, Any]] | None = None,
+        attachments: Mapping[str, tuple[str, bytes]]
+        | Callable[[], Mapping[str, tuple[str, bytes]]]
+        | None = None,
         flush_interval_s: float = 0.05,
         fsync_interval_s: float = 1.0,
         max_queued_frames: int = 20_000,
@@ -392,6 +404,7 @@ class SessionRecorder:
     ) -> None:
         self._path = path
         self._metadata = metadata
+        self._attachments = attachments
         self.flush_interval_s = flush_interval_s
         self.fsync_interval_s = fsync_interval_s
         # deque.append/popleft are atomic: the reader thread never takes a lock or waits.
@@ -461,7 +474,8 @@ class SessionRecorder:
                 path = self._path() if callable(self._path) else self._path
             if metadata is None:
                 metadata = self._metadata() if callable(self._metadata) else self._metadata
-            writer = SessionWriter(path, metadata=metadata)
+            attachments = self._attachments() if callable(self._attachments) else self._attachments
+            writer = SessionWriter(path, metadata=metadata, attachments=attachments)
             # What came before the take: the newest HELLO and topology, at their receive times.
             hello = self._hello
             driver_hello = getattr(self._driver, "hello", None)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -98,49 +99,83 @@ class Channel:
         return out[0] if scalar else out
 
 
-def _segments(times: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Key index i (T,), blend s (T,) in [0, 1] and segment length dt (T,) for clamped times."""
-    n = len(times)
-    tc = np.clip(t, times[0], times[-1])
-    i = np.clip(np.searchsorted(times, tc, side="right") - 1, 0, max(n - 2, 0))
-    if n == 1:
-        zero = np.zeros_like(tc)
-        return i, zero, zero
-    dt = times[i + 1] - times[i]
-    s = np.clip((tc - times[i]) / dt, 0.0, 1.0)
-    return i, s, dt
+@dataclass(frozen=True, eq=False)
+class _Packed:
+    """Channels of one path and interpolation packed for sampling all of them at once.
+
+    The key times of channel c are stored shifted by c * stride (stride > the time span of
+    every channel), so one sorted array holds them all and one `searchsorted` finds every
+    channel's segment for every time.
+
+    joints  (C,) channel joints;  first, last (C,) key time range;  start, count (C,) int
+    shifted (N,) all key times, shifted;  values (N, k) or (N, 3, k)
+    """
+
+    path: str
+    interpolation: str
+    joints: tuple
+    first: np.ndarray
+    last: np.ndarray
+    shift: np.ndarray
+    start: np.ndarray
+    count: np.ndarray
+    shifted: np.ndarray
+    values: np.ndarray
+
+    @staticmethod
+    def build(channels: Sequence[Channel]) -> _Packed:
+        first = np.array([ch.start for ch in channels])
+        last = np.array([ch.end for ch in channels])
+        stride = float(last.max() - first.min()) + 1.0
+        shift = np.arange(len(channels)) * stride
+        count = np.array([len(ch.times) for ch in channels], dtype=np.int64)
+        start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+        return _Packed(
+            path=channels[0].path,
+            interpolation=channels[0].interpolation,
+            joints=tuple(ch.joint for ch in channels),
+            first=first,
+            last=last,
+            shift=shift,
+            start=start,
+            count=count,
+            shifted=np.concatenate([ch.times + d for ch, d in zip(channels, shift, strict=True)]),
+            values=np.concatenate([ch.values for ch in channels]),
+        )
+
+    def sample(self, t: np.ndarray) -> np.ndarray:
+        """Values of every channel at times t (T,) -> (T, C, k)."""
+        q = np.clip(t[:, None], self.first, self.last) + self.shift  # (T, C)
+        hi = self.start + np.maximum(self.count - 2, 0)
+        i = np.clip(np.searchsorted(self.shifted, q, side="right") - 1, self.start, hi)
+        j = np.minimum(i + 1, self.start + self.count - 1)  # == i for a single key
+        dt = self.shifted[j] - self.shifted[i]
+        s = np.clip((q - self.shifted[i]) / np.where(dt > 0, dt, 1.0), 0.0, 1.0)
+        v = self.values
+        if self.interpolation == "STEP":
+            # at or after the last key the last value holds; s == 1 only happens there
+            return v[np.where(s >= 1.0, j, i)]
+        if self.interpolation == "LINEAR":
+            if self.path == "rotation":
+                return quat_slerp(quat_normalize(v[i]), quat_normalize(v[j]), s)  # shortest
+            return v[i] + (v[j] - v[i]) * s[..., None]
+        # CUBICSPLINE: Hermite with tangents scaled by the segment length (glTF spec, appendix C)
+        s2, s3 = s * s, s * s * s
+        h00 = (2 * s3 - 3 * s2 + 1)[..., None]
+        h10 = ((s3 - 2 * s2 + s) * dt)[..., None]
+        h01 = (-2 * s3 + 3 * s2)[..., None]
+        h11 = ((s3 - s2) * dt)[..., None]
+        out = (
+            h00 * v[i, 1]
+            + h10 * v[i, 2]  # out-tangent of key i
+            + h01 * v[j, 1]
+            + h11 * v[j, 0]  # in-tangent of key i + 1
+        )
+        return quat_normalize(out) if self.path == "rotation" else out
 
 
 def _sample_channel(ch: Channel, t: np.ndarray) -> np.ndarray:
-    times, values = ch.times, ch.values
-    n = len(times)
-    if n == 1:
-        v = values[0, 1] if ch.interpolation == "CUBICSPLINE" else values[0]
-        return np.broadcast_to(v, (len(t), v.shape[-1])).copy()
-    i, s, dt = _segments(times, t)
-    if ch.interpolation == "STEP":
-        # at or after the last key the last value holds; s == 1 only happens there
-        return values[np.where(s >= 1.0, i + 1, i)].copy()
-    if ch.interpolation == "LINEAR":
-        a, b = values[i], values[i + 1]
-        if ch.path == "rotation":
-            return quat_slerp(quat_normalize(a), quat_normalize(b), s)  # shortest path
-        return a + (b - a) * s[:, None]
-    # CUBICSPLINE: Hermite with tangents scaled by the segment length (glTF spec appendix C)
-    s2, s3 = s * s, s * s * s
-    h00 = (2 * s3 - 3 * s2 + 1)[:, None]
-    h10 = (s3 - 2 * s2 + s)[:, None] * dt[:, None]
-    h01 = (-2 * s3 + 3 * s2)[:, None]
-    h11 = (s3 - s2)[:, None] * dt[:, None]
-    out = (
-        h00 * values[i, 1]
-        + h10 * values[i, 2]  # out-tangent of key i
-        + h01 * values[i + 1, 1]
-        + h11 * values[i + 1, 0]  # in-tangent of key i + 1
-    )
-    if ch.path == "rotation":
-        out = quat_normalize(out)
-    return out
+    return _Packed.build([ch]).sample(t)[:, 0]
 
 
 @dataclass(frozen=True, eq=False)
@@ -178,23 +213,29 @@ class Animation:
         """The joints this clip animates, in channel order, without repeats."""
         return list(dict.fromkeys(ch.joint for ch in self.channels))
 
-    def _resolve(self, skeleton: Skeleton) -> list[tuple[int, Channel]]:
-        """(joint index, channel) for each channel whose joint the skeleton has."""
-        index = {n: i for i, n in enumerate(skeleton.names)}
-        out = []
+    @cached_property
+    def _packed(self) -> tuple[_Packed, ...]:
+        """The channels grouped by (path, interpolation), built once on first use."""
+        groups: dict[tuple[str, str], list[Channel]] = {}
         for ch in self.channels:
-            if isinstance(ch.joint, (int, np.integer)):
-                j = int(ch.joint)
-                if not 0 <= j < skeleton.num_joints:
+            groups.setdefault((ch.path, ch.interpolation), []).append(ch)
+        return tuple(_Packed.build(chs) for chs in groups.values())
+
+    def _joint_indices(self, skeleton: Skeleton, joints: tuple) -> np.ndarray:
+        """(C,) skeleton index of each channel joint, -1 where the skeleton lacks it (a name
+        it does not have, e.g. a retarget's extras, is skipped; a bad index raises)."""
+        index = {n: i for i, n in enumerate(skeleton.names)}
+        out = np.empty(len(joints), dtype=np.int64)
+        for c, joint in enumerate(joints):
+            if isinstance(joint, (int, np.integer)):
+                if not 0 <= int(joint) < skeleton.num_joints:
                     raise RigError(
-                        f"animation {self.name!r}: channel joint index {j} out of range for a "
-                        f"{skeleton.num_joints}-joint skeleton"
+                        f"animation {self.name!r}: channel joint index {int(joint)} out of "
+                        f"range for a {skeleton.num_joints}-joint skeleton"
                     )
+                out[c] = int(joint)
             else:
-                j = index.get(ch.joint, -1)
-                if j < 0:
-                    continue  # a joint this skeleton does not have (e.g. a retarget's extras)
-            out.append((j, ch))
+                out[c] = index.get(joint, -1)
         return out
 
     def sample_frames(
@@ -208,8 +249,14 @@ class Animation:
         rotations = np.repeat(skeleton.rest_rotations[None], n, axis=0)
         scales = np.repeat(skeleton.rest_scales[None], n, axis=0)
         target = {"translation": translations, "rotation": rotations, "scale": scales}
-        for j, ch in self._resolve(skeleton):
-            target[ch.path][:, j] = _sample_channel(ch, tt)
+        if n == 0:
+            return translations, rotations, scales
+        for group in self._packed:
+            joints = self._joint_indices(skeleton, group.joints)
+            keep = joints >= 0
+            if np.any(keep):
+                values = group.sample(tt)
+                target[group.path][:, joints[keep]] = values[:, keep]
         return translations, rotations, scales
 
     def sample(self, skeleton: Skeleton, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -15,7 +15,6 @@ from rig.errors import ConfigError
 APP_NAME = "tangible-rig"
 ENV_VAR = "RIG_CONFIG_DIR"
 CALIBRATION_FILE = "calibration.toml"
-MAPPING_FILE = "mapping.toml"
 
 
 def config_dir() -> Path:
@@ -44,9 +43,3 @@ def ensure_config_dir() -> Path:
             f"set {ENV_VAR} to a writable folder"
         ) from None
     return path
-
-
-def default_mapping_path() -> Path | None:
-    """The user's mapping override file if it exists (`mapping.toml` in the config dir)."""
-    path = config_path(MAPPING_FILE)
-    return path if path.is_file() else None

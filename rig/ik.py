@@ -106,9 +106,13 @@ def _joint_index(skeleton: Skeleton, joint: int | str) -> int:
     return j
 
 
-def _pose(skeleton: Skeleton, local_rotations, local_translations) -> tuple[np.ndarray, np.ndarray]:
+def _pose(
+    skeleton: Skeleton, local_rotations, local_translations, copy: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """Checked float64 pose (q (J, 4) unit, t (J, 3)); q is a copy unless copy=False and the
+    input is already a unit float64 array (then it is the caller's array: do not write to it)."""
     j = skeleton.num_joints
-    q = np.array(local_rotations, dtype=np.float64)
+    q = (np.array if copy else np.asarray)(local_rotations, dtype=np.float64)
     if q.shape != (j, 4):
         raise RigError(f"IK: local_rotations must be ({j}, 4), got {q.shape}")
     if local_translations is None:
@@ -118,6 +122,8 @@ def _pose(skeleton: Skeleton, local_rotations, local_translations) -> tuple[np.n
         if t.shape != (j, 3):
             raise RigError(f"IK: local_translations must be ({j}, 3), got {t.shape}")
     norm = np.sqrt(np.einsum("ij,ij->i", q, q))
+    if np.abs(norm - 1.0).max() < 1e-9:  # the common case: already unit (NaN fails this test)
+        return q, t
     if not np.all(norm > 1e-12):  # also catches NaN
         bad = np.flatnonzero(~(norm > 1e-12))[:5].tolist()
         raise RigError(f"IK: local_rotations of joints {bad} are zero or not finite")
@@ -243,15 +249,6 @@ class _Chains:
         return world
 
 
-def _reach(skeleton: Skeleton, t: np.ndarray, chains: list[list[int]], effectors) -> float:
-    """Sum of the bone lengths of the longest chain (metres, at least 1 mm)."""
-    best = 0.0
-    for e, chain in zip(effectors, chains, strict=True):
-        joints = [e, *chain]
-        best = max(best, float(sum(np.linalg.norm(t[j]) for j in joints[:-1])))
-    return max(best, 1e-3)
-
-
 # ----------------------------------------------------------------------------- DLS
 
 # constant tables for the hot loop: quaternion products and rotation matrices as one matmul
@@ -319,10 +316,11 @@ def _quat_mul_rows(q: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.multiply(q[:, :, None], p[:, None, :]).reshape(n, 16) @ _PRODUCT
 
 
-def _solve3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a^-1 b for a symmetric positive definite 3x3 a, by Cramer's rule in Python floats
-    (a LAPACK call costs more than the arithmetic at this size)."""
+def _solve3(a: np.ndarray, b: np.ndarray, diag: float = 0.0) -> np.ndarray:
+    """(a + diag I)^-1 b for a symmetric positive definite 3x3 a, by Cramer's rule in Python
+    floats (a LAPACK call costs more than the arithmetic at this size)."""
     (a00, a01, a02), (_, a11, a12), (_, _, a22) = a.tolist()
+    a00, a11, a22 = a00 + diag, a11 + diag, a22 + diag
     b0, b1, b2 = b.tolist()
     c00 = a11 * a22 - a12 * a12
     c01 = a02 * a12 - a01 * a22
@@ -338,16 +336,6 @@ def _solve3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             (c02 * b0 + c12 * b1 + c22 * b2) * inv_det,
         ]
     )
-
-
-def _exp_half(omega: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """Rotation vectors (n, 3) -> unit quaternions written into out (n, 4)."""
-    half = 0.5 * omega
-    # + 1e-300: sin(a) / a -> 1 at a = 0 without a branch (no effect for any a > 1e-280)
-    a = np.sqrt(np.einsum("ij,ij->i", half, half)) + 1e-300
-    np.multiply(half, (np.sin(a) / a)[:, None], out=out[:, :3])
-    np.cos(a, out=out[:, 3])
-    return out
 
 
 def _needs_clamp(limit: np.ndarray) -> bool:
@@ -432,15 +420,21 @@ class DLSSolver:
 
         # degrees of freedom: (joint, axis); an axis whose limits are min == max is fixed
         active = sorted({j for c in moving for j in c} - locked_set)
-        lim = skeleton.limits
+        has_limits = skeleton.has_limits[active].tolist() if limits else [False] * len(active)
+        act_limits = skeleton.limits[active].tolist()
+        lim_of = dict(zip(active, act_limits, strict=True))
         dof_joint, dof_axis = [], []
-        for j in active:
-            for a in range(3):
-                lo, hi = lim[j, a]
-                if limits and not np.isnan(lo) and lo == hi:
-                    continue
-                dof_joint.append(j)
-                dof_axis.append(a)
+        limited, ranged = [], []
+        for j, lim_j, limited_j in zip(active, act_limits, has_limits, strict=True):
+            fixed = [limited_j and lo == hi for lo, hi in lim_j]  # NaN == NaN is False
+            dof_axis.extend(a for a in range(3) if not fixed[a])
+            dof_joint.extend(j for a in range(3) if not fixed[a])
+            if limited_j:
+                limited.append(j)
+                free = [math.isnan(lo) and math.isnan(hi) for lo, hi in lim_j]
+                # a pure hinge (or a fixed joint) never leaves its limits: no clamp per step
+                if not (all(fixed) or (sum(fixed) == 2 and sum(free) == 1)):
+                    ranged.append(j)
         self.n_dof = len(dof_joint)
         self.active_slot = np.array([slot[j] for j in active], dtype=np.int64)
         act_pos = {j: k for k, j in enumerate(active)}
@@ -450,7 +444,8 @@ class DLSSolver:
 
         self.pos_t = [i for i, tg in enumerate(targets) if tg.position is not None]
         self.rot_t = [i for i, tg in enumerate(targets) if tg.rotation is not None]
-        influence = np.array([[dj in set(c) for dj in dof_joint] for c in moving], dtype=bool)
+        chain_sets = [set(c) for c in moving]
+        influence = np.array([[dj in cs for dj in dof_joint] for cs in chain_sets], dtype=bool)
         influence = influence.reshape(nt, self.n_dof)
         self.pos_mask = influence[self.pos_t][:, :, None].astype(np.float64)
         self.rot_mask = influence[self.rot_t][:, :, None].astype(np.float64)
@@ -460,7 +455,8 @@ class DLSSolver:
         rot_w = np.array(
             [targets[i].weight * targets[i].rotation_weight for i in self.rot_t], dtype=np.float64
         )
-        self.rot_w_max = float(rot_w.max()) if rot_w.size else 0.0
+        self.pos_w2 = pos_w**2
+        self.rot_w2 = rot_w**2
         self.row_w = np.concatenate([np.repeat(pos_w, 3), np.repeat(rot_w, 3)])
         self.m_rows = self.row_w.size
         self.weighted = bool(np.any(self.row_w != 1.0))
@@ -468,29 +464,50 @@ class DLSSolver:
 
         # limits: every limited active joint is projected once at the start; joints with a real
         # range (not only fixed axes) after every step
-        act = np.array(active, dtype=np.int64)
-        if limits and act.size:
-            limited = act[skeleton.has_limits[act]]
-            ranged = [int(j) for j in limited if _needs_clamp(lim[j])]
-        else:
-            limited = np.zeros(0, dtype=np.int64)
-            ranged = []
+        limited = np.array(limited, dtype=np.int64)
         self.limited = limited
         self.limited_slot = np.array([slot[int(j)] for j in limited], dtype=np.int64)
         self.ranged_slot = np.array([slot[int(j)] for j in ranged], dtype=np.int64)
         self.lim_lo, self.lim_hi = _limit_arrays(skeleton, np.asarray(limited, dtype=np.int64))
         self.lim_rest = skeleton.rest_rotations[np.asarray(limited, dtype=np.int64)]
-        ranged_pos = np.array([list(limited).index(j) for j in ranged], dtype=np.int64)
+        ranged_pos = np.array([limited.tolist().index(j) for j in ranged], dtype=np.int64)
+        # the start pose is projected into the limits: zero-hinges by a cheap test first
+        zero_hinges = [
+            k
+            for k, j in enumerate(limited.tolist())
+            if j not in ranged
+            and all(
+                (lo == hi == 0.0) or (math.isnan(lo) and math.isnan(hi)) for lo, hi in lim_of[j]
+            )
+        ]
+        others = [k for k in range(limited.size) if k not in zero_hinges]
+        zh = np.array(zero_hinges, dtype=np.int64)
+        ot = np.array(others, dtype=np.int64)
+        self.hinge_slot = self.limited_slot[zh]
+        self.hinge_rest = self.lim_rest[zh]
+        self.hinge_rest_conj = self.hinge_rest * _CONJ
+        self.hinge_lo, self.hinge_hi = self.lim_lo[zh], self.lim_hi[zh]
+        self.hinge_fixed_flat = np.array(
+            [
+                4 * k + a
+                for k, j in enumerate(limited[zh].tolist())
+                for a in range(3)
+                if lim_of[j][a][0] == 0.0
+            ],
+            dtype=np.int64,
+        )
+        self.other_limited_slot = self.limited_slot[ot]
+        self.other_rest = self.lim_rest[ot]
+        self.other_lo, self.other_hi = self.lim_lo[ot], self.lim_hi[ot]
         self.ranged_lo = self.lim_lo[ranged_pos]
         self.ranged_hi = self.lim_hi[ranged_pos]
         self.ranged_rest = self.lim_rest[ranged_pos]
 
+        bone = skeleton.bone_lengths
         reach = 0.0
         for e, c in zip(effectors, moving, strict=True):
             path = [e, *[j for j in c if j != e]]
-            reach = max(
-                reach, float(sum(np.linalg.norm(skeleton.rest_translations[j]) for j in path[:-1]))
-            )
+            reach = max(reach, float(bone[path[:-1]].sum()))
         self.lam2 = (damping * max(reach, 1e-3)) ** 2
 
         # scratch buffers of the hot loop (so a solver must not be shared between threads)
@@ -503,6 +520,15 @@ class DLSSolver:
         self._fk_views = [
             (self._world[k], self._world[p], self._local[k]) for k, p in enumerate(parent_slot)
         ]
+        self._world_flat = self._world.reshape(-1)  # a view: the same memory
+        row3 = np.arange(3)
+        self._ao_index = np.stack(
+            [
+                (16 * self.dof_slot[:, None] + 4 * row3[None, :] + self.dof_axis[:, None]),
+                (16 * self.dof_slot[:, None] + 4 * row3[None, :] + 3),
+            ]
+        )  # (2, n_dof, 3): flat indices of world[slot, :3, axis] and world[slot, :3, 3]
+        self._pe_view = self._world[int(self.pos_slot[0]), :3, 3] if self.pos_slot.size else None
         self._dquat = np.zeros((len(active), 4))
         self._dquat[:, 3] = 1.0
         self.full_dofs = self.n_dof == 3 * len(active)
@@ -537,7 +563,7 @@ class DLSSolver:
     ) -> IKResult:
         """Solve from the pose (local_rotations (J, 4), local_translations (J, 3) or None) toward
         the goals of `targets` (same joints and kinds as at construction; default: those)."""
-        q, t = _pose(self.skeleton, local_rotations, local_translations)
+        q, t = _pose(self.skeleton, local_rotations, local_translations, copy=False)
         goals = self.targets if targets is None else list(targets)
         if len(goals) != len(self.targets) or any(
             (g.position is None) != (s.position is None)
@@ -557,16 +583,25 @@ class DLSSolver:
             world[n_p:] = self._base_worlds(q, t)
         local[:, :3, 3] = t[self.joints]
         q_p = q[self.joints]
-        if self.limited_slot.size:
-            q_p[self.limited_slot] = _clamp_rotations(
-                q_p[self.limited_slot], self.lim_rest, self.lim_lo, self.lim_hi
+        if self.hinge_slot.size:
+            # pure hinges with their fixed axes at 0: inside the limits iff the rotation from
+            # rest has no component on the fixed axes (cheaper than Euler angles)
+            delta = _quat_mul_rows(self.hinge_rest_conj, q_p[self.hinge_slot])
+            if np.abs(delta.reshape(-1).take(self.hinge_fixed_flat)).max() > 1e-12:
+                q_p[self.hinge_slot] = _clamp_rotations(
+                    q_p[self.hinge_slot], self.hinge_rest, self.hinge_lo, self.hinge_hi
+                )
+        if self.other_limited_slot.size:
+            q_p[self.other_limited_slot] = _clamp_rotations(
+                q_p[self.other_limited_slot], self.other_rest, self.other_lo, self.other_hi
             )
         pos_slot, rot_slot = self.pos_slot, self.rot_slot
-        dof_slot, dof_axis, dof_act = self.dof_slot, self.dof_axis, self.dof_act
+        dof_axis, dof_act = self.dof_axis, self.dof_act
         act_slot, ranged_slot = self.active_slot, self.ranged_slot
         row_w, lam2, m_rows = self.row_w, self.lam2, self.m_rows
         lam2_min = lam2
         rejected = 0
+        reverted = False
         has_pos, has_rot = bool(self.pos_t), bool(self.rot_t)
         single_pos = self.single_pos
         weighted = self.weighted
@@ -574,6 +609,9 @@ class DLSSolver:
         dquat[:, :3] = 0.0
         half_omega = dquat[:, :3]
         full_dofs = self.full_dofs
+        world_flat, ao_index = self._world_flat, self._ao_index
+        pe_view = self._pe_view
+        goal0 = pos_goal[0] if single_pos else None
 
         best_q = q_p.copy()
         best_score = np.inf
@@ -586,24 +624,34 @@ class DLSSolver:
             local[:, :3, :3] = rot if self.unit_scale else rot * self.scales[:, None, :]
             for wk, wp, lk in fk_views:
                 np.matmul(wp, lk, out=wk)
-            pe = world[pos_slot, :3, 3]
-            e_pos = pos_goal - pe
+            # score: the weighted sum of squares the steps minimise; perr/rerr: worst target
             if single_pos:
-                err = e_pos[0]
-                perr = math.sqrt(err @ err)
+                err = goal0 - pe_view
+                score = err @ err
+                perr = math.sqrt(score)
             elif has_pos:
-                perr = math.sqrt(np.einsum("ij,ij->i", e_pos, e_pos).max())
+                pe = world[pos_slot, :3, 3]
+                e_pos = pos_goal - pe
+                sq = np.einsum("ij,ij->i", e_pos, e_pos)
+                perr = math.sqrt(sq.max())
+                score = float(sq @ self.pos_w2)
             else:
-                perr = 0.0
+                perr = score = 0.0
+                e_pos = pos_goal  # (0, 3)
             if has_rot:
                 e_rot = _rotation_error(rot_goal, world[rot_slot, :3, :3])
-                rerr = float(np.sqrt(np.einsum("ij,ij->i", e_rot, e_rot).max()))
+                sq = np.einsum("ij,ij->i", e_rot, e_rot)
+                rerr = math.sqrt(sq.max())
+                score += float(sq @ self.rot_w2)
             else:
                 rerr = 0.0
-            score = perr + rerr * self.rot_w_max
-            if score < best_score:
+            if reverted:
+                reverted = False  # back at the best pose: take a new, more damped step
+            elif score < best_score:
                 # accepted: trust the linear model a little more (Levenberg-Marquardt)
-                stall = stall + 1 if best_score - score < 1e-3 * tolerance else 0
+                # progress counts in metres: the change of the root of the score
+                gain = math.sqrt(best_score) - math.sqrt(score) if best_score < np.inf else np.inf
+                stall = stall + 1 if gain < 1e-3 * tolerance else 0
                 best_score, best = score, (perr, rerr)
                 best_q[:] = q_p
                 lam2 = max(lam2 * 0.25, lam2_min)
@@ -614,8 +662,8 @@ class DLSSolver:
                 if rejected >= 8 or it >= iterations:
                     break
                 q_p[:] = best_q
-                lam2 *= 16.0
-                it += 1
+                lam2 *= 16.0  # lambda x 4
+                reverted = True
                 continue
             if (perr <= tolerance and rerr <= rotation_tolerance) or it >= iterations:
                 break
@@ -623,16 +671,17 @@ class DLSSolver:
                 break
             it += 1
             # Jacobian (m, n_dof): rows = effector coordinates, columns = (joint, axis)
-            axes = world[dof_slot, :3, dof_axis]
+            # axes (n, 3) and origins (n, 3) of the dofs in one gather from the world buffer
+            axes_origins = world_flat.take(ao_index)
+            axes, origins = axes_origins[0], axes_origins[1]
             if not self.unit_scale:
                 axes = axes / np.sqrt(np.sum(axes * axes, axis=1, keepdims=True))
             if single_pos:
                 # one position target moving every dof: the common case, without masks
-                jac = _cross(axes, pe - world[dof_slot, :3, 3]).T
+                jac = _cross(axes, pe_view - origins).T
             else:
                 blocks = []
                 if has_pos:
-                    origins = world[dof_slot, :3, 3]
                     lever = pe[:, None, :] - origins[None, :, :]
                     blocks.append(_cross(axes[None, :, :], lever) * self.pos_mask)
                 if has_rot:
@@ -646,8 +695,11 @@ class DLSSolver:
                 jac = jac * row_w[:, None]
                 err = err * row_w
             jjt = jac @ jac.T
-            jjt.flat[:: m_rows + 1] += lam2
-            step = jac.T @ (_solve3(jjt, err) if m_rows == 3 else np.linalg.solve(jjt, err))
+            if m_rows == 3:
+                step = jac.T @ _solve3(jjt, err, lam2)
+            else:
+                jjt.flat[:: m_rows + 1] += lam2
+                step = jac.T @ np.linalg.solve(jjt, err)
             biggest = np.abs(step).max()
             if biggest > self.max_step:
                 step *= self.max_step / biggest
@@ -689,12 +741,16 @@ def solve_dls(
     Each free joint has up to 3 rotational degrees of freedom about its own axes (an axis whose
     limits are min == max is left out, so limits can make a hinge). Per iteration: a chain FK of
     the touched joints, the Jacobian built with numpy (d position / d angle = axis x (effector -
-    joint), d orientation / d angle = axis), the step J^T (J J^T + lambda^2 I)^-1 e with
-    lambda = damping * the chain's reach (metres), at most `max_step` radians per axis, then the
-    limits are applied. chain_length: one value for every target or one per target. Stops when
-    every target is within tolerance (metres) and rotation_tolerance (radians), when the error
-    stops improving (unreachable targets end stretched toward them), or after `iterations`.
-    Returns the best pose seen. For repeated solves of the same effectors build a DLSSolver."""
+    joint), d orientation / d angle = axis, rows scaled by the target weights), the step
+    J^T (J J^T + lambda^2 I)^-1 e with lambda = damping * the chain's reach (metres), at most
+    `max_step` radians per axis, applied as q <- q (omega / 2, 1) normalized, then the limits.
+    A step that increases the weighted error is undone and lambda raised (x4 per step; lowered
+    again after a good one). chain_length: one value for every target or one per target.
+    Stops when every target is within tolerance (metres) and rotation_tolerance (radians), when
+    the error stops improving (unreachable targets end stretched toward them), or after
+    `iterations` steps. Returns the best pose seen; `error` is the worst target's distance.
+    Joints the solve does not move come back bit for bit (input rows that are not unit
+    quaternions are normalized). For repeated solves of the same effectors build a DLSSolver."""
     if isinstance(targets, IKTarget):
         targets = [targets]
     if not targets:

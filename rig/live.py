@@ -36,9 +36,10 @@ from typing import Any
 import numpy as np
 
 from rig.calibration import Calibration, apply_offsets
-from rig.errors import RigError
+from rig.errors import ConfigError, RigError
 from rig.filters import OneEuroFilter
-from rig.mapping import Mapping, MappingOverrides, load_mapping_file
+from rig.ik import IKTarget, solve_dls, solve_two_bone, solve_two_bone_chain
+from rig.mapping import Mapping, MappingOverrides, check_overrides, load_mapping_file
 from rig.skeleton import apply_limits, forward_kinematics
 from rig.transforms import (
     dq_from_matrix,
@@ -97,6 +98,7 @@ class LiveStatus:
     filter_enabled: bool = True
     sample_age_ms: float | None = None
     warnings: tuple[str, ...] = ()
+    sensor_faults: int = 0  # channels of the last sample whose sensor reports a fault
 
 
 @dataclass(frozen=True, eq=False)
@@ -172,6 +174,34 @@ def default_pins(skeleton: Any) -> dict[str, Pin]:
     return out
 
 
+class _SampleStage:
+    """Calibration offsets + One Euro filter at the device's rate, for one topology.
+
+    Called by the driver's reader thread for every sample (`Driver.add_sample_listener`), so
+    the filter sees 1 kHz input rather than one sample per displayed frame (less jitter for
+    the same lag). The update thread never touches a stage's filter state: on a topology
+    change, a reconnect or a new calibration it swaps in a new stage (one reference
+    assignment); the reader publishes `result` = (sample, filtered (C,)) the same way."""
+
+    def __init__(self, generation: int, offsets: np.ndarray, filt: OneEuroFilter) -> None:
+        self.generation = generation
+        self.channels = offsets.shape[0]
+        self.offsets = offsets
+        self.filter = filt
+        self.result: tuple[Any, np.ndarray] | None = None
+        self._last_us: int | None = None
+
+    def __call__(self, sample: Any) -> None:
+        if sample.topology_generation != self.generation or sample.angles.shape != (self.channels,):
+            return
+        calibrated = apply_offsets(sample.angles, self.offsets)
+        t_us = int(sample.device_time_us)
+        if self._last_us is not None and t_us < self._last_us:
+            self.filter.reset()  # the device rebooted: its clock restarted
+        self._last_us = t_us
+        self.result = (sample, self.filter.step(calibrated, t_us * 1e-6).copy())
+
+
 class LivePipeline:
     """Device samples -> posed skeleton and bone palette, one `update()` per displayed frame.
 
@@ -184,6 +214,8 @@ class LivePipeline:
     module_names      module id -> assembly name (mapping-file keys, names as tie-breakers);
                       taken from the simulator when `open_device` made one
     ground            floor pins move the character onto the floor (see the module doc)
+    filter_rate       "device": filter every sample on the driver's reader thread (when the
+                      driver has add_sample_listener); "frame": once per update
     """
 
     def __init__(
@@ -198,12 +230,15 @@ class LivePipeline:
         ground: bool = True,
         min_cutoff: float | None = None,
         beta: float | None = None,
+        filter_rate: str = "device",
     ) -> None:
         self.character = character
         self.skeleton = sk = character.skeleton
         self.driver = driver
         if isinstance(mapping_overrides, str | Path):
             mapping_overrides = load_mapping_file(mapping_overrides)
+        if mapping_overrides is not None:
+            check_overrides(mapping_overrides, sk)  # bad bone names: an error right now
         self.overrides = mapping_overrides
         if calibration is None or calibration is True:
             calibration = Calibration.load()
@@ -247,12 +282,36 @@ class LivePipeline:
         self._last_new_ns: int | None = None
         self._link = "no device" if driver is None else "connecting"
         self._had_sample = False
+        self._faults = 0
         self._stats = None
         self._stats_ns = 0
         self._dirty = True
         self._frame: LiveFrame | None = None
         self._warnings: tuple[str, ...] = ()
+        if filter_rate not in ("device", "frame"):
+            raise RigError(f"filter_rate must be 'device' or 'frame', not {filter_rate!r}")
+        self._stage: _SampleStage | None = None
+        self._listening = filter_rate == "device" and callable(
+            getattr(driver, "add_sample_listener", None)
+        )
+        self._listener = self._on_sample  # one bound method object, to remove it again
+        if self._listening:
+            driver.add_sample_listener(self._listener)
         self._update_palette()
+
+    def close(self) -> None:
+        """Stop listening to the driver (the driver itself is the caller's to stop)."""
+        if self._listening:
+            remove = getattr(self.driver, "remove_sample_listener", None)
+            if callable(remove):
+                remove(self._listener)
+            self._listening = False
+
+    def _on_sample(self, sample: Any) -> None:
+        """Reader thread: hand the sample to the current stage (see _SampleStage)."""
+        stage = self._stage
+        if stage is not None:
+            stage(sample)
 
     # -- controls ----------------------------------------------------------------------------
 
@@ -314,8 +373,7 @@ class LivePipeline:
         path = self.calibration.save() if save else None
         if self._topology is not None:
             self._offsets = self.calibration.channel_offsets(self._topology)
-        if self._filter is not None:
-            self._filter.reset()
+        self._reset_filter()
         self._dirty = True
         return path
 
@@ -331,7 +389,14 @@ class LivePipeline:
             topology = driver.topology
             if topology is not None and topology is not self._topology:
                 self._rebuild(topology)
-            sample = driver.latest()
+            stage = self._stage
+            if stage is not None:
+                result = stage.result
+                if result is not None and result[0] is not self._last_sample:
+                    self._consume_filtered(result[0], result[1])
+                    new_sample = True
+                    self._last_new_ns = now
+            sample = None if self._listening else driver.latest()
             if sample is not None and self.mapping is not None:
                 key = (sample.sequence, sample.device_time_us, sample.host_time_ns)
                 if key != self._last_seq_key:
@@ -392,36 +457,68 @@ class LivePipeline:
             # TopologyChanged: picked up from driver.topology (the one current right now)
 
     def _reset_filter(self) -> None:
-        if self._filter is not None:
-            self._filter.reset()
+        """Forget the filter history (reconnect, new calibration)."""
         self._last_device_us = None
+        if self._topology is None:
+            return
+        if self._listening:
+            self._new_stage()
+        elif self._filter is not None:
+            self._filter.reset()
+
+    def _new_stage(self) -> None:
+        self._filter = OneEuroFilter(
+            self._topology.channel_count, enabled=self.filter_enabled, **self._filter_params
+        )
+        if self._listening:
+            self._stage = _SampleStage(int(self._topology.generation), self._offsets, self._filter)
 
     def _rebuild(self, topology: Any) -> None:
         """A new topology: new mapping, calibration offsets and filter; bones no longer driven
         hold their last pose."""
         old_driven = self.mapping.driven_bones if self.mapping is not None else None
-        mapping = Mapping(topology, self.skeleton, self.overrides, self.module_names)
+        try:
+            mapping = Mapping(topology, self.skeleton, self.overrides, self.module_names)
+            warnings = mapping.warnings
+        except ConfigError as exc:
+            # a file that does not fit this topology (e.g. 2 gains for a 1-axis module):
+            # keep the puppet working with the automatic mapping and say why in the status
+            mapping = Mapping(topology, self.skeleton, None, self.module_names)
+            warnings = (f"mapping file ignored: {exc}", *mapping.warnings)
         c = topology.channel_count
         self.mapping = mapping
         self._topology = topology
         self._offsets = self.calibration.channel_offsets(topology)
-        self._filter = OneEuroFilter(c, enabled=self.filter_enabled, **self._filter_params)
+        self._new_stage()
         self._raw = np.zeros(c)
         self._filtered = np.zeros(c)
         self._calibrated = np.zeros(c)
         self._last_device_us = None
-        self._warnings = mapping.warnings
+        self._warnings = tuple(warnings)
         if old_driven is not None:
             lost = np.flatnonzero(old_driven & ~mapping.driven_bones)
             self._held |= {int(j) for j in lost}
         self._held -= {int(j) for j in np.flatnonzero(mapping.driven_bones)}
         self._dirty = True
 
-    def _consume(self, sample: Any) -> None:
+    def _consume_filtered(self, sample: Any, filtered: np.ndarray) -> None:
+        """A sample the reader thread already calibrated and filtered."""
         self._last_sample = sample
-        if self._link in ("connecting", "reconnecting", "unplugged"):
+        if self._link in ("connecting", "reconnecting"):
             self._link = "streaming"
         self._had_sample = True
+        self._faults = int(np.count_nonzero(sample.faults))
+        self._raw[:] = sample.angles
+        self._filtered[:] = filtered
+        self.mapping.apply(self._filtered, self._mapped)
+
+    def _consume(self, sample: Any) -> None:
+        self._last_sample = sample
+        # not from "unplugged": a sample read just before the cable came out is no reconnect
+        if self._link in ("connecting", "reconnecting"):
+            self._link = "streaming"
+        self._had_sample = True
+        self._faults = int(np.count_nonzero(sample.faults))
         self._raw[:] = sample.angles
         apply_offsets(self._raw, self._offsets, out=self._calibrated)
         t_us = int(sample.device_time_us)
@@ -445,8 +542,6 @@ class LivePipeline:
         self._update_palette()
 
     def _solve_pins(self, active: list[tuple[str, Pin]]) -> None:
-        from rig.ik import IKTarget, solve_dls, solve_two_bone_chain
-
         sk = self.skeleton
         local = self._local
         t = self._translations
@@ -478,8 +573,9 @@ class LivePipeline:
         if not goals:
             self._world[:] = world
             return
-        two = [g for g in goals if g[2].chain_length == 2 and g[2].rotation is None]
-        rest = [g for g in goals if g not in two]
+        is_two = [g[2].chain_length == 2 and g[2].rotation is None for g in goals]
+        two = [g for g, k in zip(goals, is_two, strict=True) if k]
+        rest = [g for g, k in zip(goals, is_two, strict=True) if not k]
         if two and not self._independent([g[0] for g in two]):
             rest, two = goals, []
         if two:
@@ -514,8 +610,6 @@ class LivePipeline:
 
     def _two_bone_batch(self, world: np.ndarray, goals: list[tuple[int, np.ndarray, Pin]]) -> None:
         """Analytic two-bone IK for all `goals` at once (rig.ik.solve_two_bone, batched)."""
-        from rig.ik import solve_two_bone
-
         sk = self.skeleton
         par = sk.parents
         tip = np.array([g[0] for g in goals])
@@ -577,7 +671,8 @@ class LivePipeline:
         link = self._link
         if error is not None and not connected:
             state = f"failed: {error}"
-        elif link == "unplugged":
+        elif link == "unplugged" or (self._had_sample and not connected):
+            # (the events may have been drained by another reader: trust `connected` too)
             state = "unplugged - holding last pose"
         elif link == "reconnecting":
             state = "reconnecting"
@@ -604,6 +699,7 @@ class LivePipeline:
             filter_enabled=self.filter_enabled,
             sample_age_ms=age,
             warnings=self._warnings,
+            sensor_faults=self._faults,
         )
 
     # -- convenience -------------------------------------------------------------------------
@@ -665,17 +761,26 @@ def open_device(
     from device.driver import Driver
 
     if spec == "mock":
+        from device.errors import PortNotFoundError
         from device.sim import SimulatedArmature
+        from device.transport import SerialTransport
 
         kwargs = dict(sim_kwargs)
         if motion is not None:
             kwargs["motion"] = motion
+        kwargs.setdefault("register", False)  # private to this process; `rig sim` lists itself
         sim = SimulatedArmature(assembly="humanoid", **kwargs)
-        start = getattr(sim, "start", None)
-        if callable(start):
-            start()
+        sim.start()
+
+        def transport() -> SerialTransport:
+            # the pty path changes on every replug: ask the simulator each time
+            port = sim.port
+            if port is None:
+                raise PortNotFoundError(f"simulated armature {sim.serial_number} is unplugged")
+            return SerialTransport(port, serial_number=sim.serial_number)
+
         try:
-            driver = Driver(sim.port, rate_hz=rate_hz).start()
+            driver = Driver(transport, rate_hz=rate_hz).start()
         except BaseException:
             close_device(None, sim)
             raise

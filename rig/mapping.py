@@ -63,6 +63,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from rig.errors import ConfigError
 from rig.skeleton import Skeleton
@@ -79,6 +80,7 @@ __all__ = [
     "MappingOverrides",
     "JointOverride",
     "load_mapping_file",
+    "check_overrides",
     "parse_mapping_text",
     "module_key",
 ]
@@ -133,6 +135,29 @@ class MappingOverrides:
         at = f"{self.source}:{line}" if line else self.source
         path = f"joints.{override.key}" + (f".{key}" if key else "")
         return f"{at} ({path})"
+
+
+def check_overrides(overrides: MappingOverrides, skeleton: Skeleton) -> None:
+    """The checks of a mapping file that need only the skeleton (bone names, chains), so a
+    bad file is reported when it is loaded rather than at the first topology."""
+    for o in overrides.joints:
+        if o.bones is None:
+            continue
+        key = "chain" if len(o.bones) > 1 else "target"
+        for b in o.bones:
+            if b not in skeleton.names:
+                raise ConfigError(
+                    f"{overrides.where(o, key)}: the character has no bone {b!r}; bones: "
+                    f"{', '.join(skeleton.names)}"
+                )
+        idx = [skeleton.names.index(b) for b in o.bones]
+        for x, y in zip(idx, idx[1:], strict=False):
+            if int(skeleton.parents[y]) != x:
+                raise ConfigError(
+                    f"{overrides.where(o, 'chain')}: {skeleton.names[y]!r} is not a child of "
+                    f"{skeleton.names[x]!r}; a chain lists bones parent first, each the child of "
+                    "the one before"
+                )
 
 
 def load_mapping_file(path: str | Path) -> MappingOverrides:
@@ -814,6 +839,7 @@ def _device_tree(topology: Any, hub_rotation: np.ndarray | None) -> list[_DevNod
             if 0 <= port_no < len(ports):
                 port = ports[port_no]
                 prot = np.asarray(port.rotation, dtype=np.float64)
+                prot = prot / np.linalg.norm(prot)
                 poff = np.asarray(port.offset, dtype=np.float64)
             else:
                 prot, poff = np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3)
@@ -955,16 +981,20 @@ def _arm_cost(d: _Arm, s: _Arm) -> float:
     return cost
 
 
-def _fractions(origin: np.ndarray, pivots: np.ndarray, end: np.ndarray | None) -> np.ndarray:
-    """Normalised distance along a polyline origin -> pivots (-> end) of each pivot (n,)."""
-    pts = np.vstack([origin[None], pivots] + ([end[None]] if end is not None else []))
+def _fractions(pivots: np.ndarray, end: np.ndarray | None) -> np.ndarray:
+    """Where each pivot (n, 3) lies along the polyline pivots (-> end), 0 at the first pivot
+    and 1 at the end (the branch a chain ends in, else its last pivot) -> (n,).
+
+    Measured from the first pivot, not from the branch point: how far a splitter's port sits
+    from its centre, or a skeleton's chest joint from its shoulders, says nothing about which
+    joints correspond."""
+    pts = pivots if end is None else np.vstack([pivots, end[None]])
     seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    cum = np.cumsum(seg)
-    total = cum[-1] if len(cum) and cum[-1] > 1e-9 else 1.0
-    f = cum[: len(pivots)] / total
-    if len(cum) == 0 or cum[-1] <= 1e-9:
-        f = np.linspace(0.0, 1.0, len(pivots)) if len(pivots) > 1 else np.ones(len(pivots))
-    return f
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    total = cum[-1]
+    if total <= 1e-9:
+        return np.linspace(0.0, 1.0, len(pivots)) if len(pivots) > 1 else np.zeros(len(pivots))
+    return cum[: len(pivots)] / total
 
 
 def _partition(few: np.ndarray, many: np.ndarray) -> list[list[int]]:
@@ -997,8 +1027,6 @@ def _auto_correspondence(
     dev: list[_DevNode], sk: Skeleton, pos: np.ndarray, names: MappingABC[int, str]
 ) -> list[tuple[list[int], list[int]]]:
     """Groups (device module indices, skeleton joint indices) paired by the matching."""
-    from scipy.optimize import linear_sum_assignment
-
     children: list[list[int]] = [[] for _ in range(sk.num_joints)]
     for j, p in enumerate(sk.parents):
         if p >= 0:
@@ -1026,8 +1054,8 @@ def _auto_correspondence(
             if d.items:
                 d_end = d.end_position if d.end is not None else None
                 s_end = s.end_position if s.end is not None else None
-                fd = _fractions(dev[d_node].position, d.pivots, d_end)
-                fs = _fractions(pos[s_node], s.pivots, s_end)
+                fd = _fractions(d.pivots, d_end)
+                fs = _fractions(s.pivots, s_end)
                 if s.end is not None:
                     fs[-1] = 1.0
                 if len(d.items) <= len(s.items):

@@ -408,13 +408,15 @@ def resample_indices(sample_times_ns: np.ndarray, frame_times_ns: np.ndarray) ->
     return np.clip(index, 0, max(len(sample_times_ns) - 1, 0))
 
 
-def channel_names(topology: Any) -> list[str]:
-    """Column names of a topology's channels: `kind-MODULEID/AXIS` (an index is appended when
-    a module has the same axis twice, e.g. the two twists of a universal joint)."""
+def channel_names(topology: Any, module_names: dict[int, str] | None = None) -> list[str]:
+    """Column names of a topology's channels: `NAME-MODULEID/AXIS`, NAME the module's name
+    when known (recorded with the mapping) else its kind; an index is appended when a module
+    has the same axis twice, e.g. the two twists of a universal joint (`.../Y0`, `.../Y3`)."""
     names: list[str] = []
+    module_names = module_names or {}
     for module in topology.modules:
         letters = [a.name for a in module.axes]
-        kind = module.kind.name.lower()
+        kind = module_names.get(int(module.module_id)) or module.kind.name.lower()
         for k, letter in enumerate(letters):
             suffix = letter if letters.count(letter) == 1 else f"{letter}{k}"
             names.append(f"{kind}-{module.module_id:08X}/{suffix}")
@@ -426,7 +428,11 @@ def _channel_keys(topology: Any) -> list[tuple[int, int]]:
 
 
 def resample_angles(
-    decoded: DecodedTake, fps: float, start_ns: int, end_ns: int
+    decoded: DecodedTake,
+    fps: float,
+    start_ns: int,
+    end_ns: int,
+    module_names: dict[int, str] | None = None,
 ) -> tuple[np.ndarray, list[tuple[int, int]], list[str], np.ndarray, list[tuple[Any, np.ndarray]]]:
     """Angles at `fps` from `start_ns` to `end_ns` (sample-and-hold of the newest sample).
 
@@ -440,7 +446,9 @@ def resample_angles(
     names: list[str] = []
     for segment in decoded.segments:
         for key, name in zip(
-            _channel_keys(segment.topology), channel_names(segment.topology), strict=True
+            _channel_keys(segment.topology),
+            channel_names(segment.topology, module_names),
+            strict=True,
         ):
             if key not in keys:
                 keys.append(key)
@@ -502,13 +510,18 @@ def _load_character(spec: str | None, take: Take) -> tuple[Any, str]:
             return default_character(), "default"
         return load_character(spec), spec
     recorded = take.metadata.get("character")
-    path = None
-    if isinstance(recorded, dict):
-        path = recorded.get("path")
-    elif isinstance(recorded, str):
-        path = recorded
-    if path and path != "default" and Path(path).exists():
+    path = recorded.get("path") if isinstance(recorded, dict) else recorded
+    if path and path != "default" and Path(path).is_file():
         return load_character(path), str(path)
+    embedded = [n for n in take.attachments if n.startswith(CHARACTER_ATTACHMENT)]
+    if embedded:
+        import tempfile
+
+        name = embedded[0]
+        with tempfile.TemporaryDirectory() as folder:
+            copy = Path(folder) / Path(name).name
+            copy.write_bytes(take.attachments[name])
+            return load_character(copy), f"{Path(name).name} (embedded in the take)"
     return default_character(), "default"
 
 
@@ -605,7 +618,9 @@ def export_take(
             raise FormatError(f"{take_path}: the take holds no samples to export")
         apply_recorded_calibration(decoded, _recorded_calibration(take))
         bar.update(completed=80, description="resampling")
-        times_s, keys, names, angles, ranges = resample_angles(decoded, fps, start_ns, end_ns)
+        times_s, keys, names, angles, ranges = resample_angles(
+            decoded, fps, start_ns, end_ns, _recorded_module_names(take)
+        )
         if use_filter:
             angles = _filter_frames(angles, times_s, take.metadata.get("filters"))
         bar.update(completed=85)
@@ -720,6 +735,55 @@ def take_path_factory(folder: str | os.PathLike[str] = ".", prefix: str = "take"
     return next_path
 
 
+def live_recorder(
+    driver: Any,
+    pipeline: Any = None,
+    folder: str | os.PathLike[str] = ".",
+    prefix: str = "take",
+    character: Any = None,
+) -> Any:
+    """A `SessionRecorder` for the viewer's R key: attached to `driver` now, each take a new
+    timestamped file in `folder`, recording the pipeline's character, mapping file, host
+    calibration and filter state as they are when the take starts.
+
+        recorder = live_recorder(driver, pipeline)
+        run_viewer(character, pipeline, options, recorder=recorder)
+        recorder.stop()        # finishes a take still running when the viewer closes
+    """
+    from device.recording import SessionRecorder
+
+    def metadata() -> dict[str, Any]:
+        from rig.filters import DEFAULT_BETA, DEFAULT_D_CUTOFF_HZ, DEFAULT_MIN_CUTOFF_HZ
+
+        filters: dict[str, Any] = {
+            "min_cutoff": DEFAULT_MIN_CUTOFF_HZ,
+            "beta": DEFAULT_BETA,
+            "d_cutoff": DEFAULT_D_CUTOFF_HZ,
+            "enabled": bool(getattr(pipeline, "filter_enabled", True)),
+        }
+        live_filter = getattr(pipeline, "_filter", None)  # the pipeline's current OneEuroFilter
+        if live_filter is not None:
+            filters.update(_filter_record(live_filter))
+        calibration = getattr(pipeline, "calibration", None)
+        mapping = getattr(pipeline, "mapping", None) or getattr(pipeline, "overrides", None)
+        return recorded_metadata(
+            character=character if character is not None else getattr(pipeline, "character", None),
+            mapping=mapping,
+            filters=filters,
+            calibration=calibration if getattr(calibration, "modules", None) else None,
+        )
+
+    def attachments() -> dict[str, tuple[str, bytes]]:
+        who = character if character is not None else getattr(pipeline, "character", None)
+        return recorded_attachments(who)
+
+    recorder = SessionRecorder(
+        take_path_factory(folder, prefix), metadata=metadata, attachments=attachments
+    )
+    recorder.attach(driver)
+    return recorder
+
+
 def describe_export(result: ExportResult) -> str:
     what = {"bvh": "BVH motion", "gltf": "glTF character + clip", "csv": "CSV angles"}[result.kind]
     extra = f", character {result.character}" if result.character else ""
@@ -735,6 +799,7 @@ def recorded_metadata(
     mapping: Any = None,
     filters: Any = None,
     calibration: Any = None,
+    module_names: dict[int, str] | None = None,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The rig-level metadata records of a take as plain JSON values (device/recording.py
@@ -745,10 +810,15 @@ def recorded_metadata(
                  "module_names"}
     filters      a OneEuroFilter or a dict -> {"min_cutoff", "beta", "d_cutoff", "enabled"}
     calibration  a `Calibration` or a calibration file path -> {"toml"}
+    module_names  {module id: name} (e.g. the simulated assembly's), kept with the mapping
     """
     out: dict[str, Any] = {"character": _character_record(character)}
-    if mapping is not None:
+    if mapping is not None or module_names:
         out["mapping"] = _mapping_record(mapping)
+        if module_names:
+            out["mapping"]["module_names"].update(
+                {f"0x{int(k):08X}": str(v) for k, v in module_names.items()}
+            )
     if filters is not None:
         out["filters"] = _filter_record(filters)
     if calibration is not None:
@@ -757,17 +827,54 @@ def recorded_metadata(
     return out
 
 
+CHARACTER_ATTACHMENT = "character/"
+MAX_EMBEDDED_CHARACTER = 32 * 2**20
+
+
+def recorded_attachments(character: Any = None) -> dict[str, tuple[str, bytes]]:
+    """Attachments of a take: the character file itself when it is self-contained (.glb,
+    .bvh) and at most 32 MiB, so exports and replays find it on another machine."""
+    if character is None or character == "default":
+        return {}
+    source = (
+        character
+        if isinstance(character, (str, os.PathLike))
+        else getattr(character, "source", None)
+    )
+    if not source:
+        return {}
+    path = Path(source)
+    media = {".glb": "model/gltf-binary", ".bvh": "text/plain"}.get(path.suffix.lower())
+    if media is None or _is_default_character_file(path) or not path.is_file():
+        return {}
+    if path.stat().st_size > MAX_EMBEDDED_CHARACTER:
+        return {}
+    return {CHARACTER_ATTACHMENT + path.name: (media, path.read_bytes())}
+
+
 def _character_record(character: Any) -> dict[str, Any]:
     if character is None or character == "default":
         return {"path": "default", "name": "default"}
     if isinstance(character, (str, os.PathLike)):
         path = Path(character)
+        if _is_default_character_file(path):
+            return {"path": "default", "name": "default"}
         return {"path": str(path.resolve()), "name": path.stem}
     source = getattr(character, "source", None)
-    return {
-        "path": str(Path(source).resolve()) if source else "default",
-        "name": str(getattr(character, "name", "")),
-    }
+    name = str(getattr(character, "name", ""))
+    if not source or _is_default_character_file(Path(source)):
+        return {"path": "default", "name": name or "default"}
+    return {"path": str(Path(source).resolve()), "name": name}
+
+
+def _is_default_character_file(path: Path) -> bool:
+    """True for the packaged default humanoid (recorded as "default": it moves with installs)."""
+    try:
+        from rig.formats.default import default_character_path
+
+        return path.resolve() == Path(default_character_path()).resolve()
+    except (ImportError, OSError):
+        return False
 
 
 def _mapping_record(mapping: Any) -> dict[str, Any]:

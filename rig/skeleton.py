@@ -20,6 +20,7 @@ import numpy as np
 
 from rig.errors import RigError
 from rig.transforms import (
+    _quat_to_matrix_into,  # writes rotation matrices straight into a 4x4 buffer view
     as_float,
     matrix_to_trs,
     quat_conjugate,
@@ -39,6 +40,7 @@ __all__ = [
     "skinning_palette",
     "joint_world_to_local",
     "apply_limits",
+    "local_matrices",
 ]
 
 
@@ -116,6 +118,13 @@ class Skeleton:
             idx.setflags(write=False)
             levels.append(idx)
         return tuple(levels)
+
+    @cached_property
+    def bone_lengths(self) -> np.ndarray:
+        """(J,) metres: the length of each joint's rest offset from its parent."""
+        out = np.linalg.norm(self.rest_translations, axis=1)
+        out.setflags(write=False)
+        return out
 
     @cached_property
     def has_limits(self) -> np.ndarray:
@@ -278,6 +287,9 @@ def local_matrices(
     return trs_to_matrix(t, q, s)
 
 
+_JOINT_MAJOR_FRAMES = 64  # from this many frames on, FK runs one joint at a time on (F, 4, 4)
+
+
 def forward_kinematics(
     skeleton: Skeleton, local_rotations, local_translations=None, local_scales=None
 ) -> np.ndarray:
@@ -287,16 +299,58 @@ def forward_kinematics(
     local_translations  (..., J, 3) metres in the parent's space, or None for the rest ones
     local_scales        (..., J, 3) or None for the rest scales
     The leading `...` (frames) broadcast against each other. joint_world[j] = joint_world[parent]
-    @ T R S; computed one depth level at a time for all frames at once (no loop over frames)."""
-    local = local_matrices(skeleton, local_rotations, local_translations, local_scales)
-    world = np.empty_like(local)
-    parents = skeleton.parents
-    levels = skeleton.depth_levels
-    roots = levels[0]
-    world[..., roots, :, :] = local[..., roots, :, :]
-    for idx in levels[1:]:
-        world[..., idx, :, :] = np.matmul(world[..., parents[idx], :, :], local[..., idx, :, :])
-    return world
+    @ T R S, for all frames at once (never a loop over frames): small batches go one depth level
+    at a time; large ones one joint at a time in a joint-major buffer, where each product is
+    one contiguous (F, 4, 4) matmul."""
+    local = None
+    q = as_float(local_rotations)
+    frames = int(np.prod(q.shape[:-2], dtype=np.int64))
+    if frames < _JOINT_MAJOR_FRAMES:
+        local = local_matrices(skeleton, q, local_translations, local_scales)
+        world = np.empty_like(local)
+        parents = skeleton.parents
+        levels = skeleton.depth_levels
+        roots = levels[0]
+        world[..., roots, :, :] = local[..., roots, :, :]
+        for idx in levels[1:]:
+            world[..., idx, :, :] = np.matmul(world[..., parents[idx], :, :], local[..., idx, :, :])
+        return world
+    return _forward_kinematics_joint_major(skeleton, q, local_translations, local_scales)
+
+
+def _forward_kinematics_joint_major(skeleton: Skeleton, q, local_translations, local_scales):
+    j = skeleton.num_joints
+    if q.shape[-2:] != (j, 4):
+        raise RigError(
+            f"forward kinematics: local_rotations must be (..., {j}, 4) for skeleton of "
+            f"{j} joints, got {q.shape}"
+        )
+    t = _pose_array(local_translations, skeleton.rest_translations, (), 3, "local_translations", j)
+    s = _pose_array(local_scales, skeleton.rest_scales, (), 3, "local_scales", j)
+    unscaled = local_scales is None and bool(np.all(skeleton.rest_scales == 1.0))
+    batch = np.broadcast_shapes(q.shape[:-2], t.shape[:-2], s.shape[:-2])
+    frames = int(np.prod(batch, dtype=np.int64))
+
+    def joint_major(a: np.ndarray, width: int) -> np.ndarray:
+        """(..., J, width) -> (J, F, width) or (J, 1, width) when it has no batch."""
+        if a.ndim == 2:
+            return a[:, None, :]
+        return np.moveaxis(np.broadcast_to(a, (*batch, j, width)).reshape(frames, j, width), 1, 0)
+
+    # the local matrices, then composed in place: buf[j] <- buf[parent] @ buf[j]
+    buf = np.empty((j, frames, 4, 4), dtype=q.dtype)
+    _quat_to_matrix_into(joint_major(q, 4), buf[..., :3, :3])
+    if not unscaled:
+        buf[..., :3, :3] *= joint_major(s, 3)[..., None, :]
+    buf[..., :3, 3] = joint_major(t, 3)
+    buf[..., 3, :3] = 0.0
+    buf[..., 3, 3] = 1.0
+    for k, p in enumerate(skeleton.parents.tolist()):
+        if p >= 0:
+            np.matmul(buf[p], buf[k], out=buf[k])
+    out = np.empty((frames, j, 4, 4), dtype=q.dtype)
+    out[...] = np.moveaxis(buf, 0, 1)
+    return out.reshape(*batch, j, 4, 4)
 
 
 def rest_world(skeleton: Skeleton) -> np.ndarray:

@@ -15,19 +15,23 @@ rest_positions (V, 3) metres, rest_normals (V, 3) unit. Everything per frame is 
 
 How it is fast (numpy only, one core; see bench/bench_skinning.py):
 - The weights are one CSR matrix W (V x columns) built once. Per frame the palette becomes a
-  small dense right-hand side (columns x 12 for LBS: the 3x4 matrix column by column; x 12 for
-  DQS: the dual quaternion with its vector parts repeated, see below) and one sparse product
-  gives every vertex's blended transform. That product is scipy's compiled CSR kernel called on
-  preallocated buffers.
+  small dense right-hand side (columns x 12 for LBS: the 3x4 matrix column by column; columns
+  x 8 for DQS: the dual quaternions) and one sparse product gives every vertex's blended
+  transform. That product is scipy's compiled CSR kernel (`csr_matvecs`, private API, checked at
+  import with a fallback to the public `W @ rhs`) called on preallocated buffers.
 - DQS needs each influence flipped to the hemisphere of the vertex's pivot (max-weight) joint.
   The sign depends only on the pair (pivot joint, influence joint), so the CSR columns are those
-  distinct pairs (a few hundred at most) rather than joints: the per-frame right-hand side is
+  distinct pairs (at most J * K, a few hundred for real meshes) rather than joints: the
+  per-frame right-hand side is
   `sign(pair) * dq(joint of pair)`, and the sparse product yields the correctly signed blend
   with no per-vertex sign work at all.
 - Vertices are processed in chunks of `chunk_size` (8192) so that every temporary stays in
   the CPU cache; all temporaries are allocated once, at build time.
 - Per-vertex arithmetic works on (3, n) stacked rows; vectors are stored as rows (x, y, z, x, y)
   so that a cross product a x b is `a[1:4] * b[2:5] - a[2:5] * b[1:4]`, three numpy calls.
+
+A skinner keeps its scratch buffers: call one skinner from one thread at a time (build one per
+thread otherwise). Outputs are fresh arrays unless `out` is given.
 
 Normals: LBS applies the blended 3x3 matrix and renormalizes (what GPU skinning shaders do; exact
 for rigid and uniformly scaled bones). DQS rotates them by the blended rotation (unit length by
@@ -39,7 +43,11 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse import _sparsetools
+
+try:  # private scipy module: the fast path only, see _check_sparse_kernel
+    from scipy.sparse import _sparsetools
+except ImportError:  # pragma: no cover - depends on the scipy release
+    _sparsetools = None
 
 from rig import transforms
 from rig.errors import RigError
@@ -65,6 +73,8 @@ def _csr_matvecs(
 def _check_sparse_kernel() -> bool:
     """True if scipy's private CSR kernel accumulates y += A x as expected (it is private API:
     if a scipy release changes it we fall back to the public `A @ x`)."""
+    if _sparsetools is None:
+        return False
     try:
         a = sp.csr_matrix(np.array([[1.0, 2.0], [0.0, 3.0]], dtype=np.float32))
         x = np.array([[1.0, 10.0], [100.0, 1000.0]], dtype=np.float32)
@@ -176,6 +186,17 @@ class _SparseBlend:
             out[...] = self.matrix[start:stop] @ rhs
 
 
+def _allocate_positions(v: int, out) -> np.ndarray:
+    if out is None:
+        return np.empty((v, 3), dtype=np.float32)
+    if out.shape != (v, 3) or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise RigError(
+            f"skinning: out positions must be a C-contiguous float32 (V={v}, 3) array, got "
+            f"{out.dtype} {out.shape}"
+        )
+    return out
+
+
 def _allocate_out(v: int, out) -> tuple[np.ndarray, np.ndarray]:
     if out is None:
         return np.empty((v, 3), dtype=np.float32), np.empty((v, 3), dtype=np.float32)
@@ -243,6 +264,18 @@ class LinearBlendSkinner:
         = (positions, normals) when given)."""
         palette = _check_palette(palette, self.num_joints, "linear blend skinning")
         positions, normals = _allocate_out(self.num_vertices, out)
+        self._skin(palette, positions, normals)
+        return positions, normals
+
+    def positions(self, palette, out=None) -> np.ndarray:
+        """palette (J, 4, 4) -> positions (V, 3) float32 only (no normals: less work)."""
+        palette = _check_palette(palette, self.num_joints, "linear blend skinning")
+        positions = _allocate_positions(self.num_vertices, out)
+        self._skin(palette, positions, None)
+        return positions
+
+    def _skin(self, palette: np.ndarray, positions: np.ndarray, normals) -> None:
+        k = 1 if normals is None else 2  # rows of the stacked (position, normal) work
         rhs = self._rhs
         rhs[:-1] = palette[:, :3, :].transpose(0, 2, 1)
         rhs2 = rhs.reshape(-1, 12)
@@ -254,8 +287,8 @@ class LinearBlendSkinner:
             self._blend.chunk(start, stop, rhs2, y)
             m = self._cols[:, None, :n]
             np.copyto(m[:, 0], y.T)  # rows: column 0 (3), column 1, column 2, translation
-            v = self._rest[:, :, None, start:stop]  # (3 coordinates, 2 = position/normal)
-            o, t, s = self._o[:, :, :n], self._t[:, :, :n], self._s[:n]
+            v = self._rest[:, :k, None, start:stop]  # (3 coordinates, position/normal)
+            o, t, s = self._o[:k, :, :n], self._t[:k, :, :n], self._s[:n]
             # positions and normals at once: o = col0 x + col1 y + col2 z
             np.multiply(m[0:3, 0], v[0], out=o)
             np.multiply(m[3:6, 0], v[1], out=t)
@@ -264,6 +297,8 @@ class LinearBlendSkinner:
             o += t
             o[0] += m[9:12, 0]
             _write_rows(positions[start:stop], o[0])
+            if normals is None:
+                continue
             nn = o[1]
             np.multiply(nn, nn, out=t[0])
             np.add(t[0, 0], t[0, 1], out=s)
@@ -272,7 +307,6 @@ class LinearBlendSkinner:
             np.maximum(s, 1e-30, out=s)
             nn /= s
             _write_rows(normals[start:stop], nn)
-        return positions, normals
 
 
 class DualQuaternionSkinner:
@@ -338,6 +372,18 @@ class DualQuaternionSkinner:
         = (positions, normals) when given)."""
         palette = _check_palette(palette, self.num_joints, "dual quaternion skinning")
         positions, normals = _allocate_out(self.num_vertices, out)
+        self._skin(palette, positions, normals)
+        return positions, normals
+
+    def positions(self, palette, out=None) -> np.ndarray:
+        """palette (J, 4, 4) -> positions (V, 3) float32 only (no normals: less work)."""
+        palette = _check_palette(palette, self.num_joints, "dual quaternion skinning")
+        positions = _allocate_positions(self.num_vertices, out)
+        self._skin(palette, positions, None)
+        return positions
+
+    def _skin(self, palette: np.ndarray, positions: np.ndarray, normals) -> None:
+        k = 1 if normals is None else 2  # rows of the stacked (position, normal) work
         dq = self._dq
         dq[:-1] = transforms.dq_from_matrix(np.asarray(palette, dtype=np.float64))
         real = dq[:, :4]
@@ -360,16 +406,15 @@ class DualQuaternionSkinner:
             r[3:5] = r[0:2]
             d[3:5] = d[0:2]
             s, tr = self._s[:, :n], self._tr[:, :n]
-            a, b, o = self._a[:, :, :n], self._b[:, :, :n], self._o[:, :, :n]
-            # divide by the real part's norm (never zero: the influences are on one hemisphere
-            # and the weights are positive)
+            a, b, o = self._a[:k, :, :n], self._b[:k, :, :n], self._o[:k, :, :n]
+            # the blend is not normalized: with s2 = 2 / |r|^2 the unit-quaternion formulas
+            # below are exact (|r| is never zero: influences on one hemisphere, weights > 0)
+            s2 = s[0]
             np.multiply(r[2:6], r[2:6], out=s)
-            np.add.reduce(s, axis=0, out=s[0])
-            np.sqrt(s[0], out=s[0])
-            np.maximum(s[0], 1e-30, out=s[0])
-            np.divide(1.0, s[0], out=s[0])
-            q *= s[0]
-            # translation t = 2 (w_r d_v - w_d r_v + r_v x d_v)
+            np.add.reduce(s, axis=0, out=s2)
+            np.maximum(s2, 1e-30, out=s2)
+            np.divide(2.0, s2, out=s2)
+            # translation t = s2 (w_r d_v - w_d r_v + r_v x d_v)
             np.multiply(r[1:4], d[2:5], out=tr)
             np.multiply(r[2:5], d[1:4], out=b[0])
             tr -= b[0]
@@ -377,14 +422,14 @@ class DualQuaternionSkinner:
             tr += b[0]
             np.multiply(r[0:3], d[5], out=b[0])
             tr -= b[0]
-            tr += tr
-            # rotate positions and normals at once: a = 2 (u x v); v' = v + w a + u x a
+            tr *= s2
+            # rotate positions and normals at once: a = s2 (u x v); v' = v + w a + u x a
             u, w = r[0:5], r[5]
-            v = self._rest[:, :, start:stop]
+            v = self._rest[:k, :, start:stop]
             np.multiply(u[1:4], v[:, 2:5], out=a[:, 0:3])
             np.multiply(u[2:5], v[:, 1:4], out=b)
             np.subtract(a[:, 0:3], b, out=a[:, 0:3])
-            a[:, 0:3] += a[:, 0:3]
+            a[:, 0:3] *= s2
             a[:, 3:5] = a[:, 0:2]
             np.multiply(a[:, 0:3], w, out=o)
             o += v[:, 0:3]
@@ -394,8 +439,8 @@ class DualQuaternionSkinner:
             o -= b
             o[0] += tr
             _write_rows(positions[start:stop], o[0])
-            _write_rows(normals[start:stop], o[1])
-        return positions, normals
+            if normals is not None:
+                _write_rows(normals[start:stop], o[1])
 
 
 def skin_lbs(

@@ -258,25 +258,32 @@ def quat_angle(a, b=None) -> np.ndarray:
     return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
 
 
+def _quat_to_matrix_into(q: np.ndarray, m: np.ndarray) -> None:
+    """Write the rotation matrices of quaternions q (..., 4) into m (..., 3, 3) (a view of a
+    larger array is fine); works for any non-zero q (scaled by 2 / |q|^2)."""
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    n2 = np.einsum("...i,...i->...", q, q)
+    s = 2.0 / np.where(n2 > 0, n2, 1.0)
+    xs, ys, zs = x * s, y * s, z * s
+    xx, yy, zz = x * xs, y * ys, z * zs
+    xy, xz, yz = x * ys, x * zs, y * zs
+    wx, wy, wz = w * xs, w * ys, w * zs
+    np.subtract(1.0, yy + zz, out=m[..., 0, 0])
+    np.subtract(xy, wz, out=m[..., 0, 1])
+    np.add(xz, wy, out=m[..., 0, 2])
+    np.add(xy, wz, out=m[..., 1, 0])
+    np.subtract(1.0, xx + zz, out=m[..., 1, 1])
+    np.subtract(yz, wx, out=m[..., 1, 2])
+    np.subtract(xz, wy, out=m[..., 2, 0])
+    np.add(yz, wx, out=m[..., 2, 1])
+    np.subtract(1.0, xx + yy, out=m[..., 2, 2])
+
+
 def quat_to_matrix(q) -> np.ndarray:
     """Quaternions (..., 4) (normalized here) -> rotation matrices (..., 3, 3)."""
     q = as_float(q)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    n2 = x * x + y * y + z * z + w * w
-    s = 2.0 / np.where(n2 > 0, n2, 1.0)
-    xx, yy, zz = s * x * x, s * y * y, s * z * z
-    xy, xz, yz = s * x * y, s * x * z, s * y * z
-    wx, wy, wz = s * w * x, s * w * y, s * w * z
     m = np.empty((*q.shape[:-1], 3, 3), dtype=q.dtype)
-    m[..., 0, 0] = 1.0 - (yy + zz)
-    m[..., 0, 1] = xy - wz
-    m[..., 0, 2] = xz + wy
-    m[..., 1, 0] = xy + wz
-    m[..., 1, 1] = 1.0 - (xx + zz)
-    m[..., 1, 2] = yz - wx
-    m[..., 2, 0] = xz - wy
-    m[..., 2, 1] = yz + wx
-    m[..., 2, 2] = 1.0 - (xx + yy)
+    _quat_to_matrix_into(q, m)
     return m
 
 
@@ -418,9 +425,12 @@ def quat_between(u, v) -> np.ndarray:
     un = u / np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-300)
     vn = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-300)
     xyz = np.cross(un, vn)
-    w = 1.0 + np.sum(un * vn, axis=-1, keepdims=True)
+    # w = 1 + u.v, written as |u + v|^2 / 2 to keep its precision when v is nearly -u
+    h = un + vn
+    w = 0.5 * np.sum(h * h, axis=-1, keepdims=True)
     q = np.concatenate([xyz, w], axis=-1)
-    opposite = w[..., 0] < 1e-7
+    # |q|^2 = 4 w: only (numerically) exact opposites need another axis
+    opposite = w[..., 0] < 1e-20
     if np.any(opposite):
         uo = un[opposite]
         # a perpendicular axis: cross with the basis axis least aligned with u
@@ -439,13 +449,16 @@ def trs_to_matrix(t, q, s=None) -> np.ndarray:
     M = T R S (..., 4, 4); the leading shapes broadcast."""
     q = as_float(q)
     t = _like(q, t)
-    r = quat_to_matrix(q)
+    shape = np.broadcast_shapes(q.shape[:-1], t.shape[:-1])
     if s is not None:
-        r = r * _like(q, s)[..., None, :]  # scales the columns: R @ diag(s)
-    shape = np.broadcast_shapes(r.shape[:-2], t.shape[:-1])
-    m = np.zeros((*shape, 4, 4), dtype=q.dtype)
-    m[..., :3, :3] = r
+        s = _like(q, s)
+        shape = np.broadcast_shapes(shape, s.shape[:-1])
+    m = np.empty((*shape, 4, 4), dtype=q.dtype)
+    _quat_to_matrix_into(np.broadcast_to(q, (*shape, 4)), m[..., :3, :3])
+    if s is not None:
+        m[..., :3, :3] *= s[..., None, :]  # scales the columns: R @ diag(s)
     m[..., :3, 3] = t
+    m[..., 3, :3] = 0.0
     m[..., 3, 3] = 1.0
     return m
 
@@ -623,7 +636,9 @@ def dq_to_screw(dq) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Unit dual quaternions (..., 8) -> screw parameters (axis l (..., 3), angle (...,) in
     [0, 2 pi], pitch (...,) metres along l, moment m (..., 3) = p x l).
     Pure translations: angle 0, axis = translation direction, pitch = its length, moment 0;
-    the identity: axis (0, 1, 0), everything else 0."""
+    the identity: axis (0, 1, 0), everything else 0. Near a pure translation the screw axis
+    runs far away (|moment| ~ |translation| / angle): the decomposition is ill-conditioned
+    there by nature (dq_pow and dq_sclerp switch to an exact limit instead)."""
     dq = as_float(dq)
     batch = dq.shape[:-1]
     dq = dq.reshape(-1, 8)  # flat rows, so that masked assignment works for a single one too

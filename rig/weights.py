@@ -21,9 +21,14 @@ the mesh?") is tested against a voxelised inside/outside volume, as Pinocchio do
 distance field: the surface is rasterised into a grid (pitch = longest extent /
 `voxel_resolution`), a morphological closing seals holes up to a few voxels wide (eye sockets,
 open necks), everything not reachable from the grid border is inside, and each vertex-to-bone
-segment is sampled every half voxel. It is numpy/scipy only, costs a few tens of milliseconds
-and is indifferent to non-manifold or multi-part input. Its limit is the voxel size: gaps narrower
+segment is sampled every half voxel; per vertex only the nearest bone (and its ties) is tested,
+then the next nearest while none is visible (at most 4). It is numpy/scipy only, about 0.1 s
+for the 13k-vertex MakeHuman body, and indifferent to non-manifold or multi-part input. Its limit is the voxel size: gaps narrower
 than about two voxels (touching fingers) are not seen as outside.
+
+Coincident vertices (the UV/normal seams of glTF meshes) are welded first so that heat flows
+across seams; they get identical weights. Leaf joints' guessed segments are cut where they
+leave the mesh.
 
 Robustness, per connected component of the mesh (each reported in `BoneHeatResult.notes`):
 - no vertex of the component sees any bone (open or badly placed surface): visibility ignored
@@ -32,7 +37,7 @@ Robustness, per connected component of the mesh (each reported in `BoneHeatResul
   regularised, cotangents clamped to [0, 1e3] plus a tiny uniform (graph Laplacian) term
   ("regularised Laplacian");
 - the factorization fails or gives non-finite weights: inverse-square-distance weights to the
-  nearest visible bones ("inverse distance");
+  visible candidate bones, or all bones if none is visible ("inverse distance");
 - vertices used by no triangle get inverse-distance weights too.
 Nothing here raises on bad geometry; only malformed arrays raise RigError.
 """
@@ -79,7 +84,8 @@ class BoneHeatResult:
     fallbacks {component index: "visibility ignored" | "regularised Laplacian" |
               "inverse distance"} for the components that needed one
     timings   seconds per stage: "laplacian", "visibility", "solve", "total"
-    num_components  connected components of the mesh (triangles sharing vertices)
+    num_components  connected components of the mesh (triangles sharing vertices, after welding)
+    welded    vertices merged into a coincident one before solving (seams of glTF meshes)
     """
 
     joints: np.ndarray
@@ -88,6 +94,7 @@ class BoneHeatResult:
     fallbacks: dict[int, str] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
     num_components: int = 0
+    welded: int = 0
 
 
 # ----------------------------------------------------------------------------- bones
@@ -115,6 +122,8 @@ def bone_segments(
     if np.any(parents >= j) or np.any(parents < -1):
         raise RigError(f"bone segments: parent indices must be -1..{j - 1}")
     deform = np.ones(j, dtype=bool) if deforming is None else np.asarray(deforming, dtype=bool)
+    if deform.shape != (j,):
+        raise RigError(f"bone segments: deforming must be (J={j},) booleans, got {deform.shape}")
     segments: list[np.ndarray] = []
     owners: list[int] = []
     has_child = np.zeros(j, dtype=bool)
@@ -445,6 +454,24 @@ def _top_k(per_joint: np.ndarray, k: int, min_weight: float = 0.0) -> tuple[np.n
     return joints, weights
 
 
+def _weld(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge vertices closer than 1e-9 of the mesh extent (on a grid of that size). Returns
+    (welded vertices (W, 3), welded index of each input vertex (V,), faces (F', 3) over the
+    welded vertices without the triangles that collapsed)."""
+    extent = float(np.max(np.ptp(vertices, axis=0))) if len(vertices) > 1 else 0.0
+    if extent == 0.0:
+        return vertices, np.arange(len(vertices)), faces
+    key = np.round((vertices - vertices.min(axis=0)) / (1e-9 * extent)).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    if len(first) == len(vertices):
+        return vertices, np.arange(len(vertices)), faces
+    welded = vertices[first]
+    f = inverse[faces]
+    ok = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])
+    return welded, inverse, f[ok]
+
+
 def _as_triangles(faces, v: int) -> np.ndarray:
     faces = np.asarray(faces)
     if (
@@ -468,14 +495,14 @@ def _as_triangles(faces, v: int) -> np.ndarray:
     return faces[ok]
 
 
-def _resolve_bones(bones, joint_positions, bone_joints, leaf_fraction):
+def _resolve_bones(bones, joint_positions, bone_joints, leaf_fraction, deforming=None):
     if isinstance(bones, Skeleton):
         pos = (
             bind_pose_world(bones)[:, :3, 3]
             if joint_positions is None
             else np.asarray(joint_positions, dtype=np.float64)
         )
-        segments, owners = bone_segments(bones.parents, pos, leaf_fraction)
+        segments, owners = bone_segments(bones.parents, pos, leaf_fraction, deforming)
         has_child = np.zeros(bones.num_joints, dtype=bool)
         has_child[bones.parents[bones.parents >= 0]] = True
         leaves = ~has_child[owners]
@@ -514,7 +541,9 @@ def bone_heat(
     heat_constant: float = 1.0,
     voxel_resolution: int = 128,
     leaf_fraction: float = 0.5,
+    deforming=None,
     min_weight: float = 1e-4,
+    weld: bool = True,
     progress: bool = True,
 ) -> BoneHeatResult:
     """Bone heat weights with the details (notes on fallbacks, timings); see the module doc.
@@ -528,8 +557,11 @@ def bone_heat(
     max_influences   k, 1..8
     heat_constant    c of H_ii = c / d_i^2
     voxel_resolution voxels along the longest extent for the visibility test
-    leaf_fraction    length of a leaf joint's segment, see `bone_segments`
+    leaf_fraction    length of a leaf joint's segment, see `bone_segments` (Skeleton input; a
+                     leaf segment is also cut where it leaves the mesh)
+    deforming        (J,) bool, the joints that get weights (Skeleton input; default all)
     min_weight       influences below this share are dropped (then renormalised)
+    weld             merge coincident vertices first (seams); they get identical weights
     progress         draw a progress bar (only on a terminal; see rig.progress)
     Returns a `BoneHeatResult` with joints (V, k) uint16 and weights (V, k) float32."""
     t_start = time.perf_counter()
@@ -543,7 +575,7 @@ def bone_heat(
     v = len(vertices)
     faces = _as_triangles(faces, v)
     segments, owners, num_joints, leaves = _resolve_bones(
-        bones, joint_positions, bone_joints, leaf_fraction
+        bones, joint_positions, bone_joints, leaf_fraction, deforming
     )
     nb = len(segments)
     result = BoneHeatResult(
@@ -553,11 +585,20 @@ def bone_heat(
     if v == 0:
         return result
     timings = result.timings
+    t0 = time.perf_counter()
+    welded_of = None
+    if weld:
+        # glTF and most exporters split vertices along UV and normal seams: join coincident
+        # vertices so the heat flows across seams (and the seams do not become components)
+        vertices, welded_of, faces = _weld(vertices, faces)
+        result.welded = v - len(vertices)
+        v = len(vertices)
+    weld_seconds = time.perf_counter() - t0
 
     with Progress("automatic weights", total=3, enabled=progress) as bar:
         # --- laplacian and components
         bar.update(description="laplacian")
-        t0 = time.perf_counter()
+        t0 = time.perf_counter() - weld_seconds  # the welding counts as laplacian time
         used = np.zeros(v, dtype=bool)
         used[faces.ravel()] = True
         adjacency = sp.coo_matrix(
@@ -661,8 +702,12 @@ def bone_heat(
                         solved[ci] = True
         failed = ~solved
         if np.any(failed):
-            allowed = None
-            w_idw = _inverse_distance(d2[failed], allowed)
+            # inverse distance to the visible candidate bones (all bones if none is visible)
+            allowed = np.zeros((v, nb), dtype=bool)
+            rows = np.repeat(np.arange(v), m)
+            allowed[rows[visible.ravel()], order.ravel()[visible.ravel()]] = True
+            allowed[~allowed.any(axis=1)] = True
+            w_idw = _inverse_distance(d2[failed], allowed[failed])
             per_bone[failed] = w_idw
             for c in np.unique(comp[failed & used]):
                 result.fallbacks[int(c)] = "inverse distance"
@@ -681,6 +726,9 @@ def bone_heat(
             nearest = owners[np.argmin(d2[empty], axis=1)]
             per_joint[np.flatnonzero(empty), nearest] = 1.0
         result.joints, result.weights = _top_k(per_joint, int(max_influences), min_weight)
+        if welded_of is not None:
+            result.joints = result.joints[welded_of]
+            result.weights = result.weights[welded_of]
         timings["solve"] = time.perf_counter() - t0
         bar.advance()
 
@@ -723,7 +771,9 @@ def bone_heat_weights(
     heat_constant: float = 1.0,
     voxel_resolution: int = 128,
     leaf_fraction: float = 0.5,
+    deforming=None,
     min_weight: float = 1e-4,
+    weld: bool = True,
     progress: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Automatic skinning weights (Baran and Popovic 2007) -> (joints (V, k) uint16, weights
@@ -739,7 +789,9 @@ def bone_heat_weights(
         heat_constant=heat_constant,
         voxel_resolution=voxel_resolution,
         leaf_fraction=leaf_fraction,
+        deforming=deforming,
         min_weight=min_weight,
+        weld=weld,
         progress=progress,
     )
     return r.joints, r.weights

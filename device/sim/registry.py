@@ -21,9 +21,13 @@ __all__ = ["list_registered", "lookup", "register", "registry_dir", "unregister"
 def registry_dir() -> Path:
     """The folder holding one JSON file per running simulation (created on demand)."""
     try:
+        import warnings
+
         from platformdirs import user_runtime_dir
 
-        base = Path(user_runtime_dir("tangible-rig"))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # XDG_RUNTIME_DIR unset: platformdirs picks /tmp
+            base = Path(user_runtime_dir("tangible-rig"))
     except ImportError:
         base = Path(tempfile.gettempdir()) / f"tangible-rig-{os.getuid()}"
     path = base / "sims"

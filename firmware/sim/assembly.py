@@ -21,7 +21,16 @@ KINDS = {
     "EXTENSION": 7,
 }
 KIND_AXES = {0: [], 1: [1], 2: [0], 3: [1, 0, 1], 4: [1, 0, 2, 1], 5: [], 6: [], 7: []}
-KIND_PORTS = {0: (1, 5), 1: (1, 1), 2: (1, 1), 3: (1, 1), 4: (1, 1), 5: (2, 5), 6: (0, 0), 7: (1, 1)}
+KIND_PORTS = {
+    0: (1, 5),
+    1: (1, 1),
+    2: (1, 1),
+    3: (1, 1),
+    4: (1, 1),
+    5: (2, 5),
+    6: (0, 0),
+    7: (1, 1),
+}
 AXIS_NAMES = {"X": 0, "Y": 1, "Z": 2}
 
 
@@ -123,7 +132,10 @@ def check_tree(node, is_root, seen):
     for child in node.get("children", []):
         p = child.get("port") if isinstance(child, dict) else None
         if not isinstance(p, int) or not 0 <= p < len(ports):
-            raise AssemblyError("module %r: port %r is not a port of module %d" % (child.get("id") if isinstance(child, dict) else child, p, mid))
+            raise AssemblyError(
+                "module %r: port %r is not a port of module %d"
+                % (child.get("id") if isinstance(child, dict) else child, p, mid)
+            )
         if p in used:
             raise AssemblyError("module %d: two children on port %d" % (mid, p))
         used[p] = True

@@ -303,7 +303,9 @@ class Board:
                 self.world.set_noise(float(cmd["std"]))
             elif op == "fault":
                 axis = cmd.get("axis")
-                self.world.set_fault(int(cmd["module"]), None if axis is None else int(axis), cmd.get("on", True))
+                self.world.set_fault(
+                    int(cmd["module"]), None if axis is None else int(axis), cmd.get("on", True)
+                )
             elif op == "stall":
                 ms = int(cmd["ms"])
                 self._reply(reply)

@@ -84,7 +84,9 @@ def main():
     hub = Hub(board.hub_hal)
     board.hub = hub
     hub.boot()
-    sys.stdout.write('{"ready": true, "modules": %d, "channels": %d}\n' % (len(hub.nodes), hub.channel_count))
+    sys.stdout.write(
+        '{"ready": true, "modules": %d, "channels": %d}\n' % (len(hub.nodes), hub.channel_count)
+    )
     try:
         while hub.running:
             hub.step()

@@ -61,7 +61,7 @@ _WAVE = {
     ("r_shoulder", 0): (0.3, 0.0, 0.0),
     ("r_elbow", 0): (0.9, 0.6, 1.2),
     ("r_wrist", 0): (0.0, 0.4, 1.2),
-    ("l_shoulder", 2): (0.9, 0.1, 0.25),
+    ("l_shoulder", 2): (-1.1, 0.1, 0.25),  # left arm down at the side
     ("head", 0): (0.0, 0.3, 0.25),
     ("head", 1): (0.15, 0.0, 0.0),
     ("spine", 0): (0.0, 0.15, 0.25),
@@ -143,7 +143,9 @@ class World:
                     t = float(fr[0])
                     angles = [float(a) for a in fr[1]]
                 except (TypeError, ValueError, IndexError):
-                    raise MotionError("motion: module %s: keyframe %r is not [t, [angles]]" % (key, fr))
+                    raise MotionError(
+                        "motion: module %s: keyframe %r is not [t, [angles]]" % (key, fr)
+                    )
                 if t < prev:
                     raise MotionError("motion: module %s: keyframe times must not decrease" % key)
                 prev = t
@@ -168,7 +170,9 @@ class World:
             elif self.motion == "keys":
                 frames = self._keys.get(str(c.module_id)) or self._keys.get(c.name)
                 if frames:
-                    c.keys = [(t, a[c.axis_index] if c.axis_index < len(a) else 0.0) for t, a in frames]
+                    c.keys = [
+                        (t, a[c.axis_index] if c.axis_index < len(a) else 0.0) for t, a in frames
+                    ]
 
     def angle(self, c, t):
         """Joint angle (radians) of channel c at t seconds since boot."""

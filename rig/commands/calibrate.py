@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 
 HELP = "capture the puppet held in the character's rest pose and store the offsets per module"
 
@@ -37,8 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--motion",
-        default="still",
-        help="with --mock: the simulator's motion while capturing (default still)",
+        default="static",
+        help="with --mock: the simulator's motion while capturing (default static)",
     )
 
 
@@ -70,6 +71,8 @@ def run(args: argparse.Namespace) -> int:
             )
             try:
                 input()
+                if not sys.stdin.isatty():
+                    print()
             except EOFError:
                 raise RigError(
                     "rig calibrate: no input to confirm the pose; pass --yes to capture now"

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
 
     from rig.character import Character
     from rig.errors import FormatError
-    from rig.formats import load_character, load_motion, save_bvh, save_gltf
+    from rig.formats import load_character, save_bvh, save_gltf
     from rig.formats.bvh import load_bvh
     from rig.formats.posing import motion_on_skeleton, pick_animation
 
@@ -53,17 +53,20 @@ def run(args: argparse.Namespace) -> int:
         if args.animation not in (None, "0", clip.name):
             raise FormatError(f"{src}: a BVH file has one motion; drop --animation")
     else:
-        motion = load_motion(src)
-        motion_skeleton = motion.skeleton
-        clip = pick_animation(motion.animations, args.animation, str(src))
-        fps_in = motion.fps
+        source = load_character(src)  # keeps its meshes for a .glb output
+        motion_skeleton = source.skeleton
+        clip = pick_animation(source.animations, args.animation, str(src))
+        fps_in = None
     fps = args.fps or fps_in or 30.0
 
     if args.character:
         target = load_character(args.character)
         anim = motion_on_skeleton(motion_skeleton, clip, target.skeleton, fps)
-    else:
+    elif src.suffix.lower() == ".bvh":
         target = Character(src.stem, motion_skeleton, [], [])
+        anim = clip
+    else:
+        target = source
         anim = clip
     if suffix == ".bvh":
         save_bvh(out, target.skeleton, anim, fps=fps, order=args.order)

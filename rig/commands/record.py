@@ -64,15 +64,8 @@ def run(args: argparse.Namespace) -> int:
 
     from device.driver import Driver
     from device.recording import SessionRecorder
-    from rig.session import recorded_metadata
+    from rig.session import recorded_attachments, recorded_metadata
 
-    metadata = recorded_metadata(
-        character=args.character,
-        mapping=args.mapping,
-        filters=_default_filters(),
-        calibration=_user_calibration(),
-        extra={"source": {"mock": bool(args.mock), "port": args.port, "rate_hz": args.rate}},
-    )
     sim = None
     if args.mock:
         from device.sim import SimulatedArmature
@@ -82,9 +75,19 @@ def run(args: argparse.Namespace) -> int:
         if callable(start):
             start()
         driver = Driver(sim.port, rate_hz=args.rate)
+        names = {m.module_id: m.name for m in sim.assembly.modules}
     else:
         driver = Driver(args.port, rate_hz=args.rate)
-    recorder = SessionRecorder(metadata=metadata)
+        names = {}
+    metadata = recorded_metadata(
+        character=args.character,
+        mapping=args.mapping,
+        filters=_default_filters(),
+        calibration=_user_calibration(),
+        module_names=names,
+        extra={"source": {"mock": bool(args.mock), "port": args.port, "rate_hz": args.rate}},
+    )
+    recorder = SessionRecorder(metadata=metadata, attachments=recorded_attachments(args.character))
     recorder.attach(driver)  # before start: the take holds the handshake too
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 WAIT_FOR_DEVICE_S = 15.0
+MOCK_ACTIONS = ("unplug", "replug", "stall", "detach", "attach")
 
 HELP = "show a character live: driven by the armature (or --mock), GPU-skinned, with a HUD"
 
@@ -68,7 +69,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="drive it with the simulated armature (the real firmware under MicroPython)",
     )
-    src.add_argument("--port", help="serial port (or HID path) of an armature or of `rig sim`")
+    src.add_argument(
+        "--port",
+        help="the armature: a serial port (/dev/ttyACM0, COM3), hid:SERIAL, serial:SERIAL, "
+        "sim:SERIAL (a running `rig sim`), or 'auto' (the first one `rig devices` lists)",
+    )
     src.add_argument("--mapping", type=Path, help="mapping file: device modules -> skeleton joints")
     src.add_argument("--no-filter", action="store_true", help="start with the One Euro filter off")
     src.add_argument(
@@ -76,8 +81,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=_events,
         default=[],
         metavar="T:ACTION[:ARG],...",
-        help="with --mock: simulated-armature actions at times (seconds), e.g. "
-        "'1:unplug,2:replug' or '1:detach:MODULE,2:attach:MODULE'",
+        help="with --mock: simulated-armature actions at times (seconds from the first frame): "
+        "unplug, replug, stall[:S], detach:MODULE, attach:MODULE (name or id; re-attaches what "
+        "detach removed), e.g. '1:unplug,2:replug,3:detach:l_elbow,4:attach:l_elbow'",
     )
     look = parser.add_argument_group("view")
     look.add_argument(
@@ -157,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
         title=f"Tangible Rig - {character.name}",
         keys=args.keys,
     )
-    device_path = "mock" if args.mock else args.port
+    device_path = "mock" if args.mock else _resolve_port(args.port)
     if device_path is None:
         source, playback = _character_source(character, args.animation)
         on_frame = None
@@ -180,6 +186,29 @@ def run(args: argparse.Namespace) -> int:
     if args.stats is None and args.offscreen:
         print(f"rig view: {stats['frames']} frames, {stats['fps']:.1f} fps", file=sys.stderr)
     return 0
+
+
+def _resolve_port(port: str | None) -> str | None:
+    """--port as given, or for 'auto' the first armature found (real ones before simulations)."""
+    if port != "auto":
+        return port
+    from device.discovery import list_devices
+    from device.errors import DeviceError
+
+    found = sorted(list_devices(), key=lambda d: d.kind == "sim")
+    if not found:
+        raise DeviceError(
+            "--port auto: no armature found; plug one in, start `rig sim`, or use --mock"
+        )
+    chosen = found[0]
+    # By serial number where there is one: the driver finds the hub again after a replug.
+    spec = (
+        f"sim:{chosen.serial_number}"
+        if chosen.kind == "sim" and chosen.serial_number
+        else chosen.spec
+    )
+    print(f"rig view: using {chosen.description} ({spec})", file=sys.stderr)
+    return spec
 
 
 def _load_character(path: Path | None):
@@ -205,6 +234,7 @@ def _device_source(character, device_path: str, args):
     per-frame hook that plays --mock-events, and the clean-up call."""
     import time
 
+    from device.errors import DeviceError
     from rig.errors import RigError
     from rig.live import LivePipeline, close_device, open_device, sim_module_names
 
@@ -220,20 +250,70 @@ def _device_source(character, device_path: str, args):
         )
         events = list(args.mock_events)
         for _, action, _ in events:
-            if not callable(getattr(sim, action, None)):
-                raise RigError(f"--mock-events: the simulated armature has no action {action!r}")
-        if args.offscreen:
-            # A headless run records a fixed number of frames: start them once the device
-            # streams (a window shows "connecting" instead, and never waits).
-            deadline = time.monotonic() + WAIT_FOR_DEVICE_S
-            while driver.latest() is None and time.monotonic() < deadline:
-                time.sleep(0.01)
+            if action not in MOCK_ACTIONS:
+                raise RigError(
+                    f"--mock-events: unknown action {action!r}; use one of {', '.join(MOCK_ACTIONS)}"
+                )
     except BaseException:
         close_device(driver, sim)
         raise
     if not events:
         return pipeline, None, cleanup
     t0: list[float] = []
+    detached: dict[int, tuple[int, int, dict]] = {}  # module id -> (parent, port, subtree)
+
+    detached_names: dict[str, int] = {}
+
+    def module_id(text: str) -> int:
+        try:
+            return int(text, 0)
+        except ValueError:
+            if text in detached_names:  # no longer in the assembly: it was detached
+                return detached_names[text]
+            return sim.assembly.by_name(text).module_id
+
+    def perform(action: str, params: list[str]) -> None:
+        if action == "unplug":
+            sim.unplug()
+        elif action == "replug":
+            sim.replug()
+        elif action == "stall":
+            sim.stall(float(params[0]) if params else 1.0)
+        elif action == "detach":
+            m = sim.assembly.module(module_id(params[0]))
+            detached[m.module_id] = (m.parent_id, m.parent_port, sim.detach(m.module_id))
+            detached_names[m.name] = m.module_id
+        elif action == "attach":
+            mid = module_id(params[0])
+            if mid not in detached:
+                raise RigError(f"module {params[0]} was not detached by an earlier event")
+            parent, port, subtree = detached.pop(mid)
+            sim.attach(parent, port, subtree)
+
+    # The simulator's actions (a replug boots the firmware) run on their own thread, in
+    # order, so the frame loop keeps drawing (and shows the device state) meanwhile.
+    import queue
+    import threading
+
+    pending: queue.SimpleQueue = queue.SimpleQueue()
+
+    def worker() -> None:
+        while (item := pending.get()) is not None:
+            action, params, viewer = item
+            try:
+                perform(action, params)
+                viewer.notify(f"simulated armature: {action} {' '.join(params)}".strip())
+            except (RigError, DeviceError, KeyError, IndexError, ValueError) as exc:
+                viewer.notify(f"--mock-events {action}: {exc}", seconds=5.0)
+
+    thread = threading.Thread(target=worker, name="rig-mock-events", daemon=True)
+    thread.start()
+
+    def stop_worker() -> None:
+        pending.put(None)
+        thread.join(timeout=30)
+
+    cleanup.append(stop_worker)  # runs before the device is closed (reverse order)
 
     def on_frame(i: int, viewer) -> None:
         now = time.monotonic()
@@ -241,7 +321,6 @@ def _device_source(character, device_path: str, args):
             t0.append(now)
         while events and now - t0[0] >= events[0][0]:
             _, action, params = events.pop(0)
-            getattr(sim, action)(*params)
-            viewer.notify(f"simulated armature: {action} {' '.join(params)}".strip())
+            pending.put((action, params, viewer))
 
     return pipeline, on_frame, cleanup

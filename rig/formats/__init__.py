@@ -3,7 +3,7 @@
     load_character(path, skeleton=None) -> Character     .glb .gltf .bvh, plain meshes, "default"
     load_motion(path) -> Motion                          .bvh .glb .gltf
     default_character() -> Character                     the packaged MakeHuman-based humanoid
-    load_bvh / save_bvh, load_gltf / save_gltf, save_mesh, retarget
+    load_bvh / save_bvh, load_gltf / save_gltf, save_mesh, retarget, load_skeleton_file
 
 Every loader raises `FormatError` (a `RigError`) naming the file on malformed input.
 """
@@ -21,6 +21,7 @@ from rig.formats.default import default_character
 from rig.formats.gltf import load_gltf, save_gltf
 from rig.formats.mesh import MESH_SUFFIXES, load_mesh_character, save_mesh
 from rig.formats.retarget import match_joints, retarget
+from rig.formats.skeleton_file import load_skeleton_file
 from rig.skeleton import Skeleton
 
 __all__ = [
@@ -32,6 +33,7 @@ __all__ = [
     "load_character",
     "load_gltf",
     "load_motion",
+    "load_skeleton_file",
     "match_joints",
     "retarget",
     "save_bvh",

@@ -180,9 +180,12 @@ def load_bvh(path: str | Path, scale: float = 1.0) -> tuple[Skeleton, Animation,
     )
     if motion_line is None:
         raise FormatError(f"{path}: no MOTION section (is this a BVH file?)")
-    names, parents, offsets, channels, end_sites = _parse_hierarchy(
-        path, _Tokens(path, lines[:motion_line])
-    )
+    try:
+        names, parents, offsets, channels, end_sites = _parse_hierarchy(
+            path, _Tokens(path, lines[:motion_line])
+        )
+    except RecursionError:
+        raise FormatError(f"{path}: the joint hierarchy is nested too deeply") from None
     total = sum(len(c) for c in channels)
 
     # --- MOTION header

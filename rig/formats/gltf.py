@@ -27,7 +27,7 @@ from rig.animation import Animation, Channel
 from rig.character import Character, SkinnedMesh
 from rig.errors import FormatError
 from rig.skeleton import Skeleton
-from rig.transforms import matrix_to_trs, quat_normalize, trs_to_matrix
+from rig.transforms import matrix_to_trs, quat_mul, quat_normalize, trs_to_matrix
 
 GLB_MAGIC = b"glTF"
 CHUNK_JSON = 0x4E4F534A
@@ -203,7 +203,7 @@ def _view_bytes(doc: GltfDocument, view_index: int, what: str) -> tuple[bytes, i
     if not 0 <= view_index < len(views):
         raise _err(doc.path, f"{what}: bufferView {view_index} does not exist")
     view = views[view_index]
-    if not 0 <= view.buffer < len(doc.buffers):
+    if view.buffer is None or not 0 <= view.buffer < len(doc.buffers):
         raise _err(doc.path, f"{what}: bufferView {view_index} names missing buffer {view.buffer}")
     buf = doc.buffers[view.buffer]
     start = view.byteOffset or 0
@@ -535,6 +535,17 @@ def _influences(
 def load_gltf(path: str | Path) -> Character:
     """A `Character` from a .glb/.gltf file (see the module docstring for the model space)."""
     doc = read_document(path)
+    try:
+        return _load_document(doc)
+    except (TypeError, ValueError, KeyError, IndexError, AttributeError) as exc:
+        # a required property missing (None) or of the wrong type somewhere in the JSON
+        raise _err(
+            doc.path, f"malformed glTF: a property is missing or has the wrong type ({exc})"
+        ) from None
+
+
+def _load_document(doc: GltfDocument) -> Character:
+    path = doc.path
     g = doc.gltf
     nodes = g.nodes or []
     parents = _node_parents(doc)
@@ -557,10 +568,21 @@ def load_gltf(path: str | Path) -> Character:
         common = 0
         while all(len(p) > common for p in paths) and len({p[common] for p in paths}) == 1:
             common += 1
-        # everything from the common ancestor down (or from each root if there is none)
+        # everything from the common ancestor down (or from each root if there is none); an
+        # animated ancestor of it (root motion on an "Armature" node) joins the skeleton too
+        top = max(common - 1, 0)
+        animated = {
+            ch.target.node
+            for a in g.animations or []
+            for ch in a.channels or []
+            if ch.target is not None and ch.target.path in ("translation", "rotation", "scale")
+        }
+        above = [k for k in range(top) if paths[0][k] in animated]
+        if above:
+            top = above[0]
         included = set()
         for p in paths:
-            included.update(p[max(common - 1, 0) :])
+            included.update(p[top:])
     else:
         scene_index = g.scene if g.scene is not None else 0
         scenes = g.scenes or []
@@ -706,16 +728,45 @@ def load_gltf(path: str | Path) -> Character:
                 )
             )
 
+    # skeleton roots carry their (non-joint) ancestors' transform in their rest pose; their
+    # animation channels get it too
+    baked = {
+        node_to_joint[n]: world[int(parents[n])]
+        for n in order_nodes
+        if parents[n] >= 0 and int(parents[n]) not in position
+    }
     animations = [
-        _animation(doc, ai, anim, node_to_joint, skeleton)
+        _animation(doc, ai, anim, node_to_joint, skeleton, baked)
         for ai, anim in enumerate(g.animations or [])
     ]
     name = Path(path).stem
     return Character(name, skeleton, meshes, [a for a in animations if a.channels], Path(path))
 
 
+def _bake_parent(path: str, values: np.ndarray, parent: np.ndarray, cubic: bool) -> np.ndarray:
+    """Channel values (N, k) or (N, 3, k) of a root joint re-expressed with its baked parent
+    transform `parent` (4, 4) applied: M = parent @ T R S. Exact for a parent with uniform
+    scale; interpolation commutes with these linear maps (tangents take the linear part)."""
+    t, q, s = matrix_to_trs(parent)
+    if path == "rotation":
+        return quat_mul(np.broadcast_to(q, values.shape), values)
+    if path == "scale":
+        return values * np.abs(s).mean()
+    out = values @ parent[:3, :3].T
+    if cubic:
+        out[:, 1] += parent[:3, 3]  # only the values move; tangents are directions
+    else:
+        out += parent[:3, 3]
+    return out
+
+
 def _animation(
-    doc: GltfDocument, ai: int, anim, node_to_joint: dict, skeleton: Skeleton
+    doc: GltfDocument,
+    ai: int,
+    anim,
+    node_to_joint: dict,
+    skeleton: Skeleton,
+    baked: dict[int, np.ndarray] | None = None,
 ) -> Animation:
     channels: list[Channel] = []
     seen: set[tuple[int, str]] = set()
@@ -760,6 +811,8 @@ def _animation(
         if not np.all(np.maximum.accumulate(times) == times):
             raise _err(doc.path, f"{what}: key times are not increasing")
         seen.add((joint, target.path))
+        if baked and joint in baked:
+            values = _bake_parent(target.path, values, baked[joint], interp == "CUBICSPLINE")
         channels.append(
             Channel(skeleton.names[joint], target.path, times[keep], values[keep], interp)
         )

@@ -50,6 +50,11 @@ HELP: tuple[tuple[str | None, str], ...] = (
     ("wheel", "zoom"),
     ("F10", "frame the character"),
 )
+RECORDER_HELP: tuple[tuple[str | None, str], ...] = (
+    (None, "Recording"),
+    ("R", "start / stop recording"),
+    ("M", "add a marker"),
+)
 PLAYBACK_HELP: tuple[tuple[str | None, str], ...] = (
     (None, "Playback"),
     ("Space", "pause / resume"),
@@ -90,13 +95,14 @@ class FrameStats:
         self.frame_ms = np.zeros(capacity)
         self.latency_ms = np.zeros(capacity)
         self.loop_ms = np.zeros(capacity)
+        self.loop_cpu_ms = np.zeros(capacity)  # the same span in this thread's CPU time
         self.frames = 0
         self.latency_count = 0
         self.first_ns: int | None = None
         self.last_ns: int | None = None
         self.last_sequence: int | None = None
 
-    def add(self, start_ns: int, draw_ns: int, done_ns: int, sample) -> None:
+    def add(self, start_ns: int, draw_ns: int, done_ns: int, sample, loop_cpu_ns: int = 0) -> None:
         self.seen += 1
         if self.seen <= self.warmup:
             self.last_sequence = getattr(sample, "sequence", None)
@@ -104,6 +110,7 @@ class FrameStats:
         i = self.frames % self.capacity
         self.frame_ms[i] = (done_ns - self.last_ns) * 1e-6 if self.last_ns is not None else math.nan
         self.loop_ms[i] = (draw_ns - start_ns) * 1e-6
+        self.loop_cpu_ms[i] = loop_cpu_ns * 1e-6
         if self.first_ns is None:
             self.first_ns = done_ns
             self.frame_ms[i] = math.nan
@@ -137,6 +144,9 @@ class FrameStats:
 
     def loop_times(self, last: int | None = None) -> np.ndarray:
         return self._recent(self.loop_ms, self.frames, self.capacity, last)
+
+    def loop_cpu_times(self, last: int | None = None) -> np.ndarray:
+        return self._recent(self.loop_cpu_ms, self.frames, self.capacity, last)
 
     @property
     def fps(self) -> float:
@@ -208,6 +218,9 @@ class Viewer:
         self._snapshot_request: Path | None = None
         self.snapshots: list[Path] = []
         self._calibration = None
+        self._pins_saved: list[str] = []
+        self._frame_start_ns = 0
+        self._loop_cpu_ns = 0
         self.states: list[tuple[str, int]] = []  # (device state text, first frame) changes
 
     # -- helpers reading the optional live pipeline --------------------------------------
@@ -282,8 +295,13 @@ class Viewer:
             if not hasattr(self.source, "toggle_pin") or not names:
                 self.notify("pins: none configured")
             else:
-                active = set(self.active_pins())
-                targets = [n for n in names if n in active] if active else names
+                # Off: remember which pins were on. On: bring those back (all, if none were).
+                active = self.active_pins()
+                if active:
+                    self._pins_saved = active
+                    targets = active
+                else:
+                    targets = [n for n in (self._pins_saved or names) if n in names]
                 for n in targets:
                     self.source.toggle_pin(n)
                 on = self.active_pins()
@@ -350,8 +368,11 @@ class Viewer:
 
             try:
                 path = calibrate()
-                self.notify(f"calibrated: this pose is the rest pose (saved {path})" if path
-                            else "calibrated: this pose is the rest pose")
+                self.notify(
+                    f"calibrated: this pose is the rest pose (saved {path})"
+                    if path
+                    else "calibrated: this pose is the rest pose"
+                )
             except (RigError, DeviceError) as exc:
                 self.notify(f"calibration failed: {exc}", seconds=6.0)
 
@@ -407,6 +428,7 @@ class Viewer:
         if viewport is not None and tuple(viewport) != tuple(self.viewport):
             self.resize(*viewport)
         start_ns = time.monotonic_ns()
+        start_cpu_ns = time.thread_time_ns()
         if not self.paused or self.frame is None:
             self.frame = self.source.update(start_ns)
         frame = self.frame
@@ -415,6 +437,7 @@ class Viewer:
         # The loop's own share of the latency ends here: the GPU work (on llvmpipe, even the
         # vertex stage inside the draw call) is the frame time.
         draw_ns = time.monotonic_ns()
+        self._loop_cpu_ns = time.thread_time_ns() - start_cpu_ns
         self.renderer.render(
             self.camera,
             self.viewport,
@@ -434,7 +457,7 @@ class Viewer:
         done_ns = time.monotonic_ns() if done_ns is None else done_ns
         sample = getattr(self.frame, "sample", None) if not self.paused else None
         frame_index = self.stats.seen
-        self.stats.add(self._frame_start_ns, draw_ns, done_ns, sample)
+        self.stats.add(self._frame_start_ns, draw_ns, done_ns, sample, self._loop_cpu_ns)
         state = status_field(getattr(self.frame, "status", None), "state")
         if state is not None and (not self.states or self.states[-1][0] != state):
             self.states.append((str(state), frame_index))
@@ -469,7 +492,8 @@ class Viewer:
         ms = float(np.mean(frame_ms)) if len(frame_ms) else 0.0
         skin = "DQS (dual quaternion)" if self.renderer.skinning == "dqs" else "LBS (linear blend)"
         lines.append((f"{self.character.name}   {self.renderer.num_vertices} vertices", WHITE))
-        lines.append((f"{fps:5.1f} fps  {ms:5.1f} ms   skinning {skin}", WHITE))
+        rate = f"{fps:5.1f} fps  {ms:5.1f} ms" if len(frame_ms) else "  - fps"
+        lines.append((f"{rate}   skinning {skin}", WHITE))
         status = getattr(self.frame, "status", None)
         if status is not None:
             connected = bool(status_field(status, "connected", default=False))
@@ -567,6 +591,7 @@ class Viewer:
 
     def _draw_help(self, batch, width: float) -> None:
         rows = HELP + (PLAYBACK_HELP if self.playback is not None else ())
+        rows += RECORDER_HELP if self.recorder is not None else ()
         lh = self.hud.atlas.line_height
         key_w = max(batch.text_width(k) for k, _ in rows if k) + 16
         text_w = max(batch.text_width(t) + (key_w if k else 0) for k, t in rows)
@@ -602,6 +627,8 @@ class Viewer:
             "latency_samples": int(min(self.stats.latency_count, self.stats.capacity)),
             "loop_ms_p50": _percentile(loop, 50),
             "loop_ms_p99": _percentile(loop, 99),
+            "loop_cpu_ms_p50": _percentile(self.stats.loop_cpu_times(), 50),
+            "loop_cpu_ms_p99": _percentile(self.stats.loop_cpu_times(), 99),
             "dropped": int(status_field(status, "dropped", default=0) or 0),
             "crc_errors": int(status_field(status, "crc_errors", default=0) or 0),
             "connected": bool(status_field(status, "connected", default=False)),

@@ -84,6 +84,24 @@ class OrbitCamera:
         """Projection @ view (4, 4) float64."""
         return self.projection() @ self.view()
 
+    def _state(self) -> tuple:
+        t = self.target
+        return (float(t[0]), float(t[1]), float(t[2]), self.yaw, self.pitch, self.distance,
+                self.fov_y, self.aspect)  # fmt: skip
+
+    def view_projection_bytes(self) -> bytes:
+        """view_projection() as GLSL mat4 bytes, recomputed only when the camera moved."""
+        state = self._state()
+        if getattr(self, "_cache_state", None) != state:
+            self._cache_state = state
+            self._cache_vp = gl_bytes(self.view_projection())
+            self._cache_eye = tuple(float(x) for x in self.eye)
+        return self._cache_vp
+
+    def eye_tuple(self) -> tuple[float, float, float]:
+        self.view_projection_bytes()
+        return self._cache_eye
+
     # -- interaction (pixels in, from mouse drags and the wheel) ----------------------------
     def orbit(self, dx_px: float, dy_px: float, speed: float = 0.008) -> None:
         self.yaw -= dx_px * speed

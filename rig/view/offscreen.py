@@ -28,6 +28,25 @@ def create_egl_context():
         ) from None
 
 
+def gil_free_finish(ctx):
+    """A glFinish that releases Python's GIL while llvmpipe finishes the frame (moderngl's
+    ctx.finish holds it: the device driver's reader thread would stall for the whole frame
+    and stamp its samples late). glFinish through ctypes (which drops the GIL around foreign
+    calls), from eglGetProcAddress; ctx.finish if that is not available."""
+    import ctypes
+
+    try:
+        egl = ctypes.CDLL("libEGL.so.1")
+        egl.eglGetProcAddress.restype = ctypes.c_void_p
+        egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
+        address = egl.eglGetProcAddress(b"glFinish")
+    except (OSError, AttributeError):
+        address = None
+    if not address:
+        return ctx.finish
+    return ctypes.CFUNCTYPE(None)(address)
+
+
 class VideoWriter:
     """Frames (RGB, rows bottom-up as OpenGL reads them) into an H.264 MP4 via imageio-ffmpeg."""
 
@@ -75,6 +94,7 @@ def run_offscreen(
     depth = ctx.depth_renderbuffer((width, height))
     fbo = ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
     viewer = Viewer(ctx, character, source, options, playback=playback, recorder=recorder)
+    finish = gil_free_finish(ctx)
     fps = 60.0 if options.fps is None else float(options.fps)
     period_ns = int(1e9 / fps) if fps > 0 else 0
     frames = options.frames
@@ -100,7 +120,7 @@ def run_offscreen(
                 break
             fbo.use()
             draw_ns = viewer.draw((width, height))
-            ctx.finish()  # "drawn": the GPU (llvmpipe) has finished the frame
+            finish()  # "drawn": the GPU (llvmpipe) has finished the frame
             viewer.frame_done(draw_ns)
             request = viewer.take_snapshot_request()
             if request is not None:
@@ -120,7 +140,7 @@ def run_offscreen(
             fbo.use()
             viewer.refresh_hud()
             viewer.draw((width, height))
-            ctx.finish()
+            finish()
             viewer.snapshots.append(
                 save_png(options.snapshot, fbo.read(components=3), (width, height))
             )

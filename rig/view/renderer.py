@@ -21,7 +21,7 @@ import numpy as np
 
 from rig.character import Character, SkinnedMesh
 from rig.errors import RigError
-from rig.view.camera import OrbitCamera, gl_bytes
+from rig.view.camera import OrbitCamera
 
 SKINNING_MODES = ("lbs", "dqs")
 
@@ -51,8 +51,14 @@ DRIVEN_BONE_COLOR = (0.20, 0.85, 1.00, 1.0)
 PINNED_BONE_COLOR = (1.00, 0.35, 0.30, 1.0)
 HELD_BONE_COLOR = (1.00, 0.60, 0.15, 1.0)
 
-KEY_LIGHT = np.array([0.45, 0.80, 0.55])
-FILL_LIGHT = np.array([-0.6, 0.25, -0.45])
+# Directions towards the lights (unit, model space): a warm key from above front right and a
+# cool fill from the back left.
+KEY_LIGHT = tuple(
+    float(x) for x in np.array([0.45, 0.80, 0.55]) / np.linalg.norm([0.45, 0.80, 0.55])
+)
+FILL_LIGHT = tuple(
+    float(x) for x in np.array([-0.6, 0.25, -0.45]) / np.linalg.norm([-0.6, 0.25, -0.45])
+)
 
 
 def shader_source(name: str) -> str:
@@ -347,8 +353,8 @@ class Renderer:
         ctx.viewport = (0, 0, int(viewport[0]), int(viewport[1]))
         ctx.clear(*clear_color, 1.0, depth=1.0)
         camera.aspect = viewport[0] / max(viewport[1], 1)
-        vp = gl_bytes(camera.view_projection())
-        eye = tuple(float(x) for x in camera.eye)
+        vp = camera.view_projection_bytes()
+        eye = camera.eye_tuple()
 
         ctx.enable(mgl.DEPTH_TEST)
         ctx.front_face = "ccw"
@@ -356,8 +362,8 @@ class Renderer:
         self._bind_bones(prog)
         prog["u_view_projection"].write(vp)
         prog["u_eye"].value = eye
-        prog["u_key_direction"].value = tuple(KEY_LIGHT / np.linalg.norm(KEY_LIGHT))
-        prog["u_fill_direction"].value = tuple(FILL_LIGHT / np.linalg.norm(FILL_LIGHT))
+        prog["u_key_direction"].value = KEY_LIGHT
+        prog["u_fill_direction"].value = FILL_LIGHT
         prog["u_tint"].value = (1.0, 1.0, 1.0)
         for m in self.meshes:
             if not m.num_indices:
@@ -447,41 +453,53 @@ class Renderer:
             obj.release()
 
 
-def floor_grid(centre: tuple[float, float, float], cell: float, extent: float) -> np.ndarray:
+def floor_grid(
+    centre: tuple[float, float, float], cell: float, extent: float, segments: int = 8
+) -> np.ndarray:
     """Line vertices (N, 7) float32 (x, y, z, r, g, b, a) of a floor grid around `centre`
-    (metres): minor lines every `cell`, major ones every 10 cells, the X axis red and the Z axis
-    blue; each line is cut into segments whose alpha fades with the distance from the centre."""
+    (metres): major lines every 10 cells out to `extent`, minor lines every `cell` out to half
+    of it, the X axis red and the Z axis blue. Each line is cut into `segments` pieces whose
+    alpha fades with the distance from the centre (line count is what llvmpipe pays for)."""
     cx, cy, cz = centre
-    n = int(np.ceil(extent / cell))
-    offsets = np.arange(-n, n + 1)
-    segments = 16
-    t = np.linspace(-n * cell, n * cell, segments + 1)
-    a, b = t[:-1], t[1:]
     rows = []
-    for axis in (0, 1):  # lines parallel to Z (varying x), then parallel to X
-        for k in offsets:
-            coordinate = (
-                (np.floor(cx / cell) + k) * cell if axis == 0 else (np.floor(cz / cell) + k) * cell
-            )
-            on_axis = abs(coordinate) < cell * 1e-3
-            major = (round(coordinate / cell) % 10) == 0
-            if on_axis:
-                color = (0.80, 0.28, 0.28) if axis == 1 else (0.30, 0.45, 0.85)
-                alpha = 0.9
-            elif major:
-                color, alpha = (0.60, 0.62, 0.67), 0.7
+    for spacing, reach, color, alpha in (
+        (cell, extent / 2.0, (0.40, 0.42, 0.46), 0.35),
+        (cell * 10.0, extent, (0.60, 0.62, 0.67), 0.7),
+    ):
+        n = int(np.floor(reach / spacing))
+        for axis, c_across, c_along in ((0, cx, cz), (1, cz, cx)):
+            across = (np.round(c_across / spacing) + np.arange(-n, n + 1)) * spacing
+            if spacing == cell:  # minor lines: skip those a major line (or an axis) covers
+                across = across[np.abs(np.round(across / cell)) % 10 != 0]
             else:
-                color, alpha = (0.40, 0.42, 0.46), 0.35
-            for s0, s1 in zip(a, b, strict=True):
-                for s in (s0, s1):
-                    if axis == 0:
-                        x, z = coordinate, cz + s
-                    else:
-                        x, z = cx + s, coordinate
-                    d = np.hypot(x - cx, z - cz) / (n * cell)
-                    fade = float(np.clip(1.0 - (d - 0.35) / 0.65, 0.0, 1.0))
-                    rows.append((x, cy, z, *color, alpha * fade))
-    return np.array(rows, dtype=np.float32)
+                across = across[np.abs(across) > cell * 1e-3]
+            along = c_along + np.linspace(-reach, reach, segments + 1)
+            ends = np.stack([along[:-1], along[1:]], axis=1).reshape(-1)  # (2 * segments,)
+            a, b = np.meshgrid(across, ends, indexing="ij")
+            x, z = (a, b) if axis == 0 else (b, a)
+            d = np.hypot(x - cx, z - cz) / reach
+            fade = np.clip(1.0 - (d - 0.35) / 0.65, 0.0, 1.0) * alpha
+            block = np.zeros((a.size, 7), dtype=np.float32)
+            block[:, 0], block[:, 1], block[:, 2] = x.ravel(), cy, z.ravel()
+            block[:, 3:6] = color
+            block[:, 6] = fade.ravel()
+            rows.append(block)
+    # The axes through the origin, when the grid reaches them.
+    along = np.linspace(-extent, extent, segments + 1)
+    ends = np.stack([along[:-1], along[1:]], axis=1).reshape(-1)
+    for axis, color in ((0, (0.30, 0.45, 0.85)), (1, (0.80, 0.28, 0.28))):
+        fixed = cx if axis == 0 else cz
+        if abs(fixed) > extent:
+            continue
+        x = np.zeros_like(ends) if axis == 0 else cx + ends
+        z = cz + ends if axis == 0 else np.zeros_like(ends)
+        d = np.hypot(x - cx, z - cz) / extent
+        block = np.zeros((len(ends), 7), dtype=np.float32)
+        block[:, 0], block[:, 1], block[:, 2] = x, cy, z
+        block[:, 3:6] = color
+        block[:, 6] = np.clip(1.0 - (d - 0.35) / 0.65, 0.0, 1.0) * 0.9
+        rows.append(block)
+    return np.concatenate(rows)
 
 
 def _used(program, layout):

@@ -28,16 +28,20 @@ def create_window(options: ViewOptions, backend: str | None = None):
     import importlib
 
     errors = []
+    import warnings
+
     for name in (backend,) if backend else BACKENDS:
         try:
             module = importlib.import_module(f"moderngl_window.context.{name}")
-            return module.Window(
-                title=options.title,
-                size=options.size,
-                resizable=True,
-                vsync=True,
-                gl_version=(3, 3),
-            )
+            with warnings.catch_warnings():  # glfw warns, then raises: report it once, below
+                warnings.simplefilter("ignore")
+                return module.Window(
+                    title=options.title,
+                    size=options.size,
+                    resizable=True,
+                    vsync=True,
+                    gl_version=(3, 3),
+                )
         except Exception as exc:  # each backend fails in its own way (no GLX, no X server, ...)
             errors.append(f"{name}: {exc}")
     raise DisplayError(

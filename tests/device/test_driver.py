@@ -264,3 +264,33 @@ def test_first_connection_errors_propagate() -> None:
     device.unplug()
     with pytest.raises(PortNotFoundError):
         Driver(device.transport).start()
+
+
+def test_reconnect_refuses_a_different_hub() -> None:
+    """After a replug the port name may belong to another hub: the driver keeps looking."""
+    ours, other = FakeArmature("OURS-1"), FakeArmature("OTHER-2")
+    connections = [ours.transport(), other.transport(), other.transport(), ours.transport()]
+    driver = Driver(connections[0], rate_hz=200)
+    driver._first = None  # force the fallback path below
+    it = iter(connections[1:])
+
+    def next_transport(first: bool):
+        return connections[0] if first else next(it)
+
+    driver._new_transport = next_transport  # what discovery would return, in turn
+    with driver:
+        next_event(driver, Connected)
+        ours.unplug()
+        next_event(driver, Disconnected)
+        ours.replug()
+        next_event(driver, Reconnected, timeout=5.0)
+        assert driver.hello.serial_number == "OURS-1"
+        assert not any(isinstance(m, StartStream) for m in other.received)
+
+
+def test_samples_are_read_only(device: FakeArmature) -> None:
+    with Driver(device.transport, rate_hz=200) as driver:
+        sample = wait_for(driver.latest, what="a sample")
+        for array in (sample.counts, sample.angles, sample.faults):
+            with pytest.raises(ValueError):
+                array[0] = 0

@@ -292,3 +292,27 @@ def test_encode_rejects_out_of_range_fields() -> None:
         encode_message(Ping(70000, 1))
     with pytest.raises(ProtocolError, match="1..128"):
         encode_message(SampleMessage(0, 0, 0, 0, tuple(range(129))))
+
+
+@given(st.binary(min_size=0, max_size=600))
+@settings(max_examples=500, deadline=None)
+def test_decode_random_payloads_raises_only_protocol_error(payload: bytes) -> None:
+    try:
+        msg = decode_message(payload)
+    except ProtocolError:
+        return
+    assert decode_message(encode_message(msg)) == msg  # a valid message, stable re-encoding
+    assert encode_message(msg)[:1] == payload[:1]
+
+
+@given(messages, st.data())
+@settings(max_examples=300, deadline=None)
+def test_mutated_bodies_decode_consistently(msg, data) -> None:
+    """Truncating or extending a valid body is always detected (fixed layouts)."""
+    payload = encode_message(msg)
+    cut = data.draw(st.integers(1, len(payload) - 1)) if len(payload) > 1 else None
+    if cut is not None:
+        with pytest.raises(ProtocolError):
+            decode_message(payload[:cut])
+    with pytest.raises(ProtocolError):
+        decode_message(payload + data.draw(st.binary(min_size=1, max_size=8)))

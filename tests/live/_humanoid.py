@@ -9,6 +9,7 @@ twist-universal-twist, knee bend, ankle bend). Character: Y up, facing +Z, left 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -40,7 +41,9 @@ RIGHT = rot_z(90.0)
 
 
 def port(rotation=IDENT, offset=(0.0, 0.0, 0.0)) -> Port:
-    return Port(tuple(float(x) for x in rotation), tuple(float(x) for x in offset))
+    q = np.asarray(rotation, dtype=np.float64)
+    q = q / np.linalg.norm(q)  # as the host's topology decoder does
+    return Port(tuple(float(x) for x in q), tuple(float(x) for x in offset))
 
 
 # name -> (id, kind, parent name, parent port, ports)
@@ -163,3 +166,36 @@ def random_rotations(n: int, seed: int = 7) -> np.ndarray:
     rng = np.random.default_rng(seed)
     q = rng.normal(size=(n, 4))
     return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+ASSEMBLY = Path(__file__).resolve().parents[2] / "firmware" / "sim" / "assemblies" / "humanoid.json"
+
+
+def topology_from_assembly(path: Path = ASSEMBLY, generation: int = 1) -> tuple[Topology, dict]:
+    """The Topology the simulated armature reports for an assembly file (zero_counts,
+    polarity as in the file), and id -> name."""
+    import json
+
+    root = json.loads(Path(path).read_text())["root"]
+    modules: list[Module] = []
+    names: dict[int, str] = {}
+
+    def visit(node, parent_id, parent_port):
+        axes = tuple(
+            Axis("XYZ".index(a["axis"]), a["bits"], a["zero_counts"], a["polarity"])
+            for a in node.get("axes", [])
+        )
+        ports = tuple(
+            port(p["rotation"], [v / 1000.0 for v in p["offset_mm"]]) for p in node.get("ports", [])
+        )
+        offset = sum(len(m.axes) for m in modules)
+        modules.append(
+            Module(len(modules), node["id"], ModuleKind[node["kind"]], parent_id, parent_port,
+                   axes, ports, offset)
+        )  # fmt: skip
+        names[node["id"]] = node["name"]
+        for c in sorted(node.get("children", []), key=lambda c: c["port"]):
+            visit(c, node["id"], c["port"])
+
+    visit(root, 0, 0xFF)
+    return Topology.from_modules(generation, modules), names

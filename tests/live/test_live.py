@@ -326,3 +326,85 @@ def test_overlapping_pins_are_solved_in_turn(character):
     assert np.allclose(pos(f, sk, "r_hand"), pins["r_hand"].target, atol=1e-4)
     # the elbows bend backwards (toward the pole at -Z)
     assert pos(f, sk, "r_forearm")[2] < 0.0
+
+
+def test_mapping_file_errors(character, tmp_path):
+    from rig.errors import ConfigError
+
+    topo, names = build_topology()
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[joints.l_elbow]\ntarget = 'tail'\n")
+    with pytest.raises(ConfigError, match=r"bad.toml:2.*no bone 'tail'"):
+        LivePipeline(character, ScriptedDriver(topo), mapping_overrides=bad)
+    # a file that does not fit the plugged-in modules: automatic mapping + a status warning
+    odd = tmp_path / "odd.toml"
+    odd.write_text("[joints.l_elbow]\ngain = [1, 2, 3]\n")
+    drv = ScriptedDriver(topo)
+    live = LivePipeline(character, drv, mapping_overrides=odd, module_names=names, pins={})
+    drv.push(np.zeros(topo.channel_count))
+    f = live.update()
+    assert f.status.state == "streaming"
+    assert any("mapping file ignored" in w and "odd.toml" in w for w in f.status.warnings)
+
+
+class ListeningDriver(ScriptedDriver):
+    """A driver that, like device.driver.Driver, hands every sample to listeners."""
+
+    def __init__(self, topology=None):
+        super().__init__(topology)
+        self.listeners = []
+
+    def add_sample_listener(self, fn):
+        self.listeners.append(fn)
+
+    def remove_sample_listener(self, fn):
+        self.listeners = [f for f in self.listeners if f is not fn]
+
+    def push(self, angles, t_us=None):
+        super().push(angles, t_us)
+        for fn in self.listeners:
+            fn(self._latest)
+
+
+def test_filter_runs_at_the_device_rate_with_a_listening_driver(character):
+    topo, names = build_topology()
+    drv = ListeningDriver(topo)
+    live = LivePipeline(character, drv, module_names=names, pins={})
+    assert drv.listeners
+    live.update()  # builds the mapping and the reader-side stage
+    rng = np.random.default_rng(3)
+    for i in range(600):  # 0.6 s of a noisy constant at 1 kHz between two frames
+        drv.push(0.3 + rng.normal(0, 0.01, topo.channel_count), t_us=1000 * (i + 1))
+    f = live.update()
+    assert f.new_sample and f.sample is drv._latest
+    assert np.array_equal(f.raw_angles, drv._latest.angles)
+    # every sample went through the filter: far steadier than the last raw reading
+    assert np.abs(f.filtered_angles - 0.3).max() < 0.5 * np.abs(f.raw_angles - 0.3).max()
+    assert not live.update().new_sample  # nothing new since
+    live.toggle_filter()
+    drv.push(np.full(topo.channel_count, 0.1), t_us=700_000)
+    f = live.update()
+    assert np.allclose(f.filtered_angles, 0.1)
+    live.close()
+    assert not drv.listeners
+
+
+def test_listening_pipeline_follows_topology_changes(character):
+    topo, names = build_topology()
+    drv = ListeningDriver(topo)
+    sk = character.skeleton
+    live = LivePipeline(character, drv, module_names=names, filter_enabled=False, pins={})
+    live.update()
+    angles = np.zeros(topo.channel_count)
+    angles[channel(topo, 0x106)] = np.pi / 2
+    drv.push(angles)
+    assert np.allclose(pos(live.update(), sk, "l_hand"), [0.46, 1.5, 0.26])
+    small = [s for s in HUMANOID if s[0] not in ("l_shoulder", "l_elbow", "l_wrist")]
+    topo2, _ = build_topology(small, generation=2)
+    drv.topology = topo2
+    drv.push(np.zeros(topo.channel_count))  # still the old layout: ignored by the new stage
+    f = live.update()
+    assert not f.new_sample and f.status.held_bones
+    drv.push(np.zeros(topo2.channel_count))
+    f = live.update()
+    assert f.new_sample and np.allclose(pos(f, sk, "l_hand"), [0.46, 1.5, 0.26])

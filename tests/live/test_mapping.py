@@ -375,3 +375,48 @@ def test_more_modules_than_bones_and_passive_modules():
         assert same_rotation(bone_delta, dev_delta), bone
     out = m.apply(np.zeros(topo.channel_count), sk.rest_rotations.copy())
     assert np.allclose(out, sk.rest_rotations)
+
+
+def test_the_simulated_humanoid_drives_the_default_character():
+    """The real assembly file (firmware/sim/assemblies/humanoid.json) on the default
+    character: expected bones, identity pose -> rest pose, bones follow the modules."""
+    from _humanoid import topology_from_assembly
+
+    from rig.formats import default_character
+
+    sk = default_character().skeleton
+    topo, names = topology_from_assembly()
+    for module_names in (names, None):
+        m = Mapping(topo, sk, module_names=module_names)
+        got = {names[j.module_id]: j.bones for j in m.joints}
+        assert got == {
+            "spine": ("spine", "chest"),
+            "neck": ("neck",),
+            "head": ("head",),
+            "l_shoulder": ("l_shoulder", "l_upper_arm"),
+            "l_elbow": ("l_forearm",),
+            "l_wrist": ("l_hand",),
+            "r_shoulder": ("r_shoulder", "r_upper_arm"),
+            "r_elbow": ("r_forearm",),
+            "r_wrist": ("r_hand",),
+            "l_hip": ("l_thigh",),
+            "l_knee": ("l_shin",),
+            "l_ankle": ("l_foot", "l_toe"),
+            "r_hip": ("r_thigh",),
+            "r_knee": ("r_shin",),
+            "r_ankle": ("r_foot", "r_toe"),
+        }
+    out = m.apply(np.zeros(topo.channel_count), sk.rest_rotations.copy())
+    assert np.allclose(out, sk.rest_rotations)
+    angles = np.random.default_rng(2).uniform(-1, 1, topo.channel_count)
+    local = m.apply(angles, sk.rest_rotations.copy())
+    posed = world_rot(forward_kinematics(sk, local))
+    rest = world_rot(forward_kinematics(sk, sk.rest_rotations))
+    dev_posed = device_world_rotations(topo, angles)
+    dev_rest = device_world_rotations(topo, np.zeros(topo.channel_count))
+    for jm in m.joints:
+        b = sk.index(jm.bones[-1])
+        assert same_rotation(
+            quat_mul(posed[b], quat_conjugate(rest[b])),
+            quat_mul(dev_posed[jm.module_index], quat_conjugate(dev_rest[jm.module_index])),
+        ), jm.describe()

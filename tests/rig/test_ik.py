@@ -15,7 +15,7 @@ from rig.ik import (
     solve_two_bone,
     solve_two_bone_chain,
 )
-from rig.skeleton import Skeleton, forward_kinematics
+from rig.skeleton import Skeleton, apply_limits, forward_kinematics
 
 LINK = 0.2
 
@@ -120,6 +120,24 @@ def test_dls_hinges_stay_hinges_and_converge():
             v = res.local_rotations[j, :3].copy()
             v[a] = 0.0
             np.testing.assert_allclose(v, 0.0, atol=1e-12)  # rotation about the hinge axis only
+
+
+def test_dls_projects_a_start_pose_outside_the_hinges():
+    axes = [1, 0, 1, 0, 1, 0, 1]
+    sk = chain_skeleton(limits=hinge_limits(8, axes))
+    rng = np.random.default_rng(9)
+    start = tf.quat_from_euler(rng.uniform(-0.4, 0.4, size=(8, 3)))  # off every hinge axis
+    goal = np.array([0.3, 0.9, 0.2])
+    res = solve_dls(sk, start, None, IKTarget(7, goal), chain_length=7)
+    assert res.converged
+    euler = tf.quat_to_euler(res.local_rotations[:7], "XYZ")
+    for j, a in enumerate(axes):
+        np.testing.assert_allclose(np.delete(euler[j], a), 0.0, atol=1e-9)
+    np.testing.assert_array_equal(res.local_rotations[7], start[7])  # the tip is not in a chain
+    assert not np.shares_memory(res.local_rotations, start)
+    np.testing.assert_array_equal(
+        start, tf.quat_from_euler(np.random.default_rng(9).uniform(-0.4, 0.4, size=(8, 3)))
+    )
 
 
 def test_dls_orientation_target_met():
@@ -323,8 +341,10 @@ def test_two_bone_out_of_reach_straightens_toward_target():
     np.testing.assert_allclose(sol.mid_position, 0.5 * d, atol=1e-9)
     assert sol.error == pytest.approx(np.linalg.norm(target) - reach)
     # too close: fully folded, still pointing at the target
+    # (bones 0.5 and 0.3 cannot bring the tip nearer than 0.2 to the root)
     sol = solve_two_bone(a, b, np.array([0.0, 0.8, 0.0]), [0.0, 0.1, 0.0], [0.0, 0.0, 1.0])
-    assert sol.error == pytest.approx(0.1 - 0.2, abs=1e-9) or sol.error == pytest.approx(0.1)
+    np.testing.assert_allclose(sol.tip_position, [0.0, 0.2, 0.0], atol=1e-9)
+    assert sol.error == pytest.approx(0.1)
 
 
 def test_two_bone_batched_and_straight_start():
@@ -378,3 +398,24 @@ def test_two_bone_chain_limits_clamp_and_report():
     world = forward_kinematics(sk, res.local_rotations)
     assert res.error == pytest.approx(np.linalg.norm(world[4, :3, 3] - target))
     assert not res.converged
+
+
+def test_hot_loop_kernels_match_rig_transforms():
+    from rig.ik import _clamp_rotations, _quat_matrices, _quat_mul_rows, _solve3
+
+    rng = np.random.default_rng(10)
+    q = tf.quat_normalize(rng.normal(size=(6, 4)))
+    p = tf.quat_normalize(rng.normal(size=(6, 4)))
+    np.testing.assert_allclose(_quat_matrices(q), tf.quat_to_matrix(q), atol=1e-14)
+    np.testing.assert_allclose(_quat_mul_rows(q, p), tf.quat_mul(q, p), atol=1e-14)
+    a = rng.normal(size=(3, 5))
+    spd = a @ a.T + 0.1 * np.eye(3)
+    b = rng.normal(size=3)
+    np.testing.assert_allclose(_solve3(spd, b), np.linalg.solve(spd, b), rtol=1e-10)
+    # the IK clamp follows the rule of rig.skeleton.apply_limits
+    sk = chain_skeleton(limits=np.tile([[-0.3, 0.2], [-0.1, 0.1], [0.0, 0.5]], (8, 1, 1)))
+    pose = tf.quat_from_euler(rng.uniform(-1, 1, size=(8, 3)))
+    lo, hi = sk.limits[..., 0], sk.limits[..., 1]
+    np.testing.assert_allclose(
+        _clamp_rotations(pose, sk.rest_rotations, lo, hi), apply_limits(sk, pose), atol=1e-12
+    )

@@ -72,6 +72,29 @@ def test_batch_equals_per_frame():
     np.testing.assert_allclose(one_t[1, 2], naive_fk(sk, q[1, 2], t[0, 0]), atol=1e-12)
 
 
+def test_large_batches_match_naive_too():
+    # from 64 frames on FK composes joint-major: the same numbers, all broadcasting rules kept
+    sk = random_skeleton(11, seed=8, scales=True)
+    rng = np.random.default_rng(9)
+    q = tf.quat_normalize(rng.normal(size=(5, 14, 11, 4)))  # 70 frames
+    t = rng.normal(size=(14, 11, 3))  # broadcasts over the first axis
+    s = rng.uniform(0.5, 2.0, size=(11, 3))  # no batch at all
+    world = forward_kinematics(sk, q, t, s)
+    assert world.shape == (5, 14, 11, 4, 4) and world.flags.c_contiguous
+    for a in (0, 4):
+        for b in (0, 7, 13):
+            np.testing.assert_allclose(world[a, b], naive_fk(sk, q[a, b], t[b], s), atol=1e-12)
+    rest = forward_kinematics(sk, q)
+    np.testing.assert_allclose(rest[3, 2], naive_fk(sk, q[3, 2]), atol=1e-12)
+    small = forward_kinematics(sk, q[:1, :2], t[:2], s)  # 2 frames: the depth-level path
+    np.testing.assert_allclose(small, world[:1, :2], atol=1e-12)
+    as32 = forward_kinematics(sk, q.astype(np.float32))
+    assert as32.dtype == np.float32
+    np.testing.assert_allclose(as32, rest, atol=1e-5)
+    with pytest.raises(RigError, match=r"\(\.\.\., 11, 4\)"):
+        forward_kinematics(sk, np.zeros((80, 10, 4)))
+
+
 def test_fk_float32_and_shape_errors():
     sk = random_skeleton(5)
     q = tf.quat_identity(5).astype(np.float32)

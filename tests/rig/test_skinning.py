@@ -292,8 +292,13 @@ def test_preallocated_outputs_and_chunking(cls):
     positions, normals, joints, weights = random_mesh(rng, 1001, 7, 4)
     palette = random_rigid(rng, 7).astype(np.float32)
     out = (np.empty((1001, 3), np.float32), np.empty((1001, 3), np.float32))
-    p, n = cls(joints, weights, 7, positions, normals, chunk_size=7)(palette, out=out)
+    skinner = cls(joints, weights, 7, positions, normals, chunk_size=7)
+    p, n = skinner(palette, out=out)
     assert p is out[0] and n is out[1]
+    only = np.empty((1001, 3), np.float32)
+    assert skinner.positions(palette, out=only) is only
+    np.testing.assert_array_equal(only, p)  # positions only: the same numbers
+    np.testing.assert_array_equal(skinner.positions(palette), p)
     p2, n2 = cls(joints, weights, 7, positions, normals)(palette)
     np.testing.assert_allclose(p, p2, atol=1e-6)
     np.testing.assert_allclose(n, n2, atol=1e-6)
@@ -314,6 +319,21 @@ def test_weightless_vertices_stay_at_bind_and_unnormalized_weights_are_normalize
     keep = np.arange(50) != 7
     ep, _ = ref(palette, joints[keep], weights[keep] / 3.0, positions[keep], normals[keep])
     np.testing.assert_allclose(p[keep], ep, atol=2e-5)
+
+
+@pytest.mark.parametrize("cls", SKINNERS)
+def test_public_sparse_product_fallback_gives_the_same_result(cls, monkeypatch):
+    import rig.skinning
+
+    rng = np.random.default_rng(8)
+    positions, normals, joints, weights = random_mesh(rng, 300, 6, 4)
+    palette = random_rigid(rng, 6)
+    fast = cls(joints, weights, 6, positions, normals, chunk_size=128)(palette)
+    monkeypatch.setattr(rig.skinning, "_FAST_KERNEL", False)
+    slow = cls(joints, weights, 6, positions, normals, chunk_size=128)(palette)
+    np.testing.assert_allclose(slow[0], fast[0], atol=1e-6)
+    np.testing.assert_allclose(slow[1], fast[1], atol=1e-6)
+    assert rig.skinning._check_sparse_kernel()  # this scipy's private kernel is the fast path
 
 
 @pytest.mark.parametrize("cls", SKINNERS)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
@@ -337,10 +337,13 @@ def test_dq_normalize_and_general_inverse():
 
 @given(quats, vec3)
 def test_screw_round_trip(q, t):
+    # near a pure translation the screw axis is ill-conditioned (moment ~ t / angle): that case
+    # has its own test below
+    assume(np.linalg.norm(q[:3]) > 1e-6)
     dq = _dq(q, t)
     axis, angle, pitch, moment = tf.dq_to_screw(dq)
     assert np.linalg.norm(axis) == pytest.approx(1.0)
-    assert abs(np.dot(axis, moment)) < 1e-7  # Plucker coordinates
+    assert abs(np.dot(axis, moment)) < 1e-12 * (1.0 + np.linalg.norm(moment))  # Plucker
     np.testing.assert_allclose(tf.dq_from_screw(axis, angle, pitch, moment), dq, atol=1e-8)
     # Chasles: the translation along the axis is the pitch
     assert np.dot(t, axis) == pytest.approx(pitch, abs=1e-8)
@@ -397,6 +400,9 @@ def test_blend_of_one_is_itself(q, t):
 
 @given(quats, vec3, quats, vec3, st.floats(0.0, 1.0))
 def test_blend_antipodal_equivalence(qa, ta, qb, tb, w):
+    # exactly half a turn apart (qa . qb = 0) both blending directions are equally short:
+    # no hemisphere to pick, so the property does not apply there
+    assume(abs(np.dot(qa, qb)) > 1e-3)
     a, b = _dq(qa, ta), _dq(qb, tb)
     weights = np.array([1.0 - w, w])
     ref = tf.dq_blend(np.stack([a, b]), weights)

@@ -32,14 +32,25 @@ def check_weights(joints, weights, v: int, k: int, num_joints: int) -> None:
 
 
 def tube(radius=0.2, length=2.0, around=32, along=41):
-    """Closed cylinder along +Y (trimesh), y in [0, length]."""
-    mesh = trimesh.creation.cylinder(radius=radius, height=length, sections=around)
-    mesh = mesh.subdivide_to_size(length / (along - 1))
-    mesh.apply_translation([0, 0, 0])
-    # trimesh's cylinder runs along Z centred on 0: rotate to +Y from 0 to length
-    mesh.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))
-    mesh.apply_translation([0, length / 2, 0])
-    return np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    """Closed cylinder along +Y, y in [0, length]: `along` rings of `around` vertices and a
+    centre vertex per cap. Returns (vertices (V, 3), faces (F, 3))."""
+    theta = np.linspace(0, 2 * np.pi, around, endpoint=False)
+    yy, tt = np.meshgrid(np.linspace(0, length, along), theta, indexing="ij")
+    side = np.stack([radius * np.cos(tt), yy, radius * np.sin(tt)], axis=-1).reshape(-1, 3)
+    vertices = np.concatenate([side, [[0, 0, 0], [0, length, 0]]])
+    idx = np.arange(along * around).reshape(along, around)
+    a, b = idx[:-1].ravel(), idx[1:].ravel()
+    a1, b1 = np.roll(idx[:-1], -1, axis=1).ravel(), np.roll(idx[1:], -1, axis=1).ravel()
+    bottom, top = len(side), len(side) + 1
+    faces = np.concatenate(
+        [
+            np.stack([a, b1, a1], 1),
+            np.stack([a, b, b1], 1),
+            np.stack([np.full(around, bottom), idx[0], np.roll(idx[0], -1)], 1),
+            np.stack([np.full(around, top), np.roll(idx[-1], -1), idx[-1]], 1),
+        ]
+    )
+    return vertices, faces
 
 
 def box(center, size=1.0, subdivisions=3):
@@ -109,6 +120,40 @@ def test_skeleton_input_maps_several_segments_to_one_joint():
     check_weights(joints, weights, len(vertices), 4, 5)
     # the box sits around the root's two segments: the root dominates
     assert np.mean(joints[:, 0] == 0) > 0.9
+    # a non-deforming root gets nothing; its children take over
+    deforming = np.array([False, True, True, True, True])
+    joints, weights = bone_heat_weights(
+        vertices, faces, skeleton, deforming=deforming, progress=False
+    )
+    check_weights(joints, weights, len(vertices), 4, 5)
+    assert not np.any((joints == 0) & (weights > 0))
+    left = vertices[:, 0] < -0.05
+    assert np.all(joints[left, 0] == 1) and np.all(joints[vertices[:, 0] > 0.05, 0] == 2)
+    with pytest.raises(RigError, match="deforming must be"):
+        bone_segments(parents, pos, deforming=[True])
+
+
+def test_the_nearest_bone_behind_air_is_not_visible():
+    # a torso (box, half-width 1) with an arm (thin tube) hanging 0.3 beside it: the torso's
+    # side facing the arm is nearer the arm bone (0.45) than its own bone (1.0), but the
+    # straight line to the arm bone leaves the body, so the torso's own bone must win
+    torso_v, torso_f = box([0, 0, 0], size=2.0, subdivisions=4)
+    arm_v, arm_f = tube(radius=0.15, length=1.6, around=16, along=17)
+    arm_v = arm_v + [1.45, -0.8, 0.0]
+    vertices = np.concatenate([torso_v, arm_v])
+    faces = np.concatenate([torso_f, arm_f + len(torso_v)])
+    segments = np.array([[[0, -0.9, 0], [0, 0.9, 0]], [[1.45, -0.8, 0], [1.45, 0.8, 0]]])
+    joints, weights = bone_heat_weights(vertices, faces, segments, progress=False)
+    check_weights(joints, weights, len(vertices), 4, 2)
+    facing = (np.abs(torso_v[:, 0] - 1.0) < 1e-9) & (np.abs(torso_v[:, 1]) < 0.7)
+    facing &= np.abs(torso_v[:, 2]) < 0.3
+    assert facing.sum() > 20
+    seg_d = np.abs(torso_v[facing, 0] - 1.45)  # to the arm bone (its y covers theirs)
+    own_d = np.linalg.norm(torso_v[facing][:, [0, 2]], axis=1)
+    assert np.all(seg_d < own_d)  # the arm bone IS the nearest one
+    assert np.all(joints[: len(torso_v)][facing, 0] == 0)
+    np.testing.assert_allclose(weights[: len(torso_v)][facing, 0], 1.0, atol=1e-3)
+    assert np.all(joints[len(torso_v) :, 0] == 1)
 
 
 # ----------------------------------------------------------------------------- robustness
@@ -134,12 +179,10 @@ def test_non_manifold_and_degenerate_mesh_does_not_crash_and_reports_the_fallbac
     v = len(vertices)
     # a fin: two triangles hanging off an existing edge (three faces on that edge)
     e0, e1 = faces[0, 0], faces[0, 1]
-    fin_tip = (
-        vertices[[e0, e1]].mean(axis=0)
-        + [0.0, 0.0, 0.0]
-        + 0.7 * np.sign(vertices[[e0, e1]].mean(axis=0))
-    )
-    extra = [fin_tip, vertices[e0] + 1e-12 * np.array([1.0, 0, 0]), [9.0, 9.0, 9.0]]
+    edge_mid = vertices[[e0, e1]].mean(axis=0)
+    fin_tip = edge_mid + 0.7 * np.sign(edge_mid)  # sticking out of the box
+    # a zero-area sliver: e0, e1 and their midpoint (collinear, nothing to weld)
+    extra = [fin_tip, edge_mid, [9.0, 9.0, 9.0]]
     vertices = np.concatenate([vertices, extra])
     faces = np.concatenate(
         [faces, [[e0, e1, v]], [[e0, v + 1, e1]]]  # fin + a zero-area sliver
@@ -156,7 +199,7 @@ def test_non_manifold_and_degenerate_mesh_does_not_crash_and_reports_the_fallbac
 
 
 def test_open_surface_and_collapsed_component_use_the_last_fallbacks():
-    # an open grid (no inside: no vertex sees a bone) and a triangle collapsed to a point
+    # an open grid (no inside: no vertex sees a bone) and a zero-area triangle
     grid = trimesh.creation.box(extents=[1, 1, 1])
     plane_v = np.array([[x, y, 5.0] for y in range(4) for x in range(4)], dtype=float)
     plane_f = np.array(
@@ -167,7 +210,7 @@ def test_open_surface_and_collapsed_component_use_the_last_fallbacks():
             for i in range(3)
         ]
     )
-    point_v = np.full((3, 3), 7.0)
+    point_v = np.array([[7.0, 7.0, 7.0], [7.5, 7.0, 7.0], [8.0, 7.0, 7.0]])  # collinear
     point_f = np.array([[0, 1, 2]]) + len(plane_v)
     vertices = np.concatenate([plane_v, point_v, np.asarray(grid.vertices)])
     faces = np.concatenate([plane_f, point_f, np.asarray(grid.faces) + len(plane_v) + 3])
@@ -176,9 +219,30 @@ def test_open_surface_and_collapsed_component_use_the_last_fallbacks():
     check_weights(result.joints, result.weights, len(vertices), 4, 2)
     kinds = set(result.fallbacks.values())
     assert "visibility ignored" in kinds  # the plane
-    assert "regularised Laplacian" in kinds  # the collapsed triangle
+    assert "regularised Laplacian" in kinds  # the zero-area triangle
     assert np.all(result.joints[: len(plane_v), 0] == 1)  # the plane is nearest bone 1
     assert np.all(result.joints[len(plane_v) + 3 :, 0] == 0)  # the box holds bone 0
+
+
+def test_seams_are_welded_so_split_vertices_get_one_weight():
+    mesh = trimesh.creation.box(extents=[0.6, 2.0, 0.6]).subdivide().subdivide()
+    mesh.unmerge_vertices()  # every triangle has its own three vertices, like split seams
+    vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    segments = np.array([[[0, -0.9, 0], [0, 0.0, 0]], [[0, 0.0, 0], [0, 0.9, 0]]])
+    result = bone_heat(vertices, faces, segments, progress=False)
+    check_weights(result.joints, result.weights, len(vertices), 4, 2)
+    assert result.num_components == 1 and result.welded > 0 and result.notes == []
+    key = np.round(vertices, 9)
+    _, inverse = np.unique(key, axis=0, return_inverse=True)
+    for g in range(inverse.max() + 1):  # coincident input vertices: identical weights
+        same = np.flatnonzero(inverse.ravel() == g)
+        assert np.all(result.weights[same] == result.weights[same[0]])
+    # without welding every triangle is its own component (and still gets sane weights)
+    unwelded = bone_heat(vertices, faces, segments, weld=False, progress=False)
+    assert unwelded.num_components == len(faces)
+    check_weights(unwelded.joints, unwelded.weights, len(vertices), 4, 2)
+    y = vertices[:, 1]
+    assert np.all(result.joints[y < -0.5, 0] == 0) and np.all(result.joints[y > 0.5, 0] == 1)
 
 
 def test_failed_factorization_falls_back_to_inverse_distance(monkeypatch):

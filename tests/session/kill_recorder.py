@@ -14,12 +14,10 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from synth import hello_payload, sample_payload, topology_payloads  # noqa: E402
-
-from device.recording import SessionRecorder  # noqa: E402
+from device.recording import SessionRecorder
+from tests.session.synth import hello_payload, sample_payload, topology_payloads
 
 
 def main() -> None:

@@ -62,3 +62,59 @@ def test_sigkill_loses_at_most_200_ms(tmp_path):
                 f"kill {i} after {delay:.2f} s lost {loss / 1e6:.1f} ms ({take.recovery.reason})"
             )
     print(f"loss over {len(losses)} kills: max {max(losses) / 1e6:.1f} ms")
+
+
+def _start_rig_record(out: Path) -> subprocess.Popen:
+    env = dict(os.environ, RIG_NO_PROGRESS="1", PYTHONPATH=str(HERE.parents[1]))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rig", "record", "--mock", "-o", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env=env,
+        cwd=HERE.parents[1],
+    )
+    line = proc.stderr.readline().decode()
+    assert line.startswith("recording"), line + proc.stderr.read().decode()
+    return proc
+
+
+def test_rig_record_killed_with_sigkill_keeps_all_but_the_last_200_ms(tmp_path):
+    out = tmp_path / "killed.mcap"
+    proc = _start_rig_record(out)
+    try:
+        time.sleep(0.8)
+        kill_ns = time.monotonic_ns()
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
+    with Take.open(out) as take:
+        assert take.recovery.recovered
+        samples = [t for t, p in take.iter_frames() if p[0] == SAMPLE]
+        assert len(samples) > 100
+        # Measured against the kill time, this also counts the simulator's own delays on a
+        # loaded machine; the strict 200 ms bound against the last frame received is the
+        # 20-kill loop above.
+        assert 0 <= kill_ns - samples[-1] <= 2 * MAX_LOSS_NS
+        assert take.hello_frame is not None and take.topologies
+
+
+def test_rig_record_stopped_with_sigterm_finishes_the_take(tmp_path):
+    out = tmp_path / "terminated.mcap"
+    proc = _start_rig_record(out)
+    try:
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(20) == 0
+        assert b"wrote" in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
+    with Take.open(out) as take:
+        assert take.recovery.complete
+        assert sum(1 for _, p in take.iter_frames() if p[0] == SAMPLE) > 200

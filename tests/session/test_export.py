@@ -4,26 +4,22 @@ from __future__ import annotations
 
 import csv
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from gltf_validator import validate  # noqa: E402
-from synth import HUMANOID_CHANNELS, humanoid_counts, write_humanoid_take  # noqa: E402
-
-from device.recording import Take  # noqa: E402
-from rig.errors import RigError  # noqa: E402
-from rig.session import (  # noqa: E402
+from device.recording import Take
+from rig.errors import RigError
+from rig.session import (
     _local_rotations,
     decode_take,
     export_take,
     parse_trim,
     resample_angles,
 )
+from tests.session.gltf_validator import validate
+from tests.session.synth import HUMANOID_CHANNELS, humanoid_counts, write_humanoid_take
 
 FPS = 30.0
 
@@ -133,3 +129,40 @@ def test_bad_export_arguments_are_clear_errors(humanoid_take, tmp_path):
         parse_trim("3:1")
     with pytest.raises(RigError, match="nothing left"):
         export_take(humanoid_take, tmp_path / "x.csv", trim=(10.0, 12.0), progress=False)
+
+
+def test_the_recorded_character_is_used_even_after_its_file_is_gone(tmp_path, assets):
+    import shutil
+
+    from device.recording import SessionWriter
+    from rig.formats import load_character
+    from rig.session import recorded_attachments, recorded_metadata
+    from tests.session.synth import hello_payload, humanoid_sample_block, humanoid_topology_payloads
+
+    figure = tmp_path / "figure" / "RiggedFigure.glb"
+    figure.parent.mkdir()
+    shutil.copy(assets / "gltf" / "RiggedFigure" / "glTF-Binary" / "RiggedFigure.glb", figure)
+    path = tmp_path / "figure.mcap"
+    writer = SessionWriter(
+        path,
+        metadata=recorded_metadata(character=str(figure)),
+        attachments=recorded_attachments(str(figure)),
+    )
+    t0 = 10**10
+    writer.add_frame(hello_payload(), t0 - 2)
+    for p in humanoid_topology_payloads():
+        writer.add_frame(p, t0 - 1)
+    writer.add_frame_block(humanoid_sample_block(0, 2000), t0 + np.arange(2000) * 10**6)
+    writer.close()
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    first = export_take(path, tmp_path / "a" / "take.glb", progress=False)
+    assert first.character == str(figure.resolve())
+    figure.unlink()  # the take moves to another machine: the embedded copy is used
+    second = export_take(path, tmp_path / "b" / "take.glb", progress=False)
+    assert "embedded" in second.character
+    assert validate(tmp_path / "b" / "take.glb")["numErrors"] == 0
+    back = load_character(tmp_path / "b" / "take.glb")
+    assert len(back.skeleton.names) == 19  # RiggedFigure's skeleton, not the default one
+    assert (tmp_path / "a" / "take.glb").read_bytes() == (tmp_path / "b" / "take.glb").read_bytes()

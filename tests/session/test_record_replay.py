@@ -4,16 +4,11 @@ are exactly the live ones (sequence, device time, generation, counts, faults, fl
 
 from __future__ import annotations
 
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from test_replay import Replay, key, wait_for  # noqa: E402
-
-from device.driver import Driver  # noqa: E402
-from device.recording import SessionRecorder, Take  # noqa: E402
+from device.driver import Driver
+from device.recording import SessionRecorder, Take
+from tests.session.helpers import Replay, key, wait_for
 
 
 def _simulator():
@@ -46,13 +41,35 @@ def test_replay_is_bit_for_bit_the_live_stream(tmp_path):
         recorder.start()
         driver.start()
         try:
-            wait_for(lambda: len(live) >= 1200, 30.0, "1.2 s of live samples")
+            # A session with something happening: a sensor fault, a firmware stall (OVERRUN),
+            # bit errors on the link (lost frames), a module unplugged and plugged back in.
+            joint = [m for m in sim.assembly.modules if m.axes][-1]  # the last joint (an ankle)
+            wait_for(lambda: len(live) >= 200, 30.0, "live samples")
+            sim.set_sensor_fault(joint.module_id, on=True)
+            wait_for(lambda: len(live) >= 350, 30.0, "live samples")
+            sim.set_sensor_fault(joint.module_id, on=False)
+            sim.stall(0.05)
+            sim.set_link_faults(bit_error_rate=1e-4)
+            wait_for(lambda: len(live) >= 600, 30.0, "live samples")
+            sim.set_link_faults()
+            parent, port = joint.parent_id, joint.parent_port
+            subtree = sim.detach(joint.module_id)
+            wait_for(lambda: live[-1][2] != live[0][2], 30.0, "the topology change")
+            wait_for(lambda: len(live) >= 1000, 30.0, "live samples")
+            sim.attach(parent, port, subtree)
+            generation = live[-1][2]
+            wait_for(lambda: live[-1][2] != generation, 30.0, "the second topology change")
+            wait_for(lambda: len(live) >= 1500, 30.0, "live samples")
         finally:
             driver.stop()
             recorder.stop()
     finally:
         _close(sim)
-    assert len(live) >= 1200
+    assert len(live) >= 1500
+    assert any(any(sample[4]) for sample in live)  # sensor faults
+    assert any(sample[5] & 2 for sample in live)  # OVERRUN after the stall
+    assert len({sample[2] for sample in live}) == 3  # three topology generations
+    assert len({len(sample[3]) for sample in live}) == 2  # channel counts with/without the leaf
     with Take.open(path) as take:
         assert take.recovery.complete
         assert take.hello_frame is not None and take.topologies
@@ -62,6 +79,13 @@ def test_replay_is_bit_for_bit_the_live_stream(tmp_path):
         wait_for(lambda: len(replay.samples) >= len(live), 5.0, "the last replayed samples")
         time.sleep(0.05)
         assert replay.driver.hello.serial_number
-        assert replay.driver.topology.channel_count == 31
+        assert replay.driver.topology.generation == live[-1][2]
     replayed = [key(s) for s in replay.samples]
     assert replayed == live
+    from rig.session import session_info
+
+    info = session_info(path)
+    assert info.sample_count == len(live)
+    assert len(info.topology_changes) == 3
+    assert info.lost_samples == sum(g.missing for g in info.gaps)
+    assert info.gaps  # the bit errors cost frames: the take shows where

@@ -6,14 +6,15 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from synth import hello_payload, sample_payload, topology_payloads  # noqa: E402
-from test_replay import Replay, key, wait_for  # noqa: E402
-from test_take_files import write_take  # noqa: E402
-
-from device.recording import SAMPLE, SessionRecorder, Take  # noqa: E402
-from rig.session import take_path_factory  # noqa: E402
+from device.recording import SAMPLE, SessionRecorder, Take
+from rig.session import take_path_factory
+from tests.session.helpers import (
+    Replay,
+    key,
+    wait_for,
+    write_take,
+)
+from tests.session.synth import hello_payload, sample_payload, topology_payloads
 
 
 def test_toggle_mid_session_records_a_replayable_take(tmp_path):
@@ -85,3 +86,84 @@ def test_a_take_being_recorded_is_readable_up_to_the_last_100_ms(tmp_path):
     with Take.open(path) as take:
         assert take.recovery.complete
         assert sum(1 for _, p in take.iter_frames() if p[0] == SAMPLE) == i
+
+
+def test_live_recorder_records_the_pipeline_settings(tmp_path):
+    from rig.formats import default_character
+    from rig.live import LivePipeline
+    from rig.session import live_recorder, live_settings
+    from tests.session.synth import write_humanoid_take
+
+    source = tmp_path / "humanoid.mcap"
+    write_humanoid_take(source, 3.0)
+    mapping = tmp_path / "mapping.toml"
+    mapping.write_text('[joints.0x00001006]\ntarget = "l_forearm"\n')
+    character = default_character()
+    with Replay(source) as r:
+        pipeline = LivePipeline(character, r.driver, mapping_overrides=mapping, calibration=False,
+                                filter_enabled=False)  # fmt: skip
+        recorder = live_recorder(r.driver, pipeline, folder=tmp_path / "takes")
+        wait_for(lambda: pipeline.update() is not None and pipeline.mapping is not None,
+                 what="the pipeline's first mapping")  # fmt: skip
+        recorder.toggle()
+        wait_for(lambda: recorder.stats.frames_written > 100, what="recorded frames")
+        recorder.toggle()
+    [path] = recorder.takes
+    with Take.open(path) as take:
+        assert take.metadata["character"]["path"] == "default"
+        assert take.metadata["filters"]["enabled"] is False
+        assert 'target = "l_forearm"' in take.metadata["mapping"]["text"]
+        settings = live_settings(take)
+    assert settings["filter_enabled"] is False
+    assert settings["mapping_overrides"].joints[0].bones == ("l_forearm",)
+
+
+VIEWER_SCRIPT = r"""
+import sys
+from device.driver import Driver
+from device.recording import ReplayTransport
+from rig.formats import default_character
+from rig.live import LivePipeline
+from rig.session import live_recorder
+from rig.view.app import ViewOptions, run_viewer
+
+source, folder = sys.argv[1], sys.argv[2]
+transport = ReplayTransport(source)
+driver = Driver(lambda: transport).start()
+character = default_character()
+pipeline = LivePipeline(character, driver, calibration=False)
+recorder = live_recorder(driver, pipeline, folder=folder)
+options = ViewOptions(size=(160, 120), frames=60, fps=60,
+                      keys=[(5, "r"), (30, "m"), (50, "r")])
+run_viewer(character, pipeline, options, offscreen=True, recorder=recorder)
+driver.stop()
+print("\n".join(str(p) for p in recorder.takes))
+"""
+
+
+def test_the_viewers_r_and_m_keys_record_a_take(tmp_path):
+    import os
+    import subprocess
+
+    from tests.session.synth import write_humanoid_take
+
+    source = tmp_path / "source.mcap"
+    write_humanoid_take(source, 5.0)
+    root = Path(__file__).resolve().parents[2]
+    result = subprocess.run(
+        [sys.executable, "-c", VIEWER_SCRIPT, str(source), str(tmp_path / "takes")],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        cwd=root,
+        env=dict(os.environ, PYTHONPATH=str(root), RIG_NO_PROGRESS="1"),
+        check=False,
+    )
+    assert result.returncode == 0, result.stderr
+    [line] = result.stdout.split()
+    with Take.open(line) as take:
+        assert take.recovery.complete
+        [marker] = take.markers()  # the M key
+        assert marker.label.startswith("marker")
+        samples = sum(1 for _, p in take.iter_frames() if p[0] == SAMPLE)
+        assert samples > 100  # 45 frames at 60 fps: about 0.75 s at 1 kHz

@@ -2,39 +2,14 @@
 
 from __future__ import annotations
 
-import sys
 import time
-from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from test_take_files import T0, write_take  # noqa: E402
-
-from device.driver import Driver  # noqa: E402
-from device.errors import DeviceError  # noqa: E402
-from device.messages import decode_message  # noqa: E402
-from device.recording import ReplayTransport, SessionError  # noqa: E402
-
-
-def wait_for(condition, timeout_s: float = 10.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.005)
-
-
-def key(sample) -> tuple:
-    return (
-        sample.sequence,
-        sample.device_time_us,
-        sample.topology_generation,
-        tuple(int(c) for c in sample.counts),
-        tuple(bool(f) for f in sample.faults),
-        sample.flags,
-    )
+from device.errors import DeviceError
+from device.messages import decode_message
+from device.recording import ReplayTransport, SessionError
+from tests.session.helpers import T0, Replay, key, wait_for, write_take
 
 
 @pytest.fixture(scope="module")
@@ -49,24 +24,6 @@ def take(tmp_path_factory):
                 (m.sequence, m.device_time_us, m.topology_generation, m.counts, m.faults, m.flags)
             )
     return path, expected
-
-
-class Replay:
-    def __init__(self, path, **kwargs) -> None:
-        self.transport = ReplayTransport(path, **kwargs)
-        self.samples: list = []
-        self.driver = Driver(
-            lambda: self.transport, rate_hz=1000, silence_timeout_s=0.6, ping_interval_s=0.1
-        )
-        self.driver.add_sample_listener(lambda s: self.samples.append(s))
-
-    def __enter__(self) -> Replay:
-        self.driver.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.driver.stop()
-        self.transport.take.close()
 
 
 def test_replay_delivers_every_recorded_sample_exactly(take):
@@ -186,3 +143,16 @@ def test_commands_a_take_cannot_do_are_refused(take):
     path, _ = take
     with Replay(path) as r, pytest.raises(DeviceError, match="UNSUPPORTED"):
         r.driver.zero_calibrate()
+
+
+def test_a_recovered_take_replays_what_was_recovered(take, tmp_path):
+    path, expected = take
+    cut = tmp_path / "crashed.mcap"
+    cut.write_bytes(path.read_bytes()[: int(path.stat().st_size * 0.6)])
+    with Replay(cut, speed=8.0) as r:
+        assert r.transport.take.recovery.recovered
+        wait_for(lambda: r.transport.finished, what="the end of the recovered part")
+        time.sleep(0.1)
+    got = [key(s) for s in r.samples]
+    assert 500 < len(got) < len(expected)
+    assert got == expected[: len(got)]

@@ -3,48 +3,21 @@
 from __future__ import annotations
 
 import struct
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from synth import hello_payload, sample_payload, topology_payloads  # noqa: E402
-
-from device.messages import decode_message  # noqa: E402
-from device.recording import (  # noqa: E402
+from device.messages import decode_message
+from device.recording import (
     FRAMES_TOPIC,
     SessionError,
     SessionWriter,
     Take,
     decode_sample_payloads,
 )
-
-T0 = 5_000_000_000
-
-
-def write_take(path: Path, samples: int = 3000, flush_every: int = 50) -> list[tuple[int, bytes]]:
-    """A take of `samples` SAMPLEs at 1 kHz with a topology change half-way; returns the frames."""
-    frames: list[tuple[int, bytes]] = [(T0, hello_payload())]
-    frames += [(T0 + 1000, p) for p in topology_payloads(1, 3)]
-    half = samples // 2
-    for i in range(samples):
-        t = T0 + 1_000_000 + i * 1_000_000
-        if i == half:
-            frames += [(t - 500, p) for p in topology_payloads(2, 4)]
-        frames.append((t, sample_payload(i, 1 if i < half else 2, 3 if i < half else 4)))
-    writer = SessionWriter(
-        path, metadata={"character": {"path": "default"}, "filters": {"beta": 1}}
-    )
-    for k, (t, p) in enumerate(frames):
-        writer.add_frame(p, t)
-        if k % flush_every == 0:
-            writer.flush()
-    writer.add_marker("jump", T0 + 1_500_000_000)
-    writer.close()
-    return frames
+from tests.session.helpers import T0, write_take
+from tests.session.synth import hello_payload, sample_payload, topology_payloads
 
 
 @pytest.fixture(scope="module")

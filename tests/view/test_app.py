@@ -95,9 +95,12 @@ def test_keys_drive_the_live_pipeline(gl, humanoid):
         assert pipeline.filter_enabled is not before
         names = viewer.pin_names()
         assert names, "the default humanoid has pins"
-        active = set(viewer.active_pins())
+        active = viewer.active_pins()
+        assert active, "the humanoid's feet are pinned to the floor by default"
         viewer.handle_key("p")
-        assert set(viewer.active_pins()) != active
+        assert viewer.active_pins() == []
+        viewer.handle_key("p")  # back on: the same pins as before
+        assert viewer.active_pins() == active
         first = names[0]
         was = pipeline.pins[first].enabled
         viewer.handle_key("1")

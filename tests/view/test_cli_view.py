@@ -85,6 +85,14 @@ def test_no_display_is_a_one_line_error_pointing_to_offscreen(tmp_path):
     assert time.monotonic() - start < 30  # fails before starting any device
 
 
+def test_unreachable_display_is_a_clear_error(tmp_path):
+    r = rig_view("--frames", "3", cwd=tmp_path, env={"DISPLAY": ":4242", "WAYLAND_DISPLAY": None})
+    assert r.returncode == 2
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "could not open a window on :4242" in lines[0], r.stderr
+    assert "--offscreen" in lines[0]
+
+
 def test_character_alone_plays_its_animation(tmp_path, assets):
     glb = assets / "gltf" / "RiggedFigure" / "glTF-Binary" / "RiggedFigure.glb"
     r = rig_view(
@@ -164,13 +172,14 @@ def x_display():
 
 def test_window_under_xvfb_draws_frames_and_exits(tmp_path, x_display):
     r = rig_view(
-        "--mock", "--frames", "40", "--stats", "s.json", "--snapshot", "w.png",
+        "--mock", "--frames", "40", "--stats", "s.json", "--snapshot", "w.png", "--keys", "5:l",
         cwd=tmp_path, env={"DISPLAY": x_display, "WAYLAND_DISPLAY": None}, timeout=180,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     stats = json.loads((tmp_path / "s.json").read_text())
     assert stats["frames"] == 40 and stats["fps"] > 1.0
-    assert stats["size"] == [1280, 720]
+    assert stats["size"] == [1280, 720] and stats["skinning"] == "dqs"
+    assert stats["connected"] and stats["state"].startswith("streaming")
     check_picture(tmp_path / "w.png")
 
 
@@ -182,3 +191,33 @@ def test_window_without_device_exits_after_seconds(tmp_path, x_display):
     assert r.returncode == 0, r.stderr
     stats = json.loads((tmp_path / "s.json").read_text())
     assert stats["frames"] > 3 and stats["connected"] is False
+
+
+def test_view_a_running_rig_sim_by_its_serial_number(tmp_path):
+    import secrets
+
+    serial = f"VIEWTEST{secrets.token_hex(3).upper()}"
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "rig", "sim", "--serial", serial, "--motion", "wave"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
+    try:
+        first = sim.stdout.readline()  # the port path, once the firmware is up
+        assert first.startswith("/dev/"), first
+        r = rig_view(
+            "--port", f"sim:{serial}", "--offscreen", "--frames", "30", "--size", "320x240",
+            "--stats", "s.json", cwd=tmp_path, env=no_display_env(),
+        )  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        stats = json.loads((tmp_path / "s.json").read_text())
+        assert stats["connected"] and stats["state"].startswith("streaming")
+        assert stats["latency_samples"] > 5
+    finally:
+        sim.terminate()
+        sim.wait(timeout=20)

@@ -252,3 +252,37 @@ def test_bad_influence_is_a_clear_error(cylinder):
 def test_unknown_skinning_mode_rejected(gl, cylinder):
     with pytest.raises(RigError, match="lbs, dqs"):
         Renderer(gl, cylinder, skinning="cubic")
+
+
+def test_base_color_texture_is_sampled(gl, assets):
+    character = load(assets, "gltf/CesiumMan/glTF-Binary/CesiumMan.glb")
+    assert any(m.base_color_texture is not None for m in character.meshes)
+    renderer = Renderer(gl, character)
+    try:
+        from rig.skeleton import rest_world
+
+        joint_world = rest_world(character.skeleton)
+        palette = skinning_palette(joint_world, character.skeleton.inverse_bind)
+        frame = (
+            joint_world,
+            palette.astype(np.float32),
+            dq_from_matrix(palette).astype(np.float32),
+        )
+        camera = OrbitCamera(yaw=0.0, pitch=0.1)
+        camera.aspect = 320 / 240
+        camera.frame(*character.bounds())
+        image, mask = render_mask(gl, renderer, camera, frame)
+        pixels = image[mask].astype(int)
+        saturation = pixels.max(axis=1) - pixels.min(axis=1)
+        # the texture's blue and green stripes show (an untextured grey skin has none)
+        assert (saturation > 60).sum() > 200
+        textures = [m.texture for m in renderer.meshes]
+        for m in renderer.meshes:
+            m.texture = None  # the same meshes without their texture
+        plain, plain_mask = render_mask(gl, renderer, camera, frame)
+        for m, t in zip(renderer.meshes, textures, strict=True):
+            m.texture = t
+        plain_pixels = plain[plain_mask].astype(int)
+        assert ((plain_pixels.max(axis=1) - plain_pixels.min(axis=1)) > 60).sum() < 20
+    finally:
+        renderer.release()

@@ -47,7 +47,9 @@ def identity_record(module_id, kind, axes, ports, connected):
     for axis, bits, zero, polarity in axes:
         parts.append(struct.pack("<BBHb", axis, bits, zero, polarity))
     for rot, off in ports:
-        parts.append(struct.pack("<hhhhhhh", rot[0], rot[1], rot[2], rot[3], off[0], off[1], off[2]))
+        parts.append(
+            struct.pack("<hhhhhhh", rot[0], rot[1], rot[2], rot[3], off[0], off[1], off[2])
+        )
     return b"".join(parts)
 
 

@@ -18,7 +18,9 @@ FIRMWARE_VERSION = (1, 0, 0)
 MAX_RATE_HZ = 1000
 SCAN_INTERVAL_US = 100000  # a full scan starts at least every 100 ms (spec: <= 250 ms)
 SCAN_SLACK_US = 300  # advance the scan only if the next sample is this far away
-CATCH_UP_US = 5000  # a late sample within this is produced late; beyond, periods are skipped
+CATCH_UP_US = (
+    20000  # a late sample within this is produced late (a burst); beyond, periods are skipped
+)
 HID_QUEUE_LIMIT = 8192  # bytes of frame stream waiting for HID reports
 MAX_WAIT_US = 2000  # longest sleep per pass, so commands are answered promptly at low rates
 
@@ -89,6 +91,7 @@ class Hub:
         self._rx_mv = memoryview(self._rx)
         self._hidq = bytearray()
         self._report = bytearray(P.HID_REPORT)
+        self._last_report_us = -1000000
         self.hid_dropped = 0
         self._apply_topology(self.nodes)
 
@@ -121,6 +124,13 @@ class Hub:
         r = self._report
         while q:
             n = len(q) if len(q) < P.HID_DATA else P.HID_DATA
+            if n < P.HID_DATA:
+                # A partial report only when the endpoint has been idle for a period: under
+                # load the tail waits for the next frame and reports leave full, so the
+                # stream keeps up with one report per ms instead of queueing up.
+                now = self.now_us()
+                if now - self._last_report_us < 1000:
+                    return
             r[0] = n
             r[1 : 1 + n] = q[:n]
             if n < P.HID_DATA:
@@ -128,10 +138,11 @@ class Hub:
                     r[i] = 0
             if not self.hal.hid_send(r):
                 return
+            self._last_report_us = self.now_us()
             q[:n] = b""
 
     def log(self, level, text):
-        self.send(P.log_payload(level, text[: P.MAX_LOG_TEXT]))
+        self.send(P.log_payload(level, text))
 
     def send_hello(self):
         self.send(
@@ -190,7 +201,17 @@ class Hub:
                 if entry is None:
                     entry = plan[nd.hub_port] = [0, []]
                 off = entry[0]
-                entry[1].append((off, nd.connected, 2 * nd.axis_count, 17 + 2 * channel, channel, nd.axis_count, i))
+                entry[1].append(
+                    (
+                        off,
+                        nd.connected,
+                        2 * nd.axis_count,
+                        17 + 2 * channel,
+                        channel,
+                        nd.axis_count,
+                        i,
+                    )
+                )
                 entry[0] = off + 2 + 2 * nd.axis_count
             channel += nd.axis_count
         self._module_payloads = payloads
@@ -205,7 +226,10 @@ class Hub:
             s[i] = 0
         if self.usb_kind == P.TRANSPORT_HID and c and not P.hid_rate_fits(self.rate_hz, c):
             fit = P.HID_LINK_BUDGET // P.hid_link_bytes(c)
-            self.log(2, "HID: %d channels fit at most %d Hz; rate lowered from %d" % (c, fit, self.rate_hz))
+            self.log(
+                2,
+                "HID: %d channels fit at most %d Hz; rate lowered from %d" % (c, fit, self.rate_hz),
+            )
             self._set_rate(fit)
 
     def _scan_tree(self):
@@ -262,7 +286,9 @@ class Hub:
         self.generation = (self.generation + 1) & 0xFFFF
         if event:
             self.send(
-                P.event_payload(event, self.generation, root.module_id, root.parent_id, root.parent_port, size)
+                P.event_payload(
+                    event, self.generation, root.module_id, root.parent_id, root.parent_port, size
+                )
             )
         self._apply_topology(nodes)
         self.send_topology()
@@ -351,7 +377,15 @@ class Hub:
         if self._urgent:
             flags |= P.FLAG_TOPOLOGY_CHANGING
         struct.pack_into(
-            "<BIQHBB", s, 0, P.SAMPLE, self.sequence, t_us, self.generation, self.channel_count, flags
+            "<BIQHBB",
+            s,
+            0,
+            P.SAMPLE,
+            self.sequence,
+            t_us,
+            self.generation,
+            self.channel_count,
+            flags,
         )
         self.sequence = (self.sequence + 1) & 0xFFFFFFFF
         self._write(self._enc.encode(s, self._sample_len))
@@ -406,10 +440,12 @@ class Hub:
             status = self._rate_status(cmd[2])
             if status == P.OK:
                 self._set_rate(cmd[2])
-                if t == P.START_STREAM or self.streaming:
-                    if not self.streaming:
-                        self.next_due = self.now_us()
+                now = self.now_us()
+                if t == P.START_STREAM and not self.streaming:
+                    self.next_due = now
                     self.streaming = True
+                elif self.next_due > now + self.period_us:
+                    self.next_due = now + self.period_us  # a faster rate takes effect now
         elif t == P.STOP_STREAM:
             self.streaming = False
         elif t == P.REQUEST_TOPOLOGY:
@@ -493,7 +529,10 @@ class Hub:
             self._scan = self._scan_tree()
             self._scan_started = now
         if self._scan is not None and (
-            not self.streaming or self.next_due - now > SCAN_SLACK_US or self._urgent
+            not self.streaming
+            or self.next_due - now > SCAN_SLACK_US
+            or self._urgent
+            or now - self._scan_started > 2 * SCAN_INTERVAL_US  # no slack for long: go anyway
         ):
             self._step_scan()
         hal.service()
@@ -503,8 +542,8 @@ class Hub:
                 wait = MAX_WAIT_US
         else:
             wait = MAX_WAIT_US
-        if self._hidq and wait > 500:
-            wait = 500
+        if self._hidq and wait > 250:
+            wait = 250
         if wait > 0:
             hal.wait_us(wait)
 

@@ -10,6 +10,8 @@
 import struct
 from binascii import crc32
 
+import micropython
+
 PROTOCOL_MAJOR = 1
 PROTOCOL_MINOR = 0
 
@@ -103,8 +105,8 @@ def cobs_encode(data):
 @micropython.viper
 def cobs_encode_into(src, n: int, dst) -> int:
     """Encode src[0:n] into dst (len >= n + n // 254 + 1); return the encoded length."""
-    s = ptr8(src)
-    d = ptr8(dst)
+    s = ptr8(src)  # noqa: F821  (viper builtin)
+    d = ptr8(dst)  # noqa: F821
     code_at = 0
     w = 1
     code = 1
@@ -334,7 +336,9 @@ def module_payload(generation, index, module_id, kind, parent_id, parent_port, a
     for axis, bits, zero, polarity in axes:
         parts.append(struct.pack("<BBHb", axis, bits, zero, polarity))
     for rot, off in ports:
-        parts.append(struct.pack("<hhhhhhh", rot[0], rot[1], rot[2], rot[3], off[0], off[1], off[2]))
+        parts.append(
+            struct.pack("<hhhhhhh", rot[0], rot[1], rot[2], rot[3], off[0], off[1], off[2])
+        )
     return b"".join(parts)
 
 
@@ -354,7 +358,9 @@ def ack_payload(command_type, token, status):
 
 
 def log_payload(level, text):
-    return bytes([LOG, level]) + _str(text, MAX_LOG_TEXT)
+    """LOG; text longer than 200 bytes is cut (the firmware's own texts are ASCII)."""
+    b = text.encode("utf-8") if isinstance(text, str) else bytes(text)
+    return bytes([LOG, level]) + _str(b[:MAX_LOG_TEXT], MAX_LOG_TEXT)
 
 
 def sample_size(channel_count):
@@ -368,7 +374,15 @@ def sample_payload(sequence, device_time_us, generation, counts, faults, flags):
     c = len(counts)
     buf = bytearray(sample_size(c))
     struct.pack_into(
-        "<BIQHBB", buf, 0, SAMPLE, sequence & 0xFFFFFFFF, device_time_us, generation & 0xFFFF, c, flags
+        "<BIQHBB",
+        buf,
+        0,
+        SAMPLE,
+        sequence & 0xFFFFFFFF,
+        device_time_us,
+        generation & 0xFFFF,
+        c,
+        flags,
     )
     for i in range(c):
         struct.pack_into("<H", buf, 17 + 2 * i, counts[i])

@@ -106,19 +106,18 @@ def _write(tmp_path: Path, text: str, name: str = "small.bvh") -> Path:
 
 
 def test_channel_order_is_intrinsic(tmp_path: Path):
-    # root "Zrotation Xrotation" with (90, 90): R = Rz(90) Rx(90); the arm's offset (1, 0, 0)
-    # goes to Rz(90) Rx(90) (1, 0, 0) = Rz(90) (1, 0, 0) = (0, 1, 0)
+    # root "Zrotation Xrotation Yrotation" = (90, 0, 90): R = Rz(90) Rx(0) Ry(90) (intrinsic,
+    # listed order); the arm at (1, 0, 0) goes to Rz(90) Ry(90) (1, 0, 0) = (0, 0, -1)
+    # (the extrinsic reading Ry Rz would give (0, 1, 0))
     text = SMALL.format(
         order="Zrotation Xrotation Yrotation",
-        frames="0 0 0 90 90 0 0 0 1 0 0 0\n0 0 0 0 0 0 0 0 1 0 0 0",
-    ).replace(
-        "CHANNELS 6 Xposition Yposition Zposition Zrotation",
-        "CHANNELS 6 Xposition Yposition Zposition Zrotation",
+        frames="0 0 0 90 0 90 0 0 1 0 0 0\n0 0 0 0 0 0 0 0 1 0 0 0",
     )
     sk, anim, _ = load_bvh(_write(tmp_path, text))
     tr, rot, _ = anim.sample(sk, 0.0)
     w = forward_kinematics(sk, rot, tr)[:, :3, 3]
-    np.testing.assert_allclose(w[1], [0, 1, 0], atol=1e-12)
+    np.testing.assert_allclose(w[1], [0, 0, -1], atol=1e-12)
+    np.testing.assert_allclose(w[2], [0, 0, -2], atol=1e-12)  # the End Site follows
 
 
 def test_translation_channels_on_a_non_root_joint(tmp_path: Path):

@@ -68,6 +68,11 @@ def test_convert_bvh_to_glb_and_back(assets: Path, tmp_path: Path):
     rig("convert", glb, "-o", bvh, "--fps", "24")
     info = json.loads(rig("info", bvh, "--json").stdout)
     assert info["joints"] == 21 and info["fps"] == pytest.approx(24.0)
+    resampled = tmp_path / "walk10.glb"
+    rig("convert", glb, "--fps", "10", "-o", resampled)
+    info = json.loads(rig("info", resampled, "--json").stdout)
+    assert info["vertices"] == 13380  # a character stays a character
+    assert info["animations"][0]["keys"] == 22 * 29  # 22 channels, 0 .. 2.8 s at 10 fps
     skel = tmp_path / "skel.glb"
     rig("convert", assets / "bvh/extra/fairmotion_sinusoidal.bvh", "-o", skel)
     info = json.loads(rig("info", skel, "--json").stdout)

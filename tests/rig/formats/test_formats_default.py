@@ -128,3 +128,26 @@ def test_generator_places_the_same_joints(assets: Path, character):
         bind_pose_world(character.skeleton)[:, :3, 3],
         atol=1e-6,
     )
+
+
+def test_generator_script_rebuilds_an_equivalent_file(assets: Path, tmp_path: Path, character):
+    import importlib.util
+
+    script = Path(__file__).resolve().parents[3] / "tools" / "make_default_character.py"
+    spec = importlib.util.spec_from_file_location("_make_default", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = tmp_path / "rebuilt.glb"
+    assert (
+        module.main(["--mesh", str(assets / "mesh/makehuman_base_hm08.obj"), "-o", str(out)]) == 0
+    )
+    rebuilt = load_character(out)
+    assert rebuilt.skeleton.names == character.skeleton.names
+    np.testing.assert_allclose(
+        rebuilt.meshes[0].positions, character.meshes[0].positions, atol=1e-6
+    )
+    a, b = rebuilt.meshes[0], character.meshes[0]
+    # same dominant joint almost everywhere (the weights module may improve between builds)
+    da = a.joints[np.arange(a.num_vertices), np.argmax(a.weights, axis=1)]
+    db = b.joints[np.arange(b.num_vertices), np.argmax(b.weights, axis=1)]
+    assert np.mean(da == db) > 0.95

@@ -75,8 +75,17 @@ def test_sample_loads_and_animates(assets: Path, name: str) -> None:
     pos = world[..., :3, 3]
     rots = world[..., :3, :3]
     assert np.ptp(pos, axis=0).max() > 1e-3 or np.ptp(rots, axis=0).max() > 1e-2
-    skinned = _skin(c, tr[3], rot[3], sc[3])
-    assert np.all(np.isfinite(skinned))
+    bind = np.concatenate([m.positions for m in c.meshes])
+    size = bind.max(axis=0) - bind.min(axis=0)
+    for k in range(len(times)):
+        skinned = _skin(c, tr[k], rot[k], sc[k])
+        assert np.all(np.isfinite(skinned))
+        # the clip plays in the character's own space: it stays where it is and upright
+        # (an animated root that lost its Z-up parent would lie on its back)
+        shift = np.linalg.norm(skinned.mean(axis=0) - bind.mean(axis=0))
+        assert shift < 0.5 * np.linalg.norm(size)
+        extent = skinned.max(axis=0) - skinned.min(axis=0)
+        assert extent[1] > 0.75 * size[1]
 
 
 @pytest.mark.parametrize("name", sorted(SAMPLES))
@@ -467,3 +476,46 @@ def test_multiple_primitives_meshes_and_materials(tmp_path):
     assert c.meshes[2].base_color_texture is None
     for m in c.meshes:
         np.testing.assert_allclose(m.positions, POSITIONS)
+
+
+def test_animated_ancestor_of_the_skeleton_joins_it(tmp_path):
+    # root motion on a non-joint "armature" node above the skin's joints
+    anim = {"times": [0, 1], "values": [[0, 0, 0], [0, 0, 3]], "interpolation": "LINEAR",
+            "path": "translation", "node": 3}  # fmt: skip
+    gltf, blob = two_bone_strip(animation=anim)
+    gltf["nodes"].append({"name": "armature", "children": [0], "scale": [2, 2, 2]})
+    gltf["scenes"][0]["nodes"] = [3, 2]
+    c = load_gltf(write_glb(tmp_path / "rootmotion.glb", gltf, blob))
+    assert c.skeleton.names[0] == "armature"
+    tr, rot, sc = c.animations[0].sample(c.skeleton, 1.0)
+    world = forward_kinematics(c.skeleton, rot, tr, sc)
+    np.testing.assert_allclose(world[c.skeleton.index("tip"), :3, 3], [0, 2, 3])
+
+
+def test_corrupted_files_raise_only_format_errors(tmp_path):
+    """Random byte damage (mostly in the JSON) gives a FormatError or a valid load, never
+    another exception (which the CLI would show as a traceback)."""
+    rng = np.random.default_rng(7)
+    anim = {"times": [0, 1], "values": [_rot_z(0), _rot_z(1)], "interpolation": "LINEAR",
+            "path": "rotation"}  # fmt: skip
+    base = glb_bytes(*two_bone_strip(second_set=True, animation=anim))
+    json_len = struct.unpack_from("<I", base, 12)[0]
+    path = tmp_path / "fuzz.glb"
+    for _ in range(300):
+        data = bytearray(base)
+        for _ in range(int(rng.integers(1, 4))):
+            i = (
+                int(rng.integers(20, 20 + json_len))
+                if rng.random() < 0.8
+                else int(rng.integers(0, len(data)))
+            )
+            data[i] = (
+                int(rng.choice(list(b'0123456789"{}[],:-.e ')))
+                if rng.random() < 0.5
+                else int(rng.integers(0, 256))
+            )
+        path.write_bytes(bytes(data))
+        try:
+            load_gltf(path)
+        except FormatError as exc:
+            assert str(path) in str(exc)

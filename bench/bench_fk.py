@@ -1,0 +1,137 @@
+"""Benchmark: batch forward kinematics of 10,000 frames of a 64-joint skeleton.
+
+    python bench/bench_fk.py [--frames 10000] [--repeat 3]
+
+Rows: rig.skeleton.forward_kinematics on the whole batch at once (one numpy pass per depth
+level); the same function called once per frame; a naive per-frame, per-joint loop of 4x4
+matrix products (the textbook definition, also the correctness reference). float64 and
+float32. Best of `--repeat`; the machine may be shared, so figures are noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from rig.skeleton import Skeleton, forward_kinematics
+from rig.transforms import quat_normalize, quat_to_matrix
+
+
+def humanoid64() -> Skeleton:
+    """A 64-joint humanoid-like hierarchy: spine, neck, head, arms with five 3-joint fingers,
+    legs with toes, and twist joints."""
+    names: list[str] = []
+    parents: list[int] = []
+    offsets: list[list[float]] = []
+
+    def add(name: str, parent: int, offset) -> int:
+        names.append(name)
+        parents.append(parent)
+        offsets.append(list(offset))
+        return len(names) - 1
+
+    hips = add("hips", -1, [0, 1.0, 0])
+    j = hips
+    for i in range(3):
+        j = add(f"spine{i}", j, [0, 0.12, 0])
+    chest = add("chest", j, [0, 0.12, 0])
+    neck = add("neck", chest, [0, 0.1, 0])
+    head = add("head", neck, [0, 0.1, 0])
+    add("jaw", head, [0, -0.03, 0.05])
+    for side, sx in (("l", 1.0), ("r", -1.0)):
+        add(f"{side}_eye", head, [0.03 * sx, 0.05, 0.07])
+        clav = add(f"{side}_clavicle", chest, [0.05 * sx, 0.08, 0])
+        upper = add(f"{side}_upper_arm", clav, [0.12 * sx, 0, 0])
+        twist = add(f"{side}_upper_twist", upper, [0.14 * sx, 0, 0])
+        fore = add(f"{side}_forearm", twist, [0.14 * sx, 0, 0])
+        hand = add(f"{side}_hand", fore, [0.25 * sx, 0, 0])
+        for f in range(5):
+            k = add(f"{side}_finger{f}_0", hand, [0.08 * sx, 0, 0.02 * (f - 2)])
+            for s in (1, 2):
+                k = add(f"{side}_finger{f}_{s}", k, [0.03 * sx, 0, 0])
+        thigh = add(f"{side}_thigh", hips, [0.1 * sx, -0.05, 0])
+        shin = add(f"{side}_shin", thigh, [0, -0.45, 0])
+        foot = add(f"{side}_foot", shin, [0, -0.45, 0])
+        add(f"{side}_toe", foot, [0, -0.05, 0.12])
+    while len(names) < 64:
+        add(f"prop{len(names)}", head, [0, 0.1, 0])
+    offsets_arr = np.array(offsets)
+    return Skeleton(
+        names=tuple(names),
+        parents=np.array(parents),
+        rest_translations=offsets_arr,
+        rest_rotations=None,
+        rest_scales=None,
+        inverse_bind=None,
+    )
+
+
+def naive_fk(sk: Skeleton, q: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Per frame, per joint: local = [R t; 0 1], world = parent world @ local."""
+    frames, joints = q.shape[:2]
+    out = np.empty((frames, joints, 4, 4))
+    parents = sk.parents.tolist()
+    for f in range(frames):
+        for j in range(joints):
+            local = np.eye(4)
+            local[:3, :3] = quat_to_matrix(q[f, j])
+            local[:3, 3] = t[j]
+            p = parents[j]
+            out[f, j] = local if p < 0 else out[f, p] @ local
+    return out
+
+
+def best(fn, repeat: int) -> tuple[float, object]:
+    t_best, result = np.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        result = fn()
+        t_best = min(t_best, time.perf_counter() - t0)
+    return t_best, result
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=10_000)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--naive-frames", type=int, default=500, help="frames timed for the naive loop")
+    args = ap.parse_args()
+    sk = humanoid64()
+    rng = np.random.default_rng(0)
+    q = quat_normalize(rng.normal(size=(args.frames, sk.num_joints, 4)))
+    t = sk.rest_translations
+    rows = []
+
+    t_batch, world = best(lambda: forward_kinematics(sk, q), args.repeat)
+    rows.append(("forward_kinematics, whole batch (float64)", t_batch))
+    q32 = q.astype(np.float32)
+    t32, world32 = best(lambda: forward_kinematics(sk, q32), args.repeat)
+    rows.append(("forward_kinematics, whole batch (float32)", t32))
+
+    n_loop = min(args.naive_frames, args.frames)
+    t_loop, _ = best(lambda: [forward_kinematics(sk, q[f]) for f in range(n_loop)], 1)
+    rows.append(("forward_kinematics called per frame", t_loop * args.frames / n_loop))
+    t_naive, naive = best(lambda: naive_fk(sk, q[:n_loop], t), 1)
+    rows.append(("naive per-frame, per-joint loop", t_naive * args.frames / n_loop))
+
+    err = np.abs(world[:n_loop] - naive).max()
+    err32 = np.abs(world32[:n_loop] - naive).max()
+    print(
+        f"FK: {args.frames} frames x {sk.num_joints} joints ({len(sk.depth_levels)} depth levels), "
+        f"best of {args.repeat}; loops timed on {n_loop} frames and scaled"
+    )
+    head = f"{'method':44s} {'total s':>9s} {'us/frame':>9s} {'speedup':>8s}"
+    print(head)
+    print("-" * len(head))
+    naive_total = rows[-1][1]
+    for name, total in rows:
+        print(
+            f"{name:44s} {total:9.3f} {1e6 * total / args.frames:9.2f} {naive_total / total:7.1f}x"
+        )
+    print(f"max |batch - naive| = {err:.1e} (float64), {err32:.1e} (float32)")
+
+
+if __name__ == "__main__":
+    main()

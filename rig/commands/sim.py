@@ -1,0 +1,158 @@
+"""`rig sim`: run a simulated armature (the real firmware under MicroPython) in the foreground.
+
+The first line on stdout is the pty path the host opens (so a script can read it); then human
+text. While it runs, commands on stdin (a terminal or a pipe): `unplug`, `replug`,
+`detach ID`, `attach PARENT PORT ID` (re-attach a subtree detached earlier), `stall SECONDS`,
+`noise COUNTS`, `motion NAME|FILE`, `status`, `quit`. Ctrl-C stops cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import select
+import sys
+import time
+
+HELP = "run a simulated armature (real firmware in MicroPython) on a pseudo-terminal"
+
+_COMMANDS = (
+    "commands: unplug | replug | detach ID | attach PARENT PORT ID | stall SECONDS | "
+    "noise COUNTS | motion idle|wave|static|FILE | status | quit"
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--usb",
+        choices=["cdc"],
+        default="cdc",
+        help="USB mode (HID has no path, so only cdc from the CLI)",
+    )
+    parser.add_argument("--assembly", default="humanoid", help="humanoid or an assembly JSON file")
+    parser.add_argument(
+        "--motion", default="idle", help="idle, wave, static or a keyframe JSON file"
+    )
+    parser.add_argument(
+        "--noise",
+        type=float,
+        default=0.0,
+        metavar="COUNTS",
+        help="Gaussian sensor noise, standard deviation in counts",
+    )
+    parser.add_argument(
+        "--bit-errors",
+        type=float,
+        default=0.0,
+        metavar="RATE",
+        help="bit error rate on the USB link, e.g. 1e-5",
+    )
+    parser.add_argument(
+        "--serial", default=None, help="USB serial number (default: random SIM-...)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="noise random seed")
+
+
+def _print(text: str) -> None:
+    print(text, flush=True)
+
+
+def _handle(sim, line: str, detached: dict) -> bool:  # noqa: ANN001
+    """Run one stdin command; False to quit."""
+    from device.errors import DeviceError
+
+    words = line.split()
+    if not words:
+        return True
+    cmd, args = words[0].lower(), words[1:]
+    try:
+        if cmd in ("quit", "exit", "q"):
+            return False
+        if cmd == "unplug":
+            sim.unplug()
+            _print("unplugged")
+        elif cmd == "replug":
+            _print(f"replugged: {sim.replug()}")
+        elif cmd == "detach" and len(args) == 1:
+            detached[int(args[0])] = sim.detach(int(args[0]))
+            _print(f"detached {args[0]} ({len(sim.assembly.modules)} modules left)")
+        elif cmd == "attach" and len(args) == 3:
+            parent, port, mid = (int(a) for a in args)
+            if mid not in detached:
+                _print(f"module {mid} was not detached in this session")
+            else:
+                sim.attach(parent, port, detached.pop(mid))
+                _print(f"attached {mid} to {parent} port {port}")
+        elif cmd == "stall" and len(args) == 1:
+            sim.stall(float(args[0]))
+            _print(f"stalled {args[0]} s")
+        elif cmd == "noise" and len(args) == 1:
+            sim.set_noise(float(args[0]))
+            _print(f"noise {args[0]} counts")
+        elif cmd == "motion" and len(args) == 1:
+            sim.set_motion(args[0])
+            _print(f"motion {args[0]}")
+        elif cmd == "status":
+            a = sim.assembly
+            _print(
+                f"{sim!r}: {len(a.modules)} modules, {a.channel_count} channels, link {sim.link_stats()}"
+            )
+        else:
+            _print(_COMMANDS)
+    except (DeviceError, ValueError) as exc:
+        _print(f"error: {exc}")
+    return True
+
+
+def run(args: argparse.Namespace) -> int:
+    from device.sim import SimulatedArmature
+
+    sim = SimulatedArmature(
+        assembly=args.assembly,
+        motion=args.motion,
+        usb=args.usb,
+        serial_number=args.serial,
+        seed=args.seed,
+        noise_counts=args.noise,
+    )
+    if args.bit_errors:
+        sim.set_link_faults(bit_error_rate=args.bit_errors)
+    sim.start()
+    try:
+        _print(sim.port or "")
+        a = sim.assembly
+        _print(
+            f"simulated armature {sim.serial_number}: {a.name}, {len(a.modules)} modules, "
+            f"{a.channel_count} channels, motion {args.motion}; open {sim.port} like /dev/ttyACM0 "
+            f"(listed by `rig devices`)."
+        )
+        interactive = not sys.stdin.closed
+        if interactive:
+            _print(_COMMANDS + "; Ctrl-C stops")
+        detached: dict = {}
+        while True:
+            code = sim.firmware_exit_code
+            if code is not None:
+                log = sim.firmware_log().strip()
+                print(
+                    f"rig sim: the simulated firmware exited with status {code}: {log}",
+                    file=sys.stderr,
+                )
+                return 1
+            if not interactive:
+                time.sleep(0.5)
+                continue
+            ready, _, _ = select.select([sys.stdin], [], [], 0.5)
+            if not ready:
+                continue
+            line = sys.stdin.readline()
+            if not line:  # EOF on a pipe: keep running until Ctrl-C
+                interactive = False
+                continue
+            if not _handle(sim, line, detached):
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sim.stop()
+    _print("stopped")
+    return 0

@@ -1,0 +1,1 @@
+"""Sessions: record, replay, export (device/recording.py, rig/session.py)."""
