@@ -959,7 +959,7 @@ def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _any_perpendicular(u: np.ndarray) -> np.ndarray:
     basis = np.eye(3)[np.argmin(np.abs(u), axis=-1)]
-    return _unit(np.cross(u, basis))[0]
+    return _unit(_cross(u, basis))[0]
 
 
 def _perp(v: np.ndarray, axis: np.ndarray) -> np.ndarray:
@@ -971,7 +971,7 @@ def _rotation_about(axis: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.nd
     axis onto dst's (..., 4) (the signed angle between the two projections)."""
     s = _perp(src, axis)
     d = _perp(dst, axis)
-    angle = np.arctan2(np.sum(np.cross(s, d) * axis, axis=-1), np.sum(s * d, axis=-1))
+    angle = np.arctan2(np.sum(_cross(s, d) * axis, axis=-1), np.sum(s * d, axis=-1))
     return quat_from_axis_angle(axis, angle)
 
 
@@ -1021,7 +1021,7 @@ def solve_two_bone(root_pos, mid_pos, tip_pos, target, pole=None) -> TwoBoneSolu
     b1 = a + l_up[..., None] * (cos_a[..., None] * u + sin_a[..., None] * v)
     c1 = a + dist[..., None] * u
     # bends are rotations about the plane normal n (so a hinge about n stays a hinge)
-    n = _unit(np.cross(u, v))[0]
+    n = _unit(_cross(u, v))[0]
     bend_root = _rotation_about(n, ab, b1 - a)
     bend_mid = quat_mul(_rotation_about(n, quat_rotate(bend_root, bc), c1 - b1), bend_root)
     # swing the tip direction onto the target direction

@@ -414,30 +414,28 @@ class DualQuaternionSkinner:
             np.add.reduce(s, axis=0, out=s2)
             np.maximum(s2, 1e-30, out=s2)
             np.divide(2.0, s2, out=s2)
-            # translation t = s2 (w_r d_v - w_d r_v + r_v x d_v)
-            np.multiply(r[1:4], d[2:5], out=tr)
-            np.multiply(r[2:5], d[1:4], out=b[0])
-            tr -= b[0]
-            np.multiply(d[0:3], r[5], out=b[0])
-            tr += b[0]
-            np.multiply(r[0:3], d[5], out=b[0])
-            tr -= b[0]
-            tr *= s2
-            # rotate positions and normals at once: a = s2 (u x v); v' = v + w a + u x a
+            # Kavan's point transform with the translation folded into the cross product:
+            #   p' = p + s2 (u x (u x p + w p + d_v) + w d_v - w_d u)
+            #   n' = n + s2 (u x (u x n + w n))
+            # positions and normals stacked (rows 0 and 1 of a, b, o)
             u, w = r[0:5], r[5]
             v = self._rest[:k, :, start:stop]
             np.multiply(u[1:4], v[:, 2:5], out=a[:, 0:3])
             np.multiply(u[2:5], v[:, 1:4], out=b)
-            np.subtract(a[:, 0:3], b, out=a[:, 0:3])
-            a[:, 0:3] *= s2
+            a[:, 0:3] -= b
+            np.multiply(v[:, 0:3], w, out=b)
+            a[:, 0:3] += b
+            a[0, 0:3] += d[0:3]
             a[:, 3:5] = a[:, 0:2]
-            np.multiply(a[:, 0:3], w, out=o)
-            o += v[:, 0:3]
-            np.multiply(u[1:4], a[:, 2:5], out=b)
-            o += b
+            np.multiply(u[1:4], a[:, 2:5], out=o)
             np.multiply(u[2:5], a[:, 1:4], out=b)
             o -= b
+            np.multiply(d[0:3], w, out=tr)
             o[0] += tr
+            np.multiply(u[0:3], d[5], out=tr)
+            o[0] -= tr
+            o *= s2
+            o += v[:, 0:3]
             _write_rows(positions[start:stop], o[0])
             if normals is not None:
                 _write_rows(normals[start:stop], o[1])

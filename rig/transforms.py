@@ -38,6 +38,7 @@ import numpy as np
 __all__ = [
     "EULER_ORDERS",
     "as_float",
+    "cross",
     "quat_identity",
     "quat_mul",
     "quat_conjugate",
@@ -105,6 +106,18 @@ def as_float(x) -> np.ndarray:
 def _like(x: np.ndarray, y) -> np.ndarray:
     """`y` converted to the float dtype of `x`."""
     return np.asarray(y, dtype=x.dtype)
+
+
+_C1 = np.array([1, 2, 0])
+_C2 = np.array([2, 0, 1])
+
+
+def cross(a, b) -> np.ndarray:
+    """Cross product over the last axis of (..., 3) arrays (broadcasts like np.cross, which is
+    several times slower on small arrays)."""
+    a = np.asarray(a)
+    b = np.asarray(b)
+    return a.take(_C1, -1) * b.take(_C2, -1) - a.take(_C2, -1) * b.take(_C1, -1)
 
 
 def _eps(x: np.ndarray) -> float:
@@ -182,8 +195,8 @@ def quat_rotate(q, v) -> np.ndarray:
     v = _like(q, v)
     u = q[..., :3]
     w = q[..., 3:4]
-    uv = np.cross(u, v)
-    return v + 2.0 * (w * uv + np.cross(u, uv))
+    uv = cross(u, v)
+    return v + 2.0 * (w * uv + cross(u, uv))
 
 
 def quat_from_axis_angle(axis, angle) -> np.ndarray:
@@ -227,12 +240,15 @@ def quat_log(q) -> np.ndarray:
     q = as_float(q)
     v = q[..., :3]
     w = q[..., 3:4]
-    s = np.linalg.norm(v, axis=-1, keepdims=True)
+    # |v| scaled by its largest component: squares of tiny components would underflow
+    vmax = np.max(np.abs(v), axis=-1, keepdims=True)
+    safe = np.where(vmax > 0, vmax, 1.0)
+    s = vmax * np.linalg.norm(v / safe, axis=-1, keepdims=True)
     half = np.arctan2(s, w)
     # half / s -> 1 / w as s -> 0 with w > 0 (series of atan), keeping small rotations exact
     near_identity = (s < 1e-8) & (w > 0)
-    scale = np.where(near_identity, 1.0 / np.where(w > 0, w, 1.0), half / np.where(s > 0, s, 1.0))
-    out = v * scale
+    # (v / s) * half, not v * (half / s): half / s overflows for subnormal s
+    out = np.where(near_identity, v / np.where(w > 0, w, 1.0), (v / np.where(s > 0, s, 1.0)) * half)
     full_turn = (s[..., 0] == 0) & (w[..., 0] < 0)
     if np.any(full_turn):
         out[full_turn] = _like(q, [np.pi, 0.0, 0.0])
@@ -249,13 +265,12 @@ def quat_exp(v) -> np.ndarray:
 
 
 def quat_angle(a, b=None) -> np.ndarray:
-    """Rotation angle (...,) in [0, pi] of unit quaternion `a`, or of the rotation between a and b."""
+    """Rotation angle (...,) in [0, pi] of unit quaternion `a`, or of the rotation between a and b
+    (2 atan2(|v|, |w|): accurate for tiny angles too, unlike 2 acos(|w|))."""
     a = as_float(a)
     if b is not None:
-        d = np.abs(np.sum(a * _like(a, b), axis=-1))
-    else:
-        d = np.abs(a[..., 3])
-    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+        a = quat_mul(quat_conjugate(a), _like(a, b))
+    return 2.0 * np.arctan2(np.linalg.norm(a[..., :3], axis=-1), np.abs(a[..., 3]))
 
 
 def _quat_to_matrix_into(q: np.ndarray, m: np.ndarray) -> None:
@@ -424,7 +439,7 @@ def quat_between(u, v) -> np.ndarray:
     v = _like(u, v)
     un = u / np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-300)
     vn = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-300)
-    xyz = np.cross(un, vn)
+    xyz = cross(un, vn)
     # w = 1 + u.v, written as |u + v|^2 / 2 to keep its precision when v is nearly -u
     h = un + vn
     w = 0.5 * np.sum(h * h, axis=-1, keepdims=True)
@@ -435,7 +450,7 @@ def quat_between(u, v) -> np.ndarray:
         uo = un[opposite]
         # a perpendicular axis: cross with the basis axis least aligned with u
         basis = np.eye(3, dtype=u.dtype)[np.argmin(np.abs(uo), axis=-1)]
-        axis = np.cross(uo, basis)
+        axis = cross(uo, basis)
         axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
         q[opposite] = np.concatenate([axis, np.zeros((len(axis), 1), dtype=u.dtype)], axis=-1)
     return quat_normalize(q)
@@ -628,7 +643,7 @@ def dq_transform_points(dq, p) -> np.ndarray:
     # t = 2 (d r*)  written out to avoid a quaternion product: t = 2 (w_r d_v - w_d r_v + r_v x d_v)
     rv, rw = r[..., :3], r[..., 3:4]
     dv, dw = d[..., :3], d[..., 3:4]
-    t = 2.0 * (rw * dv - dw * rv + np.cross(rv, dv))
+    t = 2.0 * (rw * dv - dw * rv + cross(rv, dv))
     return quat_rotate(r, p) + t
 
 

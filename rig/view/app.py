@@ -200,8 +200,9 @@ class Viewer:
         self.hud = HudRenderer(ctx, self.renderer.hud_program)
         self.camera = OrbitCamera()
         self.camera.aspect = self.options.size[0] / max(self.options.size[1], 1)
-        self.camera.frame(*character.bounds())
-        self.show_skeleton = self.options.show_skeleton
+        self.camera.frame(*self.renderer.bounds)
+        # A character without meshes (a BVH motion) is its skeleton: show it.
+        self.show_skeleton = self.options.show_skeleton or not self.renderer.num_vertices
         self.show_help = False
         self.show_hud = self.options.show_hud
         self.paused = False  # live pause (without playback): hold the frame shown
@@ -339,7 +340,7 @@ class Viewer:
         elif key == "h":
             self.show_help = not self.show_help
         elif key == "f10":
-            self.camera.frame(*self.character.bounds())
+            self.camera.frame(*self.renderer.bounds)
         elif key in ("escape", "q"):
             self.quit_requested = True
         elif pb is not None and key in ("left", "right"):

@@ -103,6 +103,26 @@ def pack_vertices(mesh: SkinnedMesh, num_joints: int) -> np.ndarray:
     return out
 
 
+def character_bounds(character: Character) -> tuple[np.ndarray, np.ndarray]:
+    """(lower (3,), upper (3,)) metres: the bind-pose meshes' box, or for a character without
+    meshes (a BVH motion) the box of its rest-pose joints and of its animation's first frame."""
+    if character.num_vertices:
+        return character.bounds()
+    from rig.skeleton import forward_kinematics
+
+    sk = character.skeleton
+    points = [forward_kinematics(sk, sk.rest_rotations)[:, :3, 3]]
+    if character.animations:
+        t, r, s = character.animations[0].sample(sk, character.animations[0].start)
+        points.append(forward_kinematics(sk, r, t, s)[:, :3, 3])
+    points = np.concatenate(points)
+    lower, upper = points.min(axis=0), points.max(axis=0)
+    pad = max(float(np.linalg.norm(upper - lower)) * 0.05, 1e-3)
+    lower = lower - pad
+    lower[1] += pad  # the floor stays at the lowest joint
+    return lower, upper + pad
+
+
 def is_closed_consistent(faces: np.ndarray) -> bool:
     """True if the triangles (F, 3) form closed surfaces with consistent winding: every directed
     edge occurs once and its reverse once. Such a mesh can be drawn with back faces culled."""
@@ -201,7 +221,7 @@ class Renderer:
         self._feedback_fbo = ctx.simple_framebuffer((4, 4))
 
         # Floor: grid lines (fading out with distance) and a contact shadow quad.
-        lower, upper = character.bounds()
+        lower, upper = character_bounds(character)
         size = float(np.linalg.norm(upper - lower)) or 1.0
         self.bounds = (lower, upper)
         self.floor_y = float(lower[1])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 from hypothesis import assume, given, settings
@@ -11,7 +13,13 @@ from scipy.spatial.transform import Rotation
 
 from rig import transforms as tf
 
-settings.register_profile("rig", max_examples=60, deadline=None)
+# CI runs the same examples every time (derandomize); local runs explore new ones
+settings.register_profile(
+    "rig",
+    max_examples=int(os.environ.get("RIG_HYPOTHESIS_EXAMPLES", "60")),
+    deadline=None,
+    derandomize=bool(os.environ.get("CI")),
+)
 settings.load_profile("rig")
 
 finite = st.floats(-10.0, 10.0, allow_nan=False, allow_infinity=False)
@@ -343,7 +351,9 @@ def test_screw_round_trip(q, t):
     dq = _dq(q, t)
     axis, angle, pitch, moment = tf.dq_to_screw(dq)
     assert np.linalg.norm(axis) == pytest.approx(1.0)
-    assert abs(np.dot(axis, moment)) < 1e-12 * (1.0 + np.linalg.norm(moment))  # Plucker
+    # Plucker coordinates: l . m = 0, to the precision of m (computed with a 1 / sin(angle/2))
+    sin_half = np.linalg.norm(q[:3])
+    assert abs(np.dot(axis, moment)) < 1e-12 * (1.0 + np.linalg.norm(moment)) + 1e-14 / sin_half
     np.testing.assert_allclose(tf.dq_from_screw(axis, angle, pitch, moment), dq, atol=1e-8)
     # Chasles: the translation along the axis is the pitch
     assert np.dot(t, axis) == pytest.approx(pitch, abs=1e-8)
@@ -421,3 +431,15 @@ def test_blend_batched_and_midway():
     assert out.shape == (3, 8)
     np.testing.assert_allclose(tf.quat_angle(out[:, :4]), np.pi / 4, atol=1e-12)
     np.testing.assert_allclose(tf.dq_blend(dqs, np.zeros((3, 2))), tf.dq_identity(3))
+
+
+@pytest.mark.parametrize("tiny", [0.0, 1e-12, 1e-9, 1e-7, 1e-5])
+def test_sclerp_and_pow_near_pure_translation(tiny):
+    rot = tf.quat_from_axis_angle([0.0, 0.0, 1.0], tiny)
+    b = _dq(rot, [1.0, 1.0, 1.0])
+    for t in (0.25, 0.5, 1.0):
+        m = tf.dq_to_matrix(tf.dq_sclerp(tf.dq_identity(), b, t))
+        np.testing.assert_allclose(m[:3, 3], [t, t, t], atol=1e-5)
+        assert tf.quat_angle(tf.quat_from_matrix(m)) == pytest.approx(t * tiny, abs=1e-12)
+        np.testing.assert_allclose(tf.dq_to_matrix(tf.dq_pow(b, t)), m, atol=1e-9)
+    np.testing.assert_allclose(tf.dq_to_matrix(tf.dq_pow(b, 1.0)), tf.dq_to_matrix(b), atol=1e-9)

@@ -183,3 +183,23 @@ def test_snapshot_key_and_stats_file(gl, simple, tmp_path, monkeypatch):
     shots = sorted(Path(tmp_path).glob("rig-snapshot-*.png"))
     assert len(shots) == 1 and stats["snapshots"] == [str(shots[0])]
     assert (tmp_path / "s.json").exists() and stats["frames"] == 5
+
+
+def test_a_motion_without_meshes_shows_its_skeleton(gl, assets):
+    from rig.formats import load_character
+
+    character = load_character(assets / "bvh" / "cmu" / "02_01.bvh")
+    assert character.num_vertices == 0
+    source = AnimationSource(character, character.animations[0])
+    viewer, fbo = make_viewer(gl, character, source, playback=source)
+    try:
+        assert viewer.show_skeleton
+        lower, upper = viewer.renderer.bounds
+        assert upper[1] - lower[1] > 0.5  # the box of the skeleton (CMU units), not a point
+        viewer.draw()
+        image = np.frombuffer(fbo.read(components=3), dtype=np.uint8).reshape(360, 640, 3)
+        yellow = (image[..., 0] > 200) & (image[..., 1] > 170) & (image[..., 2] < 120)
+        assert yellow.sum() > 30
+    finally:
+        viewer.release()
+        fbo.release()
