@@ -46,33 +46,13 @@ from typing import Any
 import numpy as np
 
 from device.errors import DeviceError
+from device.messages import AckStatus, MessageType, sample_payload_size
 
 FRAMES_TOPIC = "/armature/frames"
 FRAME_ENCODING = "tangible-rig-frame"
 MARKERS_TOPIC = "/markers"
 PROFILE = "tangible-rig"
 FORMAT_VERSION = "1"
-
-# Message type bytes of PROTOCOL.md section 2 (only the ones this module routes on).
-HELLO = 0x01
-TOPOLOGY_BEGIN = 0x02
-MODULE = 0x03
-TOPOLOGY_END = 0x04
-SAMPLE = 0x10
-ATTACHED = 0x11
-DETACHED = 0x12
-PONG = 0x20
-ACK = 0x21
-LOG = 0x22
-HELLO_REQUEST = 0x80
-START_STREAM = 0x81
-STOP_STREAM = 0x82
-SET_RATE = 0x83
-REQUEST_TOPOLOGY = 0x84
-ZERO_CALIBRATE = 0x85
-PING = 0x86
-ACK_OK = 0
-ACK_UNSUPPORTED = 3
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
@@ -126,7 +106,7 @@ class _TopologyCollector:
         if len(payload) < 3:
             return None
         generation = payload[1] | (payload[2] << 8)
-        if kind == TOPOLOGY_BEGIN:
+        if kind == MessageType.TOPOLOGY_BEGIN:
             self.frames = [payload]
             self.generation = generation
             return None
@@ -134,7 +114,7 @@ class _TopologyCollector:
             self.frames, self.generation = [], None
             return None
         self.frames.append(payload)
-        if kind == TOPOLOGY_END:
+        if kind == MessageType.TOPOLOGY_END:
             done, self.frames, self.generation = self.frames, [], None
             begin = done[0]
             module_count = begin[3] if len(begin) > 3 else -1
@@ -235,14 +215,14 @@ class SessionWriter:
         self.frames += 1
         self.last_host_time_ns = host_time_ns
         kind = payload[0] if payload else -1
-        if kind == HELLO:
+        if kind == MessageType.HELLO:
             fields = _decode_fields(payload)
             fields["frame"] = payload.hex()
             fields["host_time_ns"] = host_time_ns
             name = "hello.json" if not self._have_hello else f"hello-{host_time_ns}.json"
             self._have_hello = True
             self.add_attachment(name, "application/json", json.dumps(fields).encode(), host_time_ns)
-        elif TOPOLOGY_BEGIN <= kind <= TOPOLOGY_END:
+        elif MessageType.TOPOLOGY_BEGIN <= kind <= MessageType.TOPOLOGY_END:
             done = self._topology.feed(payload)
             if done is not None:
                 self._write_topology(done, host_time_ns)
@@ -447,9 +427,9 @@ class SessionRecorder:
                 self.stats.frames_dropped += 1
             return
         kind = frame[0] if frame else -1
-        if kind == HELLO:
+        if kind == MessageType.HELLO:
             self._hello = (bytes(frame), host_time_ns)
-        elif TOPOLOGY_BEGIN <= kind <= TOPOLOGY_END:
+        elif MessageType.TOPOLOGY_BEGIN <= kind <= MessageType.TOPOLOGY_END:
             if self._topology.feed(bytes(frame)) is not None:
                 self._topology_time_ns = host_time_ns
 
@@ -664,19 +644,15 @@ class SampleArrays:
         return int(self.sequence.shape[0])
 
 
-def sample_payload_length(channel_count: int) -> int:
-    """Bytes of a SAMPLE payload (type byte + body) for C channels (PROTOCOL.md section 4)."""
-    from device.messages import sample_payload_size
-
-    return sample_payload_size(channel_count)
-
-
 def decode_sample_payloads(payloads: list[bytes], host_time_ns: np.ndarray) -> SampleArrays:
     """Batch-decode N SAMPLE payloads that all have the same channel count.
 
     payloads: N bytes objects of equal length; host_time_ns (N,) int64. The layout is
-    PROTOCOL.md section 4; channel_count is taken from the payloads and checked.
+    `device.messages.sample_dtype` (PROTOCOL.md section 4); the channel count is taken from
+    the payloads and checked.
     """
+    from device.messages import sample_dtype
+
     n = len(payloads)
     if n == 0:
         return SampleArrays(*(np.zeros(0, t) for t in (np.int64, np.uint32, np.uint64)),
@@ -684,22 +660,18 @@ def decode_sample_payloads(payloads: list[bytes], host_time_ns: np.ndarray) -> S
                             np.zeros((0, 0), np.uint16), np.zeros((0, 0), bool))  # fmt: skip
     raw = np.frombuffer(b"".join(payloads), np.uint8).reshape(n, -1)
     c = int(raw[0, 15])
-    if raw.shape[1] != sample_payload_length(c) or np.any(raw[:, 15] != c):
+    if raw.shape[1] != sample_payload_size(c) or np.any(raw[:, 15] != c):
         raise SessionError("SAMPLE payloads of different channel counts in one batch")
-    sequence = raw[:, 1:5].copy().view("<u4")[:, 0]
-    device_time = raw[:, 5:13].copy().view("<u8")[:, 0]
-    generation = raw[:, 13:15].copy().view("<u2")[:, 0]
-    counts = raw[:, 17 : 17 + 2 * c].copy().view("<u2")
-    fault_bytes = raw[:, 17 + 2 * c :]
-    bits = np.unpackbits(fault_bytes, axis=1, bitorder="little")[:, :c].astype(bool)
+    records = raw.view(sample_dtype(c)).reshape(n)
+    faults = np.unpackbits(records["faults"], axis=1, count=c, bitorder="little").view(np.bool_)
     return SampleArrays(
         host_time_ns=np.asarray(host_time_ns, np.int64),
-        sequence=sequence.astype(np.uint32),
-        device_time_us=device_time.astype(np.uint64),
-        topology_generation=generation.astype(np.uint16),
-        flags=raw[:, 16].copy(),
-        counts=counts.astype(np.uint16),
-        faults=bits,
+        sequence=records["sequence"].astype(np.uint32),
+        device_time_us=records["device_time_us"].astype(np.uint64),
+        topology_generation=records["topology_generation"].astype(np.uint16),
+        flags=records["flags"].copy(),
+        counts=records["counts"].astype(np.uint16),
+        faults=faults,
     )
 
 
@@ -719,6 +691,17 @@ def _parse_chunk_messages(data: bytes) -> list[tuple[int, int, bytes]]:
             channel_id, _seq, log_time, _pub = unpack_message(data, body)
             out.append((channel_id, log_time, data[body + 22 : pos]))
     return out
+
+
+def _chunk_body(body: bytes) -> tuple[int, int, bytes, bool]:
+    """A Chunk record's body (after opcode and length) -> (message start ns, message end ns,
+    decompressed records, whether they match the chunk's CRC, true when it has none)."""
+    start_ns, end_ns, usize, crc = struct.unpack_from("<QQQI", body, 0)
+    clen = struct.unpack_from("<I", body, 28)[0]
+    compression = body[32 : 32 + clen].decode()
+    dlen = struct.unpack_from("<Q", body, 32 + clen)[0]
+    raw = _decompress(compression, body[40 + clen : 40 + clen + dlen], usize)
+    return start_ns, end_ns, raw, not crc or zlib.crc32(raw) == crc
 
 
 def _decompress(compression: str, data: bytes, size: int) -> bytes:
@@ -887,13 +870,8 @@ class Take:
             stream = ReadDataStream(_BytesReader(body))
             try:
                 if opcode == _OP_CHUNK:
-                    start_ns, end_ns, usize, crc = struct.unpack_from("<QQQI", body, 0)
-                    clen = struct.unpack_from("<I", body, 28)[0]
-                    compression = body[32 : 32 + clen].decode()
-                    dlen = struct.unpack_from("<Q", body, 32 + clen)[0]
-                    data = body[40 + clen : 40 + clen + dlen]
-                    raw = _decompress(compression, data, usize)
-                    if crc and zlib.crc32(raw) != crc:
+                    start_ns, end_ns, raw, crc_ok = _chunk_body(body)
+                    if not crc_ok:
                         reason = f"chunk at byte {pos} fails its CRC check"
                         break
                     self._scan_chunk_channels(raw)
@@ -969,9 +947,9 @@ class Take:
         topologies: list[RecordedTopology] = []
         for t, payload in self.iter_frames():
             kind = payload[0] if payload else -1
-            if kind == HELLO and self.hello_frame is None:
+            if kind == MessageType.HELLO and self.hello_frame is None:
                 self.hello_frame = payload
-            elif TOPOLOGY_BEGIN <= kind <= TOPOLOGY_END:
+            elif MessageType.TOPOLOGY_BEGIN <= kind <= MessageType.TOPOLOGY_END:
                 done = collector.feed(payload)
                 if done is not None:
                     gen = done[0][1] | (done[0][2] << 8)
@@ -991,17 +969,13 @@ class Take:
         self.chunks_read += 1
         body = record[9:]
         try:
-            usize, crc = struct.unpack_from("<QI", body, 16)
-            clen = struct.unpack_from("<I", body, 28)[0]
-            compression = body[32 : 32 + clen].decode()
-            dlen = struct.unpack_from("<Q", body, 32 + clen)[0]
-            raw = _decompress(compression, body[40 + clen : 40 + clen + dlen], usize)
+            _, _, raw, crc_ok = _chunk_body(body)
         except Exception as exc:
             raise SessionError(
                 f"{self.path}: chunk at byte {ref.offset} is damaged ({exc}); "
                 "run `rig session info` on the file"
             ) from exc
-        if crc and zlib.crc32(raw) != crc:
+        if not crc_ok:
             raise SessionError(f"{self.path}: chunk at byte {ref.offset} fails its CRC check")
         messages = _parse_chunk_messages(raw)
         self._cache = (index, messages)
@@ -1074,7 +1048,7 @@ class Take:
 
     def _find_first_sample_ns(self) -> int:
         for t, payload in self.iter_frames():
-            if payload and payload[0] == SAMPLE:
+            if payload and payload[0] == MessageType.SAMPLE:
                 return t
         return self.chunks[0].start_ns if self.chunks else 0
 
@@ -1144,8 +1118,10 @@ class ReplayTransport:
     """A `Transport` that plays a take back: the driver's handshake is answered with the
     recorded HELLO and the topology in force; once the driver sends START_STREAM the recorded
     frames are emitted (re-encoded exactly as received) at their recorded host times, scaled
-    by `speed`. HELLO, ACK and PONG frames of the recording (answers to the live host) are not
-    replayed: the replay answers this host's commands itself.
+    by `speed`. ACK and PONG frames of the recording (answers to the live host) and the
+    handshake's HELLO are not replayed: the replay answers this host's commands itself. A
+    HELLO after the first sample (the device rebooted mid-take) is replayed, so the driver
+    sees the reboot as it did live.
 
     Playback control (the viewer's `playback=` controller): `paused`, `pause()`, `resume()`,
     `toggle_pause()`, `step(n)`, `seek(t_s)`, `speed`, `loop`, `position_s`, `duration_s`,
@@ -1320,11 +1296,11 @@ class ReplayTransport:
                     t, payload = self._next
                     self._queue_frame_locked(payload)
                     self._state.position_ns = t - self._start_ns
-                    if payload and payload[0] == SAMPLE:
+                    if payload and payload[0] == MessageType.SAMPLE:
                         emitted += 1
                     self._advance_locked()
                 # Also pass the non-sample frames up to the next sample (events, topology).
-                while self._next is not None and self._next[1][:1] != bytes([SAMPLE]):
+                while self._next is not None and self._next[1][:1] != bytes([MessageType.SAMPLE]):
                     if self._next[0] - self._start_ns > self._state.position_ns:
                         break
                     self._queue_frame_locked(self._next[1])
@@ -1343,7 +1319,7 @@ class ReplayTransport:
             self._queue_frame_locked(payload)
             self._state.position_ns = t - self._start_ns
             self._advance_locked()
-            if payload and payload[0] == SAMPLE:
+            if payload and payload[0] == MessageType.SAMPLE:
                 break
 
     def seek(self, t_s: float) -> None:
@@ -1359,7 +1335,7 @@ class ReplayTransport:
     def _estimate_period_ns(self) -> int:
         times = []
         for t, payload in self.take.iter_frames(self._start_ns):
-            if payload[:1] == bytes([SAMPLE]):
+            if payload[:1] == bytes([MessageType.SAMPLE]):
                 times.append(t)
                 if len(times) >= 64:
                     break
@@ -1399,10 +1375,12 @@ class ReplayTransport:
         assert self._cursor is not None
         for t, payload in self._cursor:
             kind = payload[0] if payload else -1
-            if kind in (HELLO, ACK, PONG):
-                continue
-            if t < self._start_ns and kind != SAMPLE:
-                continue  # the handshake's topology: the replay answers REQUEST_TOPOLOGY itself
+            if kind in (MessageType.ACK, MessageType.PONG):
+                continue  # answers to the recording host: the replay answers this host itself
+            if t < self._start_ns and kind != MessageType.SAMPLE:
+                continue  # the handshake (HELLO, topology): the replay answers it itself
+            # A HELLO after the first sample is the device rebooting mid-take: it is replayed,
+            # so the driver handles it as a live reboot (sequence restarts, new handshake).
             self._next = (t, payload)
             return
         self._next = None
@@ -1439,8 +1417,8 @@ class ReplayTransport:
     def _reply(self, payload: bytes) -> None:
         self._state.replies += self._encode(payload)
 
-    def _ack(self, command: int, token: int, status: int = ACK_OK) -> None:
-        self._reply(struct.pack("<BBHB", ACK, command, token, status))
+    def _ack(self, command: int, token: int, status: int = AckStatus.OK) -> None:
+        self._reply(struct.pack("<BBHB", MessageType.ACK, command, token, status))
 
     def _on_command(self, payload: bytes) -> None:
         if len(payload) < 3:
@@ -1449,30 +1427,32 @@ class ReplayTransport:
         token = payload[1] | (payload[2] << 8)
         with self._cond:
             s = self._state
-            if kind == HELLO_REQUEST:
+            if kind == MessageType.HELLO_REQUEST:
                 self._reply(self.take.hello_frame or b"")
                 self._ack(kind, token)
-            elif kind == REQUEST_TOPOLOGY:
+            elif kind == MessageType.REQUEST_TOPOLOGY:
                 topology = self.take.topology_at(self._start_ns + s.position_ns)
                 for frame in topology.frames if topology else ():
                     self._reply(frame)
                 self._ack(kind, token)
-            elif kind == START_STREAM:
+            elif kind == MessageType.START_STREAM:
                 self._ack(kind, token)
                 if not s.streaming:
                     s.streaming = True
                     s.clock_origin = time.monotonic()
-            elif kind in (STOP_STREAM, SET_RATE):
+            elif kind in (MessageType.STOP_STREAM, MessageType.SET_RATE):
                 self._ack(kind, token)  # a replay's rate is the recording's
-            elif kind == PING and len(payload) >= 7:
+            elif kind == MessageType.PING and len(payload) >= 7:
                 ping_token = struct.unpack_from("<I", payload, 3)[0]
-                self._reply(struct.pack("<BIQ", PONG, ping_token, self._device_time_us()))
+                self._reply(
+                    struct.pack("<BIQ", MessageType.PONG, ping_token, self._device_time_us())
+                )
                 self._ack(kind, token)
             else:
-                self._ack(kind, token, ACK_UNSUPPORTED)  # ZERO_CALIBRATE cannot change a take
+                self._ack(kind, token, AckStatus.UNSUPPORTED)  # ZERO_CALIBRATE cannot change a take
             self._cond.notify_all()
 
     def _device_time_us(self) -> int:
-        if self._next is not None and self._next[1][:1] == bytes([SAMPLE]):
+        if self._next is not None and self._next[1][:1] == bytes([MessageType.SAMPLE]):
             return struct.unpack_from("<Q", self._next[1], 5)[0]
         return 0

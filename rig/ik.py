@@ -295,6 +295,8 @@ def _rotation_table() -> np.ndarray:
 _PRODUCT = _bilinear_product_table()
 _ROTATION = _rotation_table()
 _C1 = np.array([1, 2, 0])
+_FLOOR = [1.0]
+_DOWN = [0.25]
 _CONJ = np.array([-1.0, -1.0, -1.0, 1.0])
 _C2 = np.array([2, 0, 1])
 
@@ -599,7 +601,7 @@ class DLSSolver:
         dof_axis, dof_act = self.dof_axis, self.dof_act
         act_slot, ranged_slot = self.active_slot, self.ranged_slot
         row_w, lam2, m_rows = self.row_w, self.lam2, self.m_rows
-        lam2_min = lam2
+        lam2_min = lam2 * _FLOOR[0]
         rejected = 0
         reverted = False
         has_pos, has_rot = bool(self.pos_t), bool(self.rot_t)
@@ -654,7 +656,7 @@ class DLSSolver:
                 stall = stall + 1 if gain < 1e-3 * tolerance else 0
                 best_score, best = score, (perr, rerr)
                 best_q[:] = q_p
-                lam2 = max(lam2 * 0.25, lam2_min)
+                lam2 = max(lam2 * _DOWN[0], lam2_min)
                 rejected = 0
             else:
                 # the step overshot: back to the best pose, damp harder, try again

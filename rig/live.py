@@ -12,8 +12,11 @@
 overwritten by the next update: `LiveFrame.copy()` keeps one.
 
 - Topology change: the mapping is rebuilt (never patched), the calibration offsets re-read
-  for the new channel layout, the filter reset. Bones the new mapping no longer drives (their
-  module was unplugged) keep their last pose; `status.held_bones` lists them.
+  for the new channel layout, the filter reset. When modules were only unplugged (a limb or
+  part of one), the remaining modules keep their bones (`Mapping(previous=...)`) and the
+  bones the unplugged modules drove keep their last pose; `status.held_bones` lists them and
+  the state says "streaming - holding last pose for N bones". Plugging them back in
+  registers afresh and those bones follow the device again.
 - Device unplugged: the whole pose is held; status "unplugged - holding last pose"; after the
   driver reconnects, "reconnecting" until a fresh sample arrives, then "streaming".
 - Pins (`Pin`): an effector joint held at a model-space `target`, or `"floor"`: the joint may
@@ -478,7 +481,9 @@ class LivePipeline:
         hold their last pose."""
         old_driven = self.mapping.driven_bones if self.mapping is not None else None
         try:
-            mapping = Mapping(topology, self.skeleton, self.overrides, self.module_names)
+            mapping = Mapping(
+                topology, self.skeleton, self.overrides, self.module_names, previous=self.mapping
+            )
             warnings = mapping.warnings
         except ConfigError as exc:
             # a file that does not fit this topology (e.g. 2 gains for a 1-axis module):

@@ -23,12 +23,18 @@ character articulation", whose registration lets one device joint drive a chain 
    branch prefers one that does, with as many arms); names (left/right, words such as
    "shoulder") only break ties. So arms plugged into other ports, or a device assembled in
    another order, still go left to left and up to up. Paired branch ends recurse.
-3. Along a paired chain the device joint modules and the skeleton joints are split into
-   contiguous groups by their normalised distance along the chain (dynamic programming).
-   A module whose group holds several bones has its rotation distributed over them (equal
-   shares of the rotation angle about the same axis, each expressed in its bone's frame; leaf
-   bones, which move nothing downstream, take no share unless alone), so the composed rotation
-   of the chain equals the module's rotation. Several modules in one bone's group compose.
+3. Along a paired chain the device joint modules and the skeleton joints are registered by
+   their normalised distance along the chain. With no more modules than bones, each module
+   drives the bone that corresponds to its own joint (the joint at the nearest relative
+   distance, matched one to one in chain order); leading bones the device lacks (a clavicle
+   in front of the shoulder module) are left out, at rest, when the rest of the chain fits
+   the device's proportions better. Only where the device genuinely has fewer modules than
+   bones (one spine module for spine + chest) is a module's rotation distributed over its
+   bone and the unmatched bones after it (equal shares of the rotation angle about the same
+   axis, each expressed in its bone's frame; leaf bones, which move nothing downstream, take
+   no share unless alone), so the composed rotation equals the module's rotation. With more
+   modules than bones the modules are split into contiguous groups (dynamic programming) and
+   the modules of one bone's group compose.
 4. Axes: a module's rotation acts in its up-link port frame F (device zero pose, hub frame =
    character model space unless `[device] rotation_deg` says otherwise); a bone's delta acts in
    its rest world frame G. The remap is B = G^-1 F: delta = B R B^T (a signed permutation when
@@ -58,7 +64,7 @@ import math
 import re
 import tomllib
 from collections.abc import Mapping as MappingABC
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -405,6 +411,12 @@ class Mapping:
     unmapped_modules  ids of joint modules that drive nothing
     driven_bones    (J,) bool: bones `apply` writes
     warnings        tuple[str] (e.g. an override naming a module that is not plugged in)
+
+    previous        the mapping of the topology before (optional): if the new topology is
+                    that one with modules unplugged (the rest unchanged), the remaining
+                    modules keep their bones and the bones of the unplugged ones are no
+                    longer driven (the live pipeline holds them); any other change
+                    (modules added or moved) registers afresh.
     """
 
     def __init__(
@@ -413,6 +425,7 @@ class Mapping:
         skeleton: Skeleton,
         overrides: MappingOverrides | None = None,
         module_names: MappingABC[int, str] | None = None,
+        previous: Mapping | None = None,
     ) -> None:
         self.topology = topology
         self.skeleton = skeleton
@@ -424,10 +437,19 @@ class Mapping:
         dev = _device_tree(topology, overrides.device_rotation if overrides else None)
         rest_pos, rest_rot = _skeleton_rest_world(skeleton)
         self._rest_pos, self._rest_rot = rest_pos, rest_rot
-        groups = _auto_correspondence(dev, skeleton, rest_pos, self.module_names)
-        joints = self._build_joints(dev, groups)
-        if overrides is not None:
-            joints = self._apply_overrides(dev, joints, overrides)
+        survivors = _survivors(previous, topology) if previous is not None else None
+        if survivors is not None and previous.overrides is overrides:
+            # modules were unplugged and nothing else changed: the rest of the puppet keeps
+            # its registration (re-registering would stretch a shortened arm over the
+            # bones its lost modules drove; those bones are held instead)
+            joints = [replace(m, module_index=survivors[m.module_id]) for m in previous.joints
+                      if m.module_id in survivors]  # fmt: skip
+            self._warnings.extend(previous.warnings)
+        else:
+            groups = _auto_correspondence(dev, skeleton, rest_pos, self.module_names)
+            joints = self._build_joints(dev, groups)
+            if overrides is not None:
+                joints = self._apply_overrides(dev, joints, overrides)
         self.joints: tuple[JointMapping, ...] = tuple(sorted(joints, key=lambda m: m.module_index))
         mapped = {m.module_id for m in self.joints}
         self.unmapped_modules: tuple[int, ...] = tuple(
@@ -756,6 +778,29 @@ class Mapping:
         return "\n".join(lines)
 
 
+def _survivors(previous: Mapping, topology: Any) -> dict[int, int] | None:
+    """module id -> new module index if `topology` is `previous.topology` with modules
+    removed (each remaining module unchanged and plugged into the same port of the same
+    parent), else None (modules were added or moved: register afresh)."""
+    old = {int(m.module_id): m for m in previous.topology.modules}
+    out: dict[int, int] = {}
+    for i, m in enumerate(topology.modules):
+        o = old.get(int(m.module_id))
+        if o is None:
+            return None
+        if (
+            int(o.kind) != int(m.kind)
+            or int(o.parent_id) != int(m.parent_id)
+            or (i > 0 and int(o.parent_port) != int(m.parent_port))
+            or len(o.axes) != len(m.axes)
+            or [(tuple(p.rotation), tuple(p.offset)) for p in o.ports]
+            != [(tuple(p.rotation), tuple(p.offset)) for p in m.ports]
+        ):
+            return None
+        out[int(m.module_id)] = i
+    return out
+
+
 def _toml_key(k: str) -> str:
     return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else '"' + k.replace('"', '\\"') + '"'
 
@@ -1023,6 +1068,66 @@ def _partition(few: np.ndarray, many: np.ndarray) -> list[list[int]]:
     return groups[::-1]
 
 
+TRIM_PENALTY = 0.02  # per leading skeleton bone left out: a tie keeps the bone
+
+
+def _match(fd: np.ndarray, fs: np.ndarray) -> tuple[float, list[int]]:
+    """Order-preserving one-to-one match of device pivots fd (n,) to skeleton joints fs (m,),
+    m >= n, both as fractions along their chain; the first pivot takes the first joint.
+    Minimises the summed |fd_i - fs_j| (dynamic programming) -> (cost, joint index per pivot)."""
+    n, m = len(fd), len(fs)
+    inf = float("inf")
+    cost = np.full((n, m), inf)
+    back = np.zeros((n, m), dtype=np.int64)
+    cost[0, 0] = abs(fd[0] - fs[0])
+    for i in range(1, n):
+        for j in range(i, m - (n - i) + 1):
+            k = int(np.argmin(cost[i - 1, :j]))
+            cost[i, j] = cost[i - 1, k] + abs(fd[i] - fs[j])
+            back[i, j] = k
+    j = int(np.argmin(cost[n - 1]))
+    total = float(cost[n - 1, j])
+    out = [j]
+    for i in range(n - 1, 0, -1):
+        j = int(back[i, j])
+        out.append(j)
+    return total, out[::-1]
+
+
+def _segments(
+    d_pivots: np.ndarray, d_end: np.ndarray, s_pivots: np.ndarray, s_end: np.ndarray | None
+) -> list[list[int]]:
+    """Skeleton joints (indices into s_pivots (m, 3)) driven by each of the n <= m device
+    pivots d_pivots (n, 3) of one paired chain -> n lists. d_end (3,): where the device
+    chain ends (its branch, or its last module's tip); s_end: the skeleton chain's end branch
+    (None: a leaf chain ends at its last joint).
+
+    Each module drives the joint that corresponds to its own pivot: the joint at the nearest
+    relative distance along the chain (`_match`). A skeleton chain may start with bones the
+    device does not have (a clavicle before the shoulder, which the device's splitter plays):
+    leading joints are left out when the rest of the chain fits the device's proportions
+    better, and then stay at rest. Joints between two matched ones (or after the last) are
+    rotated by the module upstream of them, so that module's rotation is distributed over
+    its joint and those (the device genuinely has fewer modules than bones there: one spine
+    module for spine + chest)."""
+    n, m = len(d_pivots), len(s_pivots)
+    fd = _fractions(d_pivots, d_end)
+    best: tuple[float, int, list[int]] | None = None
+    # one module says nothing about proportions: it starts at the chain's first joint
+    for trim in range(0, m - n + 1 if n >= 2 else 1):
+        fs = _fractions(s_pivots[trim:], s_end)
+        if s_end is not None:
+            fs[-1] = 1.0
+        cost, match = _match(fd, fs)
+        cost += TRIM_PENALTY * trim
+        if best is None or cost < best[0] - 1e-12:
+            best = (cost, trim, [trim + j for j in match])
+    assert best is not None
+    starts = best[2]
+    ends = [*starts[1:], m]
+    return [list(range(a, b)) for a, b in zip(starts, ends, strict=True)]
+
+
 def _auto_correspondence(
     dev: list[_DevNode], sk: Skeleton, pos: np.ndarray, names: MappingABC[int, str]
 ) -> list[tuple[list[int], list[int]]]:
@@ -1059,7 +1164,10 @@ def _auto_correspondence(
                 if s.end is not None:
                     fs[-1] = 1.0
                 if len(d.items) <= len(s.items):
-                    for i, g in enumerate(_partition(fd, fs)):
+                    # the device's tip (end_position of a leaf arm) is where a skeleton
+                    # leaf joint sits: both chains measured to their very end
+                    segs = _segments(d.pivots, d.end_position, s.pivots, s_end)
+                    for i, g in enumerate(segs):
                         groups.append(([d.items[i]], [s.items[k] for k in g]))
                 else:
                     for jj, g in enumerate(_partition(fs, fd)):

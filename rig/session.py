@@ -18,19 +18,13 @@ from typing import Any
 
 import numpy as np
 
+from device.messages import MessageType, sample_payload_size
 from device.recording import (
-    ATTACHED,
-    DETACHED,
     FRAMES_TOPIC,
-    HELLO,
-    SAMPLE,
-    TOPOLOGY_BEGIN,
-    TOPOLOGY_END,
     Recovery,
     SampleArrays,
     Take,
     decode_sample_payloads,
-    sample_payload_length,
 )
 from rig.errors import FormatError, RigError
 
@@ -52,6 +46,7 @@ class TakeSegment:
     topology: Any
     samples: SampleArrays
     angles: np.ndarray
+    after_reboot: bool = False  # the device rebooted just before it (its sequence restarted)
 
     @property
     def host_time_ns(self) -> np.ndarray:
@@ -71,6 +66,7 @@ class DecodedTake:
     hellos: int
     topology_changes: list[tuple[int, int, int, int]]  # (host ns, generation, modules, channels)
     events: list[tuple[int, str, int]]  # (host ns, "attached"/"detached", module id)
+    reboots: list[int] = field(default_factory=list)  # host ns of each HELLO after a sample
 
 
 def _topology_from_payloads(payloads: Sequence[bytes]) -> Any:
@@ -114,19 +110,30 @@ def decode_take(
     changes: list[tuple[int, int, int, int]] = []
     events: list[tuple[int, str, int]] = []
 
+    reboots: list[int] = []
+
     def close_segment() -> None:
         if payloads and current is not None:
             samples = decode_sample_payloads(payloads, np.asarray(times, np.int64))
+            after_reboot = bool(reboots) and (
+                not segments or reboots[-1] > segments[-1].host_time_ns[-1]
+            )
             segments.append(
-                TakeSegment(current, samples, current.counts_to_radians(samples.counts))
+                TakeSegment(
+                    current, samples, current.counts_to_radians(samples.counts), after_reboot
+                )
             )
         payloads.clear()
         times.clear()
 
+    SAMPLE, HELLO = int(MessageType.SAMPLE), int(MessageType.HELLO)
+    ATTACHED, DETACHED = int(MessageType.ATTACHED), int(MessageType.DETACHED)
+    TOPOLOGY_BEGIN, TOPOLOGY_END = int(MessageType.TOPOLOGY_BEGIN), int(MessageType.TOPOLOGY_END)
+
     expected_length = -1
     generation = -1
     if current is not None:
-        expected_length = sample_payload_length(current.channel_count)
+        expected_length = sample_payload_size(current.channel_count)
         generation = current.generation
         changes.append(
             (start_ns or 0, current.generation, len(current.modules), current.channel_count)
@@ -150,6 +157,11 @@ def decode_take(
             continue
         if kind == HELLO:
             hellos += 1
+            if first is not None:
+                # The device rebooted mid-take (as the driver sees it live: an unsolicited
+                # HELLO while streaming); its sequence restarts, so the segment ends here.
+                close_segment()
+                reboots.append(t)
             continue
         if TOPOLOGY_BEGIN <= kind <= TOPOLOGY_END or kind in (ATTACHED, DETACHED):
             try:
@@ -173,13 +185,15 @@ def decode_take(
                 continue  # the same generation again (a repeated REQUEST_TOPOLOGY)
             close_segment()
             current = topology
-            expected_length = sample_payload_length(current.channel_count)
+            expected_length = sample_payload_size(current.channel_count)
             generation = current.generation
             changes.append((t, current.generation, len(current.modules), current.channel_count))
     close_segment()
     start = first if first is not None else (start_ns or take.start_ns)
     end = last if last is not None else start
-    return DecodedTake(start, end, segments, frames, stale, malformed, hellos, changes, events)
+    return DecodedTake(
+        start, end, segments, frames, stale, malformed, hellos, changes, events, reboots
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -207,6 +221,7 @@ class SessionInfo:
     stale_samples: int
     topology_changes: list[dict[str, Any]]
     events: list[dict[str, Any]]
+    reboots: list[dict[str, Any]]
     markers: list[dict[str, Any]]
     character: Any
     hello: dict[str, Any]
@@ -226,6 +241,8 @@ def _sequence_gaps(decoded: DecodedTake) -> list[Gap]:
         t = segment.samples.host_time_ns
         if seq.size == 0:
             continue
+        if segment.after_reboot:
+            previous_seq = None  # the sequence restarted with the reboot: no loss to count
         if previous_seq is not None:
             seq_all = np.concatenate([[previous_seq], seq])
             t_all = np.concatenate([[t[0]], t])
@@ -292,6 +309,7 @@ def session_info(path: str | os.PathLike[str], progress: bool = False) -> Sessio
                 {"time_s": round((t - decoded.start_ns) / 1e9, 6), "event": e, "module_id": mid}
                 for t, e, mid in decoded.events
             ],
+            reboots=[{"time_s": round((t - decoded.start_ns) / 1e9, 6)} for t in decoded.reboots],
             markers=markers,
             character=take.metadata.get("character"),
             hello=hello,
@@ -353,6 +371,11 @@ def format_info(info: SessionInfo) -> str:
     for event in info.events:
         lines.append(
             f"  at {event['time_s']:10.3f} s: module 0x{event['module_id']:08X} {event['event']}"
+        )
+    lines.append(f"reboots     {len(info.reboots)}")
+    for reboot in info.reboots:
+        lines.append(
+            f"  at {reboot['time_s']:10.3f} s: the device rebooted (new HELLO; sequence restarts)"
         )
     lines.append(f"markers     {len(info.markers)}")
     for marker in info.markers:
@@ -427,21 +450,17 @@ def _channel_keys(topology: Any) -> list[tuple[int, int]]:
     return [(m.module_id, k) for m in topology.modules for k in range(len(m.axes))]
 
 
-def resample_angles(
-    decoded: DecodedTake,
-    fps: float,
-    start_ns: int,
-    end_ns: int,
-    module_names: dict[int, str] | None = None,
-) -> tuple[np.ndarray, list[tuple[int, int]], list[str], np.ndarray, list[tuple[Any, np.ndarray]]]:
-    """Angles at `fps` from `start_ns` to `end_ns` (sample-and-hold of the newest sample).
-
-    Returns frame_times_s (T,), channel keys (K,) of (module id, axis index) over every
-    topology, their names, angles (T, K) radians (NaN where a channel is absent), and per frame
-    range the topology in force: [(topology, frame indices (n,) int64), ...].
-    """
+def frame_times_ns(start_ns: int, end_ns: int, fps: float) -> np.ndarray:
+    """(T,) int64 host ns of the frames at `fps` from `start_ns` up to `end_ns` (inclusive)."""
     count = max(1, int(math.floor((end_ns - start_ns) / 1e9 * fps + 1e-6)) + 1)
-    frame_ns = start_ns + np.round(np.arange(count) / fps * 1e9).astype(np.int64)
+    return start_ns + np.round(np.arange(count) / fps * 1e9).astype(np.int64)
+
+
+def take_channels(
+    decoded: DecodedTake, module_names: dict[int, str] | None = None
+) -> tuple[list[tuple[int, int]], list[str]]:
+    """The channel keys (module id, axis index) over every topology of the take, in order of
+    appearance, and their column names (`channel_names`)."""
     keys: list[tuple[int, int]] = []
     names: list[str] = []
     for segment in decoded.segments:
@@ -453,9 +472,28 @@ def resample_angles(
             if key not in keys:
                 keys.append(key)
                 names.append(name)
+    return keys, names
+
+
+def resample_angles(
+    decoded: DecodedTake,
+    fps: float,
+    start_ns: int,
+    end_ns: int,
+    module_names: dict[int, str] | None = None,
+) -> tuple[np.ndarray, list[tuple[int, int]], list[str], np.ndarray, list[tuple[Any, np.ndarray]]]:
+    """The decoded angles at `fps` from `start_ns` to `end_ns` (sample-and-hold of the newest
+    sample; no filter, no calibration beyond what `decoded` holds).
+
+    Returns frame_times_s (T,), channel keys (K,) of (module id, axis index) over every
+    topology, their names, angles (T, K) radians (NaN where a channel is absent), and per frame
+    range the topology in force: [(topology, frame indices (n,) int64), ...].
+    """
+    frame_ns = frame_times_ns(start_ns, end_ns, fps)
+    keys, names = take_channels(decoded, module_names)
     column = {key: i for i, key in enumerate(keys)}
-    angles = np.full((count, len(keys)), np.nan)
-    owner = np.full(count, -1, np.int64)
+    angles = np.full((len(frame_ns), len(keys)), np.nan)
+    owner = np.full(len(frame_ns), -1, np.int64)
     segment_starts = np.array([s.host_time_ns[0] for s in decoded.segments], np.int64)
     if len(segment_starts):
         owner = np.clip(np.searchsorted(segment_starts, frame_ns, side="right") - 1, 0, None)
@@ -542,37 +580,167 @@ def _recorded_calibration(take: Take) -> Any:
         return Calibration.load(path)
 
 
-def apply_recorded_calibration(decoded: DecodedTake, calibration: Any) -> None:
-    """Subtract the rest-pose offsets of `calibration` from every segment's angles (in place),
-    as the live pipeline does before the mapping."""
-    if calibration is None:
-        return
-    from rig.calibration import apply_offsets
+def recorded_ik(take: Take, skeleton: Any) -> tuple[dict[str, Any] | None, bool]:
+    """The IK pins and grounding recorded with the take (metadata "ik": {"pins": "default" |
+    {name: {"joint", "target", "enabled", "chain_length", "rotation", "pole"}}, "ground":
+    bool}) as `LivePipeline` arguments (pins, ground). A take recorded without them gets what
+    the viewer does by default: `default_pins(skeleton)` (pins None) with grounding. Pins
+    whose joint the skeleton lacks (another character) are left out."""
+    from rig.live import Pin
 
-    for segment in decoded.segments:
-        offsets = calibration.channel_offsets(segment.topology)
-        segment.angles = apply_offsets(segment.angles, offsets[None, :])
+    recorded = take.metadata.get("ik")
+    if not isinstance(recorded, dict):
+        return None, True
+    ground = bool(recorded.get("ground", True))
+    pins = recorded.get("pins", "default")
+    if not isinstance(pins, dict):
+        return None, ground
+    names = set(skeleton.names)
+    out: dict[str, Any] = {}
+    for name, pin in pins.items():
+        if not isinstance(pin, dict) or pin.get("joint") not in names:
+            continue
+        target = pin.get("target")
+        if isinstance(target, list):
+            target = np.asarray(target, np.float64)
+        rotation, pole = pin.get("rotation"), pin.get("pole")
+        out[str(name)] = Pin(
+            str(pin["joint"]),
+            target,
+            bool(pin.get("enabled", True)),
+            None if rotation is None else np.asarray(rotation, np.float64),
+            int(pin.get("chain_length", 2)),
+            None if pole is None else np.asarray(pole, np.float64),
+        )
+    return out, ground
 
 
-def _filter_frames(angles: np.ndarray, times_s: np.ndarray, settings: Any) -> np.ndarray:
-    """One Euro filter over resampled frames (T, K) with the recorded settings."""
-    from rig.filters import OneEuroFilter
+class _TakeDriver:
+    """The part of `device.driver.Driver` a `LivePipeline` reads (topology, latest(), sample
+    listeners, connected, error, events, stats()), fed from a decoded take instead of a link:
+    `deliver(sample)` is what the driver's reader thread does with each received sample."""
 
-    kwargs: dict[str, Any] = {}
-    if isinstance(settings, dict):
-        for key in ("min_cutoff", "beta", "d_cutoff"):
-            value = settings.get(key)
-            if isinstance(value, (int, float)):
-                kwargs[key] = float(value)
-            elif isinstance(value, list) and len(value) == angles.shape[1]:
-                kwargs[key] = np.asarray(value, np.float64)
-    out = angles.copy()
-    valid = ~np.isnan(angles)
-    filt = OneEuroFilter(angles.shape[1], **kwargs)
-    for i in range(angles.shape[0]):
-        row = np.where(valid[i], angles[i], 0.0)
-        out[i] = np.where(valid[i], filt.step(row, float(times_s[i])), np.nan)
-    return out
+    events = None
+    error = None
+    connected = True
+
+    def __init__(self) -> None:
+        self.topology: Any = None
+        self._latest: Any = None
+        self._listeners: list[Callable[[Any], None]] = []
+
+    def latest(self) -> Any:
+        return self._latest
+
+    def add_sample_listener(self, fn: Callable[[Any], None]) -> None:
+        self._listeners.append(fn)
+
+    def remove_sample_listener(self, fn: Callable[[Any], None]) -> None:
+        self._listeners.remove(fn)
+
+    def stats(self) -> None:
+        return None
+
+    def deliver(self, sample: Any) -> None:
+        self._latest = sample
+        for fn in self._listeners:
+            fn(sample)
+
+
+@dataclass
+class TakePoses:
+    """What the live pipeline shows at each exported frame (T frames, J joints, K channels).
+
+    local_rotations (T, J, 4) after mapping and IK; root_translation (T, 3) metres, the root's
+    local translation (moved by floor grounding); angles (T, K) radians after calibration and
+    the filter, in the columns of the channel keys asked for (NaN where a channel is absent).
+    """
+
+    local_rotations: np.ndarray
+    root_translation: np.ndarray
+    angles: np.ndarray
+
+
+def _segment_sample(segment: TakeSegment, i: int) -> Any:
+    """Sample `i` of a segment as the driver delivers it (`device.driver.Sample`)."""
+    from device.driver import Sample
+
+    s = segment.samples
+    return Sample(
+        int(s.sequence[i]),
+        int(s.device_time_us[i]),
+        int(s.host_time_ns[i]),
+        int(s.topology_generation[i]),
+        s.counts[i],
+        segment.angles[i],
+        s.faults[i],
+        int(s.flags[i]),
+    )
+
+
+def take_poses(
+    character: Any,
+    take: Take,
+    decoded: DecodedTake,
+    frame_ns: np.ndarray,
+    keys: list[tuple[int, int]],
+    *,
+    use_filter: bool = False,
+    pins: bool = True,
+    progress: Callable[[float], None] | None = None,
+) -> TakePoses:
+    """Run a `rig.live.LivePipeline` over the take's samples and keep its pose at each frame
+    time `frame_ns` (T,) host ns: the recorded mapping, calibration, filter settings, IK pins
+    and grounding, as the viewer showed them live. When filtering, every sample goes through
+    the pipeline's sample listener (as from the driver's reader thread), so the One Euro
+    filter runs at the device's rate; without the filter only the newest sample at or before
+    each frame is delivered. `pins=False`: no pins, no grounding. `decoded` holds the raw
+    angles (the pipeline applies the calibration itself); `keys` are the channel columns of
+    `TakePoses.angles` (see `take_channels`)."""
+    from rig.live import LivePipeline
+
+    settings = live_settings(take)
+    settings["filter_enabled"] = bool(use_filter and settings.get("filter_enabled", True))
+    pin_set, ground = recorded_ik(take, character.skeleton) if pins else ({}, False)
+    driver = _TakeDriver()
+    pipeline = LivePipeline(
+        character, driver, pins=pin_set, ground=ground, filter_rate="device", **settings
+    )
+    count = len(frame_ns)
+    local = np.empty((count, character.skeleton.num_joints, 4))
+    root = np.empty((count, 3))
+    angles = np.full((count, len(keys)), np.nan)
+    column = {key: i for i, key in enumerate(keys)}
+    segments = decoded.segments
+    starts = np.array([seg.host_time_ns[0] for seg in segments], np.int64)
+    owner = np.clip(np.searchsorted(starts, frame_ns, side="right") - 1, 0, None)
+    current = -1
+    segment = segments[0]
+    cols = np.zeros(0, np.int64)
+    delivered = 0
+    try:
+        for f in range(count):
+            if owner[f] != current:
+                current = int(owner[f])
+                segment = segments[current]
+                driver.topology = segment.topology
+                pipeline.update()  # picks the topology up: new mapping, offsets and filter
+                cols = np.array([column[k] for k in _channel_keys(segment.topology)], np.int64)
+                delivered = 0
+            # The newest sample at or before the frame (the first one for frames before it).
+            stop = max(1, int(np.searchsorted(segment.host_time_ns, frame_ns[f], side="right")))
+            for i in range(delivered if use_filter else max(delivered, stop - 1), stop):
+                driver.deliver(_segment_sample(segment, i))
+            delivered = max(delivered, stop)
+            frame = pipeline.update(int(frame_ns[f]))
+            local[f] = frame.local_rotations
+            root[f] = frame.root_translation
+            angles[f, cols] = frame.filtered_angles
+            if progress is not None and not f & 0xFF:
+                progress(f / count)
+    finally:
+        pipeline.close()
+    return TakePoses(local, root, angles)
 
 
 def export_take(
@@ -583,9 +751,13 @@ def export_take(
     fps: float = 30.0,
     trim: tuple[float | None, float | None] = (None, None),
     use_filter: bool = False,
+    pins: bool = True,
     progress: bool = True,
 ) -> ExportResult:
-    """Export a take to BVH, glTF/GLB or CSV (chosen by the output's suffix)."""
+    """Export a take to BVH, glTF/GLB or CSV (chosen by the output's suffix): the pose the
+    live pipeline showed (`take_poses`: the recorded mapping, calibration, IK pins and
+    grounding; the recorded One Euro filter with `use_filter`; `pins=False` leaves pins and
+    grounding out). CSV holds the channel angles after calibration (and the filter)."""
     out = Path(output)
     suffix = out.suffix.lower()
     if suffix not in EXPORT_SUFFIXES:
@@ -616,42 +788,43 @@ def export_take(
         )
         if not decoded.segments:
             raise FormatError(f"{take_path}: the take holds no samples to export")
-        apply_recorded_calibration(decoded, _recorded_calibration(take))
-        bar.update(completed=80, description="resampling")
-        times_s, keys, names, angles, ranges = resample_angles(
-            decoded, fps, start_ns, end_ns, _recorded_module_names(take)
-        )
-        if use_filter:
-            angles = _filter_frames(angles, times_s, take.metadata.get("filters"))
-        bar.update(completed=85)
-        if suffix == ".csv":
-            _write_csv(out, times_s, names, angles)
-            bar.update(completed=100)
-            return ExportResult(out, "csv", len(times_s), fps, float(times_s[-1]), "")
+        bar.update(completed=80, description="posing")
+        frame_ns = frame_times_ns(start_ns, end_ns, fps)
+        count = len(frame_ns)
+        times_s = (frame_ns - start_ns) / 1e9
+        keys, names = take_channels(decoded, _recorded_module_names(take))
         char, char_name = _load_character(character, take)
-        bar.update(description="mapping")
-        rotations = _local_rotations(char, take, keys, angles, ranges)
+        poses = take_poses(
+            char, take, decoded, frame_ns, keys, use_filter=use_filter, pins=pins,
+            progress=lambda f: bar.update(completed=80 + 12 * f),
+        )  # fmt: skip
         bar.update(completed=92, description="writing")
+        if suffix == ".csv":
+            _write_csv(out, times_s, names, poses.angles)
+            bar.update(completed=100)
+            return ExportResult(out, "csv", count, fps, float(times_s[-1]), "")
         skeleton = char.skeleton
         translations = np.broadcast_to(
-            skeleton.rest_translations, (len(times_s), skeleton.num_joints, 3)
+            skeleton.rest_translations, (count, skeleton.num_joints, 3)
         ).copy()
+        translations[:, int(np.flatnonzero(skeleton.parents < 0)[0])] = poses.root_translation
         if suffix == ".bvh":
             from rig.formats import save_bvh
 
-            save_bvh(out, skeleton, (translations, rotations), fps=fps)
+            save_bvh(out, skeleton, (translations, poses.local_rotations), fps=fps)
             kind = "bvh"
         else:
             from rig.animation import Animation
             from rig.formats import save_gltf
 
             clip = Animation.from_frames(
-                out.stem or "take", fps, translations, rotations, list(skeleton.names)
-            )
+                out.stem or "take", fps, translations, poses.local_rotations,
+                list(skeleton.names),
+            )  # fmt: skip
             save_gltf(out, char, [clip])
             kind = "gltf"
         bar.update(completed=100)
-        return ExportResult(out, kind, len(times_s), fps, float(times_s[-1]), char_name)
+        return ExportResult(out, kind, count, fps, float(times_s[-1]), char_name)
 
 
 def _write_csv(path: Path, times_s: np.ndarray, names: list[str], angles: np.ndarray) -> None:
@@ -685,33 +858,6 @@ def _recorded_module_names(take: Take) -> dict[int, str]:
             out[int(str(key), 0)] = str(value)
         except ValueError:
             continue
-    return out
-
-
-def _local_rotations(
-    character: Any,
-    take: Take,
-    keys: list[tuple[int, int]],
-    angles: np.ndarray,
-    ranges: list[tuple[Any, np.ndarray]],
-) -> np.ndarray:
-    """(T, J, 4) local rotations of the character's joints for every exported frame: the
-    rest pose, with the bones the mapping drives set from the frame's channel angles."""
-    from rig.mapping import Mapping
-
-    skeleton = character.skeleton
-    count = angles.shape[0]
-    out = np.broadcast_to(skeleton.rest_rotations, (count, skeleton.num_joints, 4)).copy()
-    column = {key: i for i, key in enumerate(keys)}
-    overrides = _recorded_overrides(take)
-    names = _recorded_module_names(take)
-    pose = skeleton.rest_rotations.copy()
-    for topology, frames in ranges:
-        mapping = Mapping(topology, skeleton, overrides, names)
-        cols = np.array([column[k] for k in _channel_keys(topology)], np.int64)
-        for f in frames:
-            # Bones a mapping does not drive keep the previous frame's pose (as live).
-            out[f] = mapping.apply(np.ascontiguousarray(angles[f, cols]), pose)
     return out
 
 
@@ -771,6 +917,8 @@ def live_recorder(
             mapping=mapping,
             filters=filters,
             calibration=calibration if getattr(calibration, "modules", None) else None,
+            pins=getattr(pipeline, "pins", "default"),
+            ground=bool(getattr(pipeline, "ground", True)),
         )
 
     def attachments() -> dict[str, tuple[str, bytes]]:
@@ -800,6 +948,8 @@ def recorded_metadata(
     filters: Any = None,
     calibration: Any = None,
     module_names: dict[int, str] | None = None,
+    pins: Any = "default",
+    ground: bool = True,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The rig-level metadata records of a take as plain JSON values (device/recording.py
@@ -811,8 +961,14 @@ def recorded_metadata(
     filters      a OneEuroFilter or a dict -> {"min_cutoff", "beta", "d_cutoff", "enabled"}
     calibration  a `Calibration` or a calibration file path -> {"toml"}
     module_names  {module id: name} (e.g. the simulated assembly's), kept with the mapping
+    pins, ground  the live pipeline's IK pins ({name: rig.live.Pin}, or "default" for
+                  `default_pins` of whatever character exports it) and floor grounding ->
+                  "ik": {"pins", "ground"} (read back by `recorded_ik`)
     """
-    out: dict[str, Any] = {"character": _character_record(character)}
+    out: dict[str, Any] = {
+        "character": _character_record(character),
+        "ik": _ik_record(pins, ground),
+    }
     if mapping is not None or module_names:
         out["mapping"] = _mapping_record(mapping)
         if module_names:
@@ -920,6 +1076,25 @@ def _calibration_record(calibration: Any) -> dict[str, Any]:
     return {"toml": calibration.to_toml()}
 
 
+def _ik_record(pins: Any, ground: bool) -> dict[str, Any]:
+    if not isinstance(pins, dict):
+        return {"pins": "default", "ground": bool(ground)}
+    out: dict[str, Any] = {}
+    for name, pin in pins.items():
+        target = pin.target
+        out[str(name)] = {
+            "joint": str(pin.joint),
+            "target": target
+            if target is None or isinstance(target, str)
+            else _plain(np.asarray(target, np.float64)),
+            "enabled": bool(pin.enabled),
+            "chain_length": int(pin.chain_length),
+            "rotation": None if pin.rotation is None else _plain(np.asarray(pin.rotation)),
+            "pole": None if pin.pole is None else _plain(np.asarray(pin.pole)),
+        }
+    return {"pins": out, "ground": bool(ground)}
+
+
 def _plain(value: Any) -> Any:
     """Dataclasses, numpy arrays and paths -> JSON-able values."""
     import dataclasses
@@ -957,8 +1132,12 @@ __all__ = [
     "describe_export",
     "export_take",
     "format_info",
+    "frame_times_ns",
+    "recorded_ik",
     "parse_trim",
     "recorded_metadata",
     "resample_angles",
     "session_info",
+    "take_channels",
+    "take_poses",
 ]

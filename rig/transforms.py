@@ -240,15 +240,17 @@ def quat_log(q) -> np.ndarray:
     q = as_float(q)
     v = q[..., :3]
     w = q[..., 3:4]
-    # |v| scaled by its largest component: squares of tiny components would underflow
+    # the axis from v scaled by its largest component: squares of tiny components would
+    # underflow, and dividing v by a subnormal |v| loses precision (or overflows); the scaled
+    # vector has a component of magnitude 1, so its norm is in [1, sqrt 3] and safe to divide by
     vmax = np.max(np.abs(v), axis=-1, keepdims=True)
-    safe = np.where(vmax > 0, vmax, 1.0)
-    s = vmax * np.linalg.norm(v / safe, axis=-1, keepdims=True)
+    scaled = v / np.where(vmax > 0, vmax, 1.0)
+    scaled_norm = np.linalg.norm(scaled, axis=-1, keepdims=True)
+    axis = scaled / np.where(scaled_norm > 0, scaled_norm, 1.0)
+    s = vmax * scaled_norm  # |v|
+    # atan2 is accurate for tiny angles (half = s / w to rounding), so small rotations stay exact
     half = np.arctan2(s, w)
-    # half / s -> 1 / w as s -> 0 with w > 0 (series of atan), keeping small rotations exact
-    near_identity = (s < 1e-8) & (w > 0)
-    # (v / s) * half, not v * (half / s): half / s overflows for subnormal s
-    out = np.where(near_identity, v / np.where(w > 0, w, 1.0), (v / np.where(s > 0, s, 1.0)) * half)
+    out = axis * half
     full_turn = (s[..., 0] == 0) & (w[..., 0] < 0)
     if np.any(full_turn):
         out[full_turn] = _like(q, [np.pi, 0.0, 0.0])

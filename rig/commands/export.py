@@ -28,6 +28,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="apply the One Euro filter with the settings recorded in the take",
     )
+    parser.add_argument(
+        "--no-pins",
+        action="store_true",
+        help="leave out the IK pins and floor grounding recorded with the take (feet on the "
+        "floor): export the mapped joint angles only",
+    )
     parser.add_argument("--no-progress", action="store_true", help="draw no progress bar")
 
 
@@ -41,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
         fps=args.fps,
         trim=parse_trim(args.trim),
         use_filter=args.filter,
+        pins=not args.no_pins,
         progress=not args.no_progress,
     )
     print(describe_export(result))

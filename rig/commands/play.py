@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rig.view.cli_args import parse_keys, parse_size
+
 HELP = "replay a recorded take (.mcap) in the viewer (pause, step, seek, speed, loop)"
 
 
@@ -28,7 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     look = parser.add_argument_group("view")
     look.add_argument("--skinning", choices=("lbs", "dqs"), default="lbs")
     look.add_argument("--skeleton", action="store_true", help="start with the skeleton overlay")
-    look.add_argument("--size", default="1280x720", help="WIDTHxHEIGHT, default 1280x720")
+    look.add_argument(
+        "--size", type=parse_size, default=(1280, 720), help="WIDTHxHEIGHT, default 1280x720"
+    )
     run_group = parser.add_argument_group("headless and scripted runs")
     run_group.add_argument("--offscreen", action="store_true", help="render with EGL, no window")
     run_group.add_argument("--frames", type=int, help="stop after N frames")
@@ -37,33 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     run_group.add_argument("--video", type=Path, help="offscreen: write the frames to an MP4")
     run_group.add_argument("--snapshot", type=Path, help="write the last frame as a PNG")
     run_group.add_argument("--stats", type=Path, help="write frame statistics (JSON)")
-    run_group.add_argument("--keys", default="", metavar="FRAME:KEY,...",
+    run_group.add_argument("--keys", type=parse_keys, default=[], metavar="FRAME:KEY,...",
                            help="press keys at frames, e.g. '10:space,20:right'")  # fmt: skip
-
-
-def _size(text: str) -> tuple[int, int]:
-    from rig.errors import RigError
-
-    parts = text.lower().replace("*", "x").split("x")
-    try:
-        w, h = (int(p) for p in parts)
-    except ValueError:
-        raise RigError(f"--size must look like 1280x720, not {text!r}") from None
-    if not (16 <= w <= 8192 and 16 <= h <= 8192):
-        raise RigError(f"--size {text}: 16..8192 pixels each way")
-    return w, h
-
-
-def _keys(text: str) -> list[tuple[int, str]]:
-    from rig.errors import RigError
-
-    out = []
-    for item in filter(None, (p.strip() for p in text.split(","))):
-        frame, sep, key = item.partition(":")
-        if not sep or not frame.strip().isdigit() or not key.strip():
-            raise RigError(f"--keys items look like FRAME:KEY (e.g. 10:space), not {item!r}")
-        out.append((int(frame), key.strip().lower()))
-    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -83,13 +62,13 @@ def run(args: argparse.Namespace) -> int:
             "no display (DISPLAY and WAYLAND_DISPLAY are unset): use `rig play TAKE --offscreen "
             "--frames N --video out.mp4`, or start one (Xvfb :1 & export DISPLAY=:1)"
         )
-    size, keys = _size(args.size), _keys(args.keys)
 
     from device.driver import Driver
     from device.recording import ReplayTransport
     from rig.live import LivePipeline
     from rig.session import live_settings, load_take_character
-    from rig.view.app import ViewOptions, run_viewer
+    from rig.view.app import run_viewer
+    from rig.view.cli_args import view_options
 
     transport = ReplayTransport(args.take, speed=args.speed, loop=args.loop)
     character, _ = load_take_character(args.character, transport.take)
@@ -106,19 +85,7 @@ def run(args: argparse.Namespace) -> int:
     driver.start()
     try:
         pipeline = LivePipeline(character, driver, **settings)
-        options = ViewOptions(
-            size=size,
-            skinning=args.skinning,
-            show_skeleton=args.skeleton,
-            frames=args.frames,
-            exit_after=args.exit_after,
-            fps=args.fps,
-            snapshot=args.snapshot,
-            video=args.video,
-            stats=args.stats,
-            title=f"Tangible Rig - {Path(args.take).name}",
-            keys=keys,
-        )
+        options = view_options(args, f"Tangible Rig - {Path(args.take).name}", "play")
 
         def on_frame(i: int, viewer) -> None:
             if i == 1 and not args.paused:  # after the first (slow) frame

@@ -10,33 +10,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import sys
 from pathlib import Path
+
+from rig.view.cli_args import parse_keys, parse_size
 
 WAIT_FOR_DEVICE_S = 15.0
 MOCK_ACTIONS = ("unplug", "replug", "stall", "detach", "attach")
 
 HELP = "show a character live: driven by the armature (or --mock), GPU-skinned, with a HUD"
-
-
-def _size(text: str) -> tuple[int, int]:
-    m = re.fullmatch(r"\s*(\d+)\s*[xX*,]\s*(\d+)\s*", text)
-    if not m or not (16 <= int(m.group(1)) <= 8192 and 16 <= int(m.group(2)) <= 8192):
-        raise argparse.ArgumentTypeError(f"size must look like 1280x720 (16..8192), not {text!r}")
-    return int(m.group(1)), int(m.group(2))
-
-
-def _keys(text: str) -> list[tuple[int, str]]:
-    out = []
-    for item in filter(None, (p.strip() for p in text.split(","))):
-        frame, sep, key = item.partition(":")
-        if not sep or not frame.strip().isdigit() or not key.strip():
-            raise argparse.ArgumentTypeError(
-                f"--keys items look like FRAME:KEY (e.g. 10:l), not {item!r}"
-            )
-        out.append((int(frame), key.strip().lower()))
-    return out
 
 
 def _events(text: str) -> list[tuple[float, str, list[str]]]:
@@ -97,7 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--animation", help="animation to play (name or index) when no device drives it"
     )
     look.add_argument(
-        "--size", type=_size, default=(1280, 720), help="WIDTHxHEIGHT, default 1280x720"
+        "--size", type=parse_size, default=(1280, 720), help="WIDTHxHEIGHT, default 1280x720"
     )
     run = parser.add_argument_group("headless and scripted runs")
     run.add_argument(
@@ -119,10 +101,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     run.add_argument(
         "--keys",
-        type=_keys,
+        type=parse_keys,
         default=[],
         metavar="FRAME:KEY,...",
         help="press keys at frames, e.g. '10:l,20:k' (scripted demos and tests)",
+    )
+    run.add_argument(
+        "--record-dir",
+        type=Path,
+        default=Path("."),
+        metavar="DIR",
+        help="where the R key saves takes (take-YYYYmmdd-HHMMSS.mcap; default: the current folder)",
     )
 
 
@@ -147,23 +136,13 @@ def run(args: argparse.Namespace) -> int:
     if args.mock_events and not args.mock:
         raise RigError("--mock-events needs --mock")
 
-    from rig.view.app import ViewOptions, run_viewer
+    from rig.view.app import run_viewer
+    from rig.view.cli_args import view_options
 
     character = _load_character(args.character)
-    options = ViewOptions(
-        size=args.size,
-        skinning=args.skinning,
-        show_skeleton=args.skeleton,
-        frames=args.frames,
-        exit_after=args.exit_after,
-        fps=args.fps,
-        snapshot=args.snapshot,
-        video=args.video,
-        stats=args.stats,
-        title=f"Tangible Rig - {character.name}",
-        keys=args.keys,
-    )
+    options = view_options(args, f"Tangible Rig - {character.name}", "view")
     device_path = "mock" if args.mock else _resolve_port(args.port)
+    recorder = None
     if device_path is None:
         source, playback = _character_source(character, args.animation)
         on_frame = None
@@ -171,6 +150,13 @@ def run(args: argparse.Namespace) -> int:
     else:
         source, on_frame, cleanup = _device_source(character, device_path, args)
         playback = None
+        try:
+            recorder, finish_take = _recorder(source, args.record_dir, options.announce)
+        except BaseException:
+            for fn in reversed(cleanup):
+                fn()
+            raise
+        cleanup.append(finish_take)  # runs first: the take ends before the device closes
     try:
         stats = run_viewer(
             character,
@@ -178,6 +164,7 @@ def run(args: argparse.Namespace) -> int:
             options,
             offscreen=args.offscreen,
             playback=playback,
+            recorder=recorder,
             on_frame=on_frame,
         )
     finally:
@@ -186,6 +173,25 @@ def run(args: argparse.Namespace) -> int:
     if args.stats is None and args.offscreen:
         print(f"rig view: {stats['frames']} frames, {stats['fps']:.1f} fps", file=sys.stderr)
     return 0
+
+
+def _recorder(pipeline, folder: Path, announce):
+    """The R key's recorder (rig.session.live_recorder: a take started mid-session begins with
+    the device's HELLO and a freshly requested topology) and its clean-up call, which finishes
+    a take still running when the viewer closes and prints its path."""
+    from rig.session import live_recorder
+
+    recorder = live_recorder(pipeline.driver, pipeline, folder=folder)
+
+    def finish() -> None:
+        try:
+            path = recorder.stop()
+        finally:
+            recorder.detach()
+        if path is not None and announce is not None:
+            announce(f"take saved: {path}")
+
+    return recorder, finish
 
 
 def _resolve_port(port: str | None) -> str | None:

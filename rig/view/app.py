@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -82,6 +83,8 @@ class ViewOptions:
     title: str = "Tangible Rig"
     keys: list[tuple[int, str]] = field(default_factory=list)
     show_hud: bool = True
+    # Called with messages the user should also see outside the window (a take saved).
+    announce: Callable[[str], None] | None = None
 
 
 class FrameStats:
@@ -223,6 +226,10 @@ class Viewer:
         self._frame_start_ns = 0
         self._loop_cpu_ns = 0
         self.states: list[tuple[str, int]] = []  # (device state text, first frame) changes
+        names = character.skeleton.names
+        self._joint_index = {n: i for i, n in enumerate(names)}
+        self._held_mask = np.zeros(len(names), dtype=bool)  # reused by the overlay each frame
+        self._pinned_mask_buffer = np.zeros(len(names), dtype=bool)
 
     # -- helpers reading the optional live pipeline --------------------------------------
     def _driven_joints(self) -> np.ndarray | None:
@@ -238,14 +245,7 @@ class Viewer:
     def _held_joints(self) -> np.ndarray | None:
         """(J,) bool: bones holding their last pose (their module was unplugged)."""
         held = status_field(getattr(self.frame, "status", None), "held_bones")
-        if not held:
-            return None
-        names = self.character.skeleton.names
-        mask = np.zeros(len(names), dtype=bool)
-        for n in held:
-            if n in names:
-                mask[names.index(n)] = True
-        return mask
+        return self._joint_mask(held, self._held_mask) if held else None
 
     def pin_names(self) -> list[str]:
         """The live pipeline's pin names in order (keys 1-4 toggle the first four)."""
@@ -330,8 +330,7 @@ class Viewer:
             if self.recorder is None:
                 self.notify("recording: not available here (use rig record)")
             else:
-                self.recorder.toggle()
-                self.notify("recording" if self.recorder.recording else "recording stopped")
+                self._toggle_recording()
         elif key == "m" and self.recorder is not None:
             self.recorder.add_marker(f"marker {self.stats.frames}")
             self.notify("marker added")
@@ -350,6 +349,19 @@ class Viewer:
         elif pb is not None and key in ("[", "]"):
             pb.speed = float(np.clip(pb.speed * (0.5 if key == "[" else 2.0), 1 / 16, 16))
             self.notify(f"speed x{pb.speed:g}")
+
+    def _toggle_recording(self) -> None:
+        """R: start a take, or stop it and say where it went (HUD and options.announce)."""
+        recorder = self.recorder
+        was_recording = bool(recorder.recording)
+        recorder.toggle()
+        path = getattr(recorder, "current_path", None)
+        if recorder.recording:
+            self.notify(f"recording to {path}" if path else "recording", seconds=4.0)
+        elif was_recording:
+            self.notify(f"take saved: {path}" if path else "recording stopped", seconds=5.0)
+            if path is not None and self.options.announce is not None:
+                self.options.announce(f"take saved: {path}")
 
     def _start_calibration(self) -> None:
         """Calibrate on a worker thread: capturing the rest pose takes a few dozen samples and
@@ -475,14 +487,16 @@ class Viewer:
     def _pinned_mask(self) -> np.ndarray | None:
         pins = getattr(self.source, "pins", None) or {}
         joints = [getattr(pins[n], "joint", n) for n in self.active_pins()]
-        if not joints:
-            return None
-        names = self.character.skeleton.names
-        mask = np.zeros(len(names), dtype=bool)
-        for n in joints:
-            if n in names:
-                mask[names.index(n)] = True
-        return mask
+        return self._joint_mask(joints, self._pinned_mask_buffer) if joints else None
+
+    def _joint_mask(self, joint_names, out: np.ndarray) -> np.ndarray:
+        """`out` (J,) bool set True at the joints named (names the skeleton lacks ignored)."""
+        out[:] = False
+        for n in joint_names:
+            i = self._joint_index.get(n)
+            if i is not None:
+                out[i] = True
+        return out
 
     # -- HUD -----------------------------------------------------------------------------
     def status_lines(self) -> list[tuple[str, tuple]]:
@@ -653,6 +667,57 @@ class Viewer:
     def release(self) -> None:
         self.hud.release()
         self.renderer.release()
+
+
+class FrameLoop:
+    """What the window and the offscreen loop share around `Viewer.draw`: the scripted key
+    presses (options.keys), the end (options.frames / options.exit_after; `default_frames`
+    when neither is set) and the frame-rate cap (options.fps; None: 60, 0: none). Sleeping
+    before the next update (not after it) keeps the sample that frame takes as fresh as
+    possible."""
+
+    def __init__(self, options: ViewOptions, default_frames: int | None = None) -> None:
+        self.frames = options.frames
+        if self.frames is None and options.exit_after is None:
+            self.frames = default_frames
+        self.fps = 60.0 if options.fps is None else float(options.fps)
+        self.period_ns = int(1e9 / self.fps) if self.fps > 0 else 0
+        self.start_ns = time.monotonic_ns()
+        self.deadline_ns = (
+            self.start_ns + int(options.exit_after * 1e9)
+            if options.exit_after is not None
+            else None
+        )
+        self.next_ns = self.start_ns
+        self.index = 0  # frames drawn so far
+        self._keys: dict[int, list[str]] = {}
+        for at, key in options.keys:
+            self._keys.setdefault(int(at), []).append(key)
+
+    def running(self) -> bool:
+        """False once options.frames frames were drawn or options.exit_after has passed."""
+        if self.frames is not None and self.index >= self.frames:
+            return False
+        return self.deadline_ns is None or time.monotonic_ns() < self.deadline_ns
+
+    def before_frame(self, viewer: Viewer, on_frame=None) -> None:
+        """Press this frame's scripted keys, then call on_frame(index, viewer)."""
+        for key in self._keys.get(self.index, ()):
+            viewer.handle_key(key)
+        if on_frame is not None:
+            on_frame(self.index, viewer)
+
+    def after_frame(self) -> None:
+        """Count the frame and sleep until the next one is due (never catching up)."""
+        self.index += 1
+        if not self.period_ns:
+            return
+        self.next_ns += self.period_ns
+        delay = self.next_ns - time.monotonic_ns()
+        if delay > 0:
+            time.sleep(delay * 1e-9)
+        else:
+            self.next_ns = time.monotonic_ns()  # fell behind: do not try to catch up
 
 
 def save_png(path: Path, rgb_bottom_up: bytes, size: tuple[int, int]) -> Path:

@@ -6,12 +6,11 @@ Never mix with `rig.view.window` in one process (EGL and GLX contexts do not coe
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 from rig.character import Character
 from rig.errors import DisplayError, RigError
-from rig.view.app import Viewer, ViewOptions, save_png
+from rig.view.app import FrameLoop, Viewer, ViewOptions, save_png
 
 
 def create_egl_context():
@@ -95,27 +94,11 @@ def run_offscreen(
     fbo = ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
     viewer = Viewer(ctx, character, source, options, playback=playback, recorder=recorder)
     finish = gil_free_finish(ctx)
-    fps = 60.0 if options.fps is None else float(options.fps)
-    period_ns = int(1e9 / fps) if fps > 0 else 0
-    frames = options.frames
-    if frames is None and options.exit_after is None:
-        frames = 60
-    video = VideoWriter(options.video, (width, height), fps or 60.0) if options.video else None
-    keys: dict[int, list[str]] = {}
-    for at, key in options.keys:
-        keys.setdefault(int(at), []).append(key)
-    start = time.monotonic_ns()
-    deadline = start + int(options.exit_after * 1e9) if options.exit_after is not None else None
-    next_ns = start
-    i = 0
+    loop = FrameLoop(options, default_frames=60)
+    video = VideoWriter(options.video, (width, height), loop.fps or 60.0) if options.video else None
     try:
-        while (frames is None or i < frames) and (
-            deadline is None or time.monotonic_ns() < deadline
-        ):
-            for key in keys.get(i, ()):
-                viewer.handle_key(key)
-            if on_frame is not None:
-                on_frame(i, viewer)
+        while loop.running():
+            loop.before_frame(viewer, on_frame)
             if viewer.quit_requested:
                 break
             fbo.use()
@@ -127,14 +110,7 @@ def run_offscreen(
                 viewer.snapshot_saved(save_png(request, fbo.read(components=3), (width, height)))
             if video is not None:
                 video.add(fbo.read(components=3))
-            i += 1
-            if period_ns:
-                next_ns += period_ns
-                delay = next_ns - time.monotonic_ns()
-                if delay > 0:
-                    time.sleep(delay * 1e-9)
-                else:
-                    next_ns = time.monotonic_ns()  # fell behind: do not try to catch up
+            loop.after_frame()
         if options.snapshot is not None:
             # One more frame, with the HUD's numbers brought up to date, for the picture.
             fbo.use()

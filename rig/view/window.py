@@ -8,11 +8,10 @@ GLX contexts do not coexist (tests run window tests in a subprocess).
 from __future__ import annotations
 
 import os
-import time
 
 from rig.character import Character
 from rig.errors import DisplayError
-from rig.view.app import Viewer, ViewOptions, save_png
+from rig.view.app import FrameLoop, Viewer, ViewOptions, save_png
 
 BACKENDS = ("glfw", "pyglet")
 
@@ -134,22 +133,10 @@ def run_window(
     window.mouse_scroll_event_func = on_scroll
     window.resize_func = on_resize
 
-    start = time.monotonic()
-    frames = 0
-    fps = 60.0 if options.fps is None else float(options.fps)
-    period_ns = int(1e9 / fps) if fps > 0 else 0
-    next_ns = time.monotonic_ns()
-    pending_keys = sorted(options.keys)
+    loop = FrameLoop(options)
     try:
-        while not window.is_closing and not viewer.quit_requested:
-            if options.frames is not None and frames >= options.frames:
-                break
-            if options.exit_after is not None and time.monotonic() - start >= options.exit_after:
-                break
-            while pending_keys and pending_keys[0][0] <= frames:
-                viewer.handle_key(pending_keys.pop(0)[1])
-            if on_frame is not None:
-                on_frame(frames, viewer)
+        while loop.running() and not window.is_closing and not viewer.quit_requested:
+            loop.before_frame(viewer, on_frame)
             window.use()
             size = tuple(window.buffer_size)
             draw_ns = viewer.draw(size)
@@ -158,16 +145,8 @@ def run_window(
                 viewer.snapshot_saved(save_png(request, window.fbo.read(components=3), size))
             window.swap_buffers()  # also polls the window's events
             viewer.frame_done(draw_ns)
-            frames += 1
-            if period_ns:
-                # Cap the rate where vsync does not (Xvfb, some drivers). Sleeping here, before
-                # the next update, keeps the sample it takes as fresh as possible.
-                next_ns += period_ns
-                delay = next_ns - time.monotonic_ns()
-                if delay > 0:
-                    time.sleep(delay * 1e-9)
-                else:
-                    next_ns = time.monotonic_ns()
+            # Caps the rate where vsync does not (Xvfb, some drivers).
+            loop.after_frame()
         if options.snapshot is not None:
             # The back buffer is undefined after a swap: draw the frame once more to read it.
             window.use()

@@ -146,12 +146,57 @@ def test_unplug_holds_the_part_and_replug_resumes(character):
     a2[channel(topo2, 0x109)] = np.pi / 2  # the right elbow bends now
     drv.push(a2)
     f = live.update()
-    assert f.status.state == "streaming - holding last pose for 4 bones"
-    assert set(f.status.held_bones) == {"l_shoulder", "l_upper_arm", "l_forearm", "l_hand"}
+    # (the clavicle l_shoulder has no device module: it was at rest, not held)
+    assert f.status.state == "streaming - holding last pose for 3 bones"
+    assert set(f.status.held_bones) == {"l_upper_arm", "l_forearm", "l_hand"}
     assert np.allclose(pos(f, sk, "l_hand"), held_hand)
     assert np.allclose(pos(f, sk, "r_hand"), [-0.46, 1.5, 0.26])
     assert f.status.num_modules == 14
     # plugged back in: the arm follows the device again
+    topo3, _ = build_topology(generation=3)
+    drv.topology = topo3
+    drv.push(np.zeros(topo3.channel_count))
+    f = live.update()
+    assert f.status.state == "streaming" and f.status.held_bones == ()
+    assert np.allclose(pos(f, sk, "l_hand"), [0.72, 1.5, 0.0])
+
+
+def test_unplugging_part_of_a_limb_holds_the_bones_it_drove(character):
+    """Unplugging the left elbow (with the wrist below it) leaves the shoulder module on the
+    arm: it keeps driving the upper arm only, and forearm and hand are held at their last
+    pose instead of being re-registered onto the shortened arm."""
+    topo, names = build_topology()
+    drv = ScriptedDriver(topo)
+    sk = character.skeleton
+    live = LivePipeline(character, drv, module_names=names, filter_enabled=False, pins={})
+    angles = np.zeros(topo.channel_count)
+    angles[channel(topo, 0x106)] = np.pi / 2  # elbow bent
+    drv.push(angles)
+    f = live.update()
+    held_hand = pos(f, sk, "l_hand").copy()
+    held_forearm = f.local_rotations[sk.index("l_forearm")].copy()
+    small = [s for s in HUMANOID if s[0] not in ("l_elbow", "l_wrist")]
+    topo2, _ = build_topology(small, generation=2)
+    drv.topology = topo2
+    a2 = np.zeros(topo2.channel_count)
+    shoulder_twist = channel(topo2, 0x105, axis=3)
+    a2[shoulder_twist] = 0.5  # the remaining shoulder module still moves the upper arm
+    drv.push(a2)
+    f = live.update()
+    assert f.status.state == "streaming - holding last pose for 2 bones"
+    assert f.status.held_bones == ("l_forearm", "l_hand")
+    m = live.mapping
+    assert not m.driven_bones[sk.index("l_forearm")] and not m.driven_bones[sk.index("l_hand")]
+    assert m.joint_for_bone("l_upper_arm").name == "l_shoulder"
+    assert m.joint_for_bone("l_upper_arm").bones == ("l_upper_arm",)
+    assert np.allclose(f.local_rotations[sk.index("l_forearm")], held_forearm)  # last pose
+    assert not np.allclose(f.local_rotations[sk.index("l_upper_arm")], sk.rest_rotations[
+        sk.index("l_upper_arm")])  # fmt: skip
+    # with the shoulder at zero again, the held forearm and hand are exactly where they were
+    drv.push(np.zeros(topo2.channel_count))
+    f = live.update()
+    assert np.allclose(pos(f, sk, "l_hand"), held_hand)
+    # plugged back in: registered afresh, the forearm follows the elbow again
     topo3, _ = build_topology(generation=3)
     drv.topology = topo3
     drv.push(np.zeros(topo3.channel_count))

@@ -132,7 +132,8 @@ def test_hot_plug_and_unplug_during_the_pipeline(character, device):
     arm = sim.detach(110)
     f = wait_for(live, lambda f: "l_forearm" in f.status.held_bones)
     assert f.status.state.startswith("streaming - holding last pose")
-    assert {"l_shoulder", "l_upper_arm", "l_forearm", "l_hand"} <= set(f.status.held_bones)
+    # (the clavicle l_shoulder has no module of its own: it stays at rest, not held)
+    assert set(f.status.held_bones) == {"l_upper_arm", "l_forearm", "l_hand"}
     assert f.status.num_modules == 17
     assert np.allclose(pos(f, sk, "l_hand"), held_hand)
     assert np.allclose(pos(f, sk, "r_foot"), expect["r_foot"], atol=2e-3)  # still live
@@ -158,6 +159,41 @@ def test_hot_plug_and_unplug_during_the_pipeline(character, device):
     f = wait_for(live, lambda f: False, timeout_s=0.3)
     assert np.allclose(pos(f, sk, "l_hand"), expect["l_hand"], atol=2e-3)
     assert np.allclose(pos(f, sk, "r_toe"), expect["r_toe"], atol=2e-3)
+
+
+def test_detaching_the_elbow_subtree_holds_forearm_and_hand(character, device):
+    """sim.detach(l_elbow) while streaming: the shoulder module stays and keeps driving only
+    the upper arm; forearm and hand (driven by the unplugged elbow and wrist) are reported
+    held and keep their last pose; attaching the subtree back resumes them."""
+    driver, sim = device
+    sk = character.skeleton
+    live = LivePipeline(character, driver, module_names=sim_module_names(sim), pins={})
+    f = wait_for(live, lambda f: f.status.state == "streaming")
+    f = wait_for(live, lambda f: False, timeout_s=0.2)
+    expect = expected_positions(sk)
+    held_hand = pos(f, sk, "l_hand")
+    assert np.allclose(held_hand, expect["l_hand"], atol=2e-3)  # the elbow is bent
+
+    forearm_subtree = sim.detach(111)  # l_elbow, with the wrist and hand terminal below it
+    f = wait_for(live, lambda f: f.status.held_bones != ())
+    assert f.status.state == "streaming - holding last pose for 2 bones"
+    assert f.status.held_bones == ("l_forearm", "l_hand")
+    assert f.status.num_modules == 18
+    m = live.mapping
+    assert not m.driven_bones[sk.index("l_forearm")] and not m.driven_bones[sk.index("l_hand")]
+    assert m.joint_for_bone("l_upper_arm").name == "l_shoulder"  # still on the device
+    f = wait_for(live, lambda f: False, timeout_s=0.2)
+    assert np.allclose(pos(f, sk, "l_hand"), held_hand, atol=1e-9)  # the bent elbow, held
+    assert np.allclose(pos(f, sk, "r_foot"), expect["r_foot"], atol=2e-3)  # still live
+
+    sim.attach(110, 0, forearm_subtree)
+    f = wait_for(live, lambda f: f.status.num_modules == 21 and not f.status.held_bones)
+    assert f.status.state == "streaming" and f.status.held_bones == ()
+    sim.set_motion({"modules": {"l_elbow": [[0.0, [0.0]], [60.0, [0.0]]]}})
+    rest = forward_kinematics(sk, sk.rest_rotations)[:, :3, 3]
+    f = wait_for(live, lambda f: np.allclose(pos(f, sk, "l_hand"), rest[sk.index("l_hand")],
+                                             atol=2e-3))  # fmt: skip
+    assert np.allclose(pos(f, sk, "l_hand"), rest[sk.index("l_hand")], atol=2e-3)  # follows
 
 
 def test_assembly_topology_matches_what_the_sim_reports(device):

@@ -70,7 +70,9 @@ def test_identity_device_pose_gives_rest_pose(skeleton):
     out = np.tile([0.3, 0.1, 0.2, 0.9], (skeleton.num_joints, 1))
     m.apply(np.zeros(topo.channel_count), out)
     driven = m.driven_bones
-    assert driven.sum() == skeleton.num_joints - 1  # everything but the hips
+    # everything but the hips and the clavicles (the device has no module for those)
+    assert driven.sum() == skeleton.num_joints - 3
+    assert not driven[skeleton.index("l_shoulder")] and not driven[skeleton.index("r_shoulder")]
     assert np.allclose(out[driven], skeleton.rest_rotations[driven])
     assert not np.allclose(out[~driven], skeleton.rest_rotations[~driven])  # untouched
 
@@ -82,7 +84,9 @@ def test_expected_correspondence_of_the_humanoid():
     assert got["l_elbow"] == ("l_forearm",)
     assert got["r_knee"] == ("r_shin",)
     assert got["spine"] == ("spine", "chest")
-    assert got["l_shoulder"] == ("l_shoulder", "l_upper_arm")
+    assert got["l_shoulder"] == ("l_upper_arm",)
+    assert got["r_shoulder"] == ("r_upper_arm",)
+    assert got["l_hip"] == ("l_thigh",)
     assert got["head"] == ("head",)
     assert m.joint_for_bone("l_foot").name == "l_ankle"
 
@@ -106,6 +110,46 @@ def test_bone_world_rotations_follow_the_device(skeleton):
         bone_delta = quat_mul(posed[b], quat_conjugate(rest[b]))
         dev_delta = quat_mul(dev_posed[jm.module_index], quat_conjugate(dev_rest[jm.module_index]))
         assert same_rotation(bone_delta, dev_delta), jm.describe()
+
+
+def test_raising_the_device_shoulder_raises_the_upper_arm(skeleton):
+    """The shoulder module's rotation goes to the upper arm whole (no shrug): the upper
+    arm's world rotation change equals the module's, the clavicle stays at rest."""
+    topo, names = build_topology()
+    m = Mapping(topo, skeleton, module_names=names)
+    shoulder = next(mod for mod in topo.modules if mod.module_id == 0x105)
+    angles = np.zeros(topo.channel_count)
+    # the universal joint's X axis (second channel) lifts the arm up and forward
+    angles[shoulder.channel_offset + 1] = 1.2
+    angles[shoulder.channel_offset + 2] = 0.3
+    local = m.apply(angles, skeleton.rest_rotations.copy())
+    world = forward_kinematics(skeleton, local)
+    rest = forward_kinematics(skeleton, skeleton.rest_rotations)
+    ua, clav = skeleton.index("l_upper_arm"), skeleton.index("l_shoulder")
+    assert np.allclose(local[clav], skeleton.rest_rotations[clav])
+    assert np.allclose(world[clav], rest[clav])
+    delta = quat_mul(world_rot(world)[ua], quat_conjugate(world_rot(rest)[ua]))
+    dev = device_world_rotations(topo, angles)[shoulder.index]
+    dev0 = device_world_rotations(topo, np.zeros(topo.channel_count))[shoulder.index]
+    assert same_rotation(delta, quat_mul(dev, quat_conjugate(dev0)))
+    # the shoulder joint stays put and the whole arm swings about it by the module rotation
+    elbow = skeleton.index("l_forearm")
+    assert np.allclose(world[ua, :3, 3], rest[ua, :3, 3])
+    swung = rest[ua, :3, 3] + quat_rotate(
+        quat_mul(dev, quat_conjugate(dev0)), rest[elbow, :3, 3] - rest[ua, :3, 3]
+    )
+    assert np.allclose(world[elbow, :3, 3], swung)
+    assert world[elbow, 1, 3] > rest[elbow, 1, 3] + 0.05  # raised
+
+
+def test_one_module_still_spreads_over_a_longer_segment(skeleton):
+    """Where the device has fewer modules than bones (one spine module, spine + chest), the
+    module's rotation is distributed over the segment and composes to the module's."""
+    topo, names = build_topology()
+    m = Mapping(topo, skeleton, module_names=names)
+    spine = m.joint_for_bone("chest")
+    assert spine.name == "spine" and spine.bones == ("spine", "chest")
+    assert np.allclose(spine.weights, [0.5, 0.5])
 
 
 def test_elbow_bend_moves_the_hand_forward(skeleton):
@@ -393,10 +437,10 @@ def test_the_simulated_humanoid_drives_the_default_character():
             "spine": ("spine", "chest"),
             "neck": ("neck",),
             "head": ("head",),
-            "l_shoulder": ("l_shoulder", "l_upper_arm"),
+            "l_shoulder": ("l_upper_arm",),
             "l_elbow": ("l_forearm",),
             "l_wrist": ("l_hand",),
-            "r_shoulder": ("r_shoulder", "r_upper_arm"),
+            "r_shoulder": ("r_upper_arm",),
             "r_elbow": ("r_forearm",),
             "r_wrist": ("r_hand",),
             "l_hip": ("l_thigh",),

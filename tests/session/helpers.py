@@ -69,3 +69,77 @@ class Replay:
     def __exit__(self, *exc) -> None:
         self.driver.stop()
         self.transport.take.close()
+
+
+def live_pipeline_positions(take_path: Path, character, fps: float, **pipeline_kwargs):
+    """Joint world positions (T, J, 3) a `LivePipeline` shows for a take at `fps`, fed the
+    newest recorded SAMPLE at or before each frame time: an oracle for exports that shares
+    no code with rig.session (frames decoded one by one with device.messages, the pipeline
+    polling `latest()` once a frame as with a driver without sample listeners).
+
+    Returns (positions, size) where size is the extent of all joint positions (metres)."""
+    import numpy as np
+
+    from device.driver import Sample
+    from device.messages import MessageType, decode_message
+    from device.recording import Take
+    from device.topology import TopologyAssembler
+    from rig.live import LivePipeline
+
+    class PollingDriver:
+        events = None
+        error = None
+        connected = True
+
+        def __init__(self, topology) -> None:
+            self.topology = topology
+            self.sample = None
+
+        def latest(self):
+            return self.sample
+
+        def stats(self):
+            return None
+
+    with Take.open(take_path) as take:
+        assembler = TopologyAssembler()
+        topology = None
+        for payload in take.topologies[0].frames:
+            topology = assembler.feed(decode_message(payload)) or topology
+        samples = [(t, p) for t, p in take.iter_frames() if p[0] == MessageType.SAMPLE]
+        start, end = take.start_ns, take.end_ns
+    times = np.array([t for t, _ in samples], np.int64)
+    count = int(np.floor((end - start) / 1e9 * fps + 1e-6)) + 1
+    frame_ns = start + np.round(np.arange(count) / fps * 1e9).astype(np.int64)
+    driver = PollingDriver(topology)
+    pipeline = LivePipeline(character, driver, filter_rate="frame", **pipeline_kwargs)
+    out = np.empty((count, character.skeleton.num_joints, 3))
+    for f, t in enumerate(frame_ns):
+        i = max(0, int(np.searchsorted(times, t, side="right")) - 1)
+        message = decode_message(samples[i][1])
+        driver.sample = Sample(
+            message.sequence,
+            message.device_time_us,
+            int(times[i]),
+            message.topology_generation,
+            np.array(message.counts, np.uint16),
+            topology.counts_to_radians(np.array(message.counts, np.uint16)[None])[0],
+            np.array(message.faults, bool),
+            message.flags,
+        )
+        out[f] = pipeline.update(int(t)).joint_world[:, :3, 3]
+    joints = out.reshape(-1, 3)
+    return out, float(np.linalg.norm(joints.max(axis=0) - joints.min(axis=0)))
+
+
+def bvh_positions(path: Path, names, frames: int):
+    """Joint world positions (frames, J, 3) of a BVH file, joints in the order of `names`."""
+    import numpy as np
+
+    from rig.formats import load_bvh
+    from rig.skeleton import forward_kinematics
+
+    skeleton, animation, fps = load_bvh(path)
+    translations, local, _ = animation.sample_frames(skeleton, np.arange(frames) / fps)
+    world = forward_kinematics(skeleton, local, translations)
+    return world[:, [skeleton.index(n) for n in names]][..., :3, 3]

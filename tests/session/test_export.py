@@ -11,13 +11,8 @@ import pytest
 
 from device.recording import Take
 from rig.errors import RigError
-from rig.session import (
-    _local_rotations,
-    decode_take,
-    export_take,
-    parse_trim,
-    resample_angles,
-)
+from rig.session import export_take, parse_trim
+from tests.session.helpers import bvh_positions, live_pipeline_positions
 from tests.session.gltf_validator import validate
 from tests.session.synth import HUMANOID_CHANNELS, humanoid_counts, write_humanoid_take
 
@@ -65,32 +60,40 @@ def test_trim_exports_only_the_range(humanoid_take, tmp_path):
     np.testing.assert_allclose(values, _expected_angles(1.0 + np.arange(16) / 10), atol=1e-12)
 
 
-def test_bvh_reimports_to_the_same_joint_world_positions(humanoid_take, tmp_path):
-    from rig.formats import default_character, load_bvh
-    from rig.skeleton import forward_kinematics
+def test_bvh_reimports_to_the_live_pipeline_poses(humanoid_take, tmp_path):
+    from rig.formats import default_character
 
     out = tmp_path / "take.bvh"
     result = export_take(humanoid_take, out, fps=FPS, progress=False)
     character = default_character()
-    with Take.open(humanoid_take) as take:
-        decoded = decode_take(take)
-        times, keys, _, angles, ranges = resample_angles(decoded, FPS, take.start_ns, take.end_ns)
-        rotations = _local_rotations(character, take, keys, angles, ranges)
-    expected = forward_kinematics(character.skeleton, rotations)[..., :3, 3]
-    # the take moves the character: the export is not the rest pose
-    rest = forward_kinematics(character.skeleton, character.skeleton.rest_rotations)[..., :3, 3]
-    assert np.abs(expected - rest).max() > 0.05
-
-    skeleton, animation, fps = load_bvh(out)
-    assert fps == pytest.approx(FPS, rel=1e-5)
-    translations, local, _ = animation.sample_frames(skeleton, np.arange(result.frames) / fps)
-    world = forward_kinematics(skeleton, local, translations)
-    index = [skeleton.index(name) for name in character.skeleton.names]
-    got = world[:, index][..., :3, 3]
-    joints = expected.reshape(-1, 3)
-    size = float(np.linalg.norm(joints.max(axis=0) - joints.min(axis=0)))
+    # No "ik" record in this take: the viewer's defaults (feet pinned to the floor, grounded).
+    expected, size = live_pipeline_positions(
+        humanoid_take, character, FPS, calibration=False, filter_enabled=False
+    )
+    skeleton = character.skeleton
+    rest = skeleton.rest_world()[:, :3, 3] if hasattr(skeleton, "rest_world") else None
+    if rest is not None:  # the take moves the character: the export is not the rest pose
+        assert np.abs(expected - rest).max() > 0.05
+    got = bvh_positions(out, skeleton.names, result.frames)
     assert got.shape == expected.shape
     assert np.abs(got - expected).max() <= 1e-6 * size
+
+
+def test_no_pins_exports_the_mapped_angles_only(humanoid_take, tmp_path):
+    from rig.formats import default_character
+
+    character = default_character()
+    pinned, unpinned = tmp_path / "pinned.bvh", tmp_path / "unpinned.bvh"
+    result = export_take(humanoid_take, pinned, fps=FPS, progress=False)
+    export_take(humanoid_take, unpinned, fps=FPS, pins=False, progress=False)
+    free, size = live_pipeline_positions(
+        humanoid_take, character, FPS, calibration=False, filter_enabled=False, pins={}
+    )
+    got = bvh_positions(unpinned, character.skeleton.names, result.frames)
+    assert np.abs(got - free).max() <= 1e-6 * size
+    # the synthetic motion bends the legs: grounding and the foot pins move the pose
+    with_pins = bvh_positions(pinned, character.skeleton.names, result.frames)
+    assert np.abs(with_pins - got).max() > 1e-3 * size
 
 
 def test_gltf_export_passes_the_khronos_validator(humanoid_take, tmp_path):

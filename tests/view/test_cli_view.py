@@ -221,3 +221,40 @@ def test_view_a_running_rig_sim_by_its_serial_number(tmp_path):
     finally:
         sim.terminate()
         sim.wait(timeout=20)
+
+
+def test_r_key_records_a_take_mid_session(tmp_path):
+    """R at frame 20 starts a take (the device is streaming by then), R at frame 70 saves it:
+    the file is a take that begins with the device's HELLO and its topology."""
+    from device.recording import Take
+
+    r = rig_view(
+        "--mock", "--offscreen", "--frames", "90", "--fps", "30", "--size", "320x180",
+        "--keys", "20:r,70:r", "--record-dir", "takes", cwd=tmp_path, env=no_display_env(),
+        timeout=180,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    takes = sorted((tmp_path / "takes").glob("take-*.mcap"))
+    assert len(takes) == 1, (takes, r.stderr)
+    assert f"take saved: {takes[0]}" in r.stderr or f"take saved: takes/{takes[0].name}" in r.stderr
+    assert not list(tmp_path.glob("*.mcap"))  # --record-dir, not the current folder
+    with Take.open(takes[0]) as take:
+        assert take.recovery.complete
+        assert take.hello_frame is not None
+        assert take.topologies and len(take.topologies[0].modules) > 0
+        assert sum(1 for _ in take.iter_frames()) > 100  # ~1.7 s of a 1 kHz stream
+        assert take.duration_s > 0.5
+
+
+def test_a_take_still_running_at_exit_is_finished_and_reported(tmp_path):
+    r = rig_view(
+        "--mock", "--offscreen", "--frames", "40", "--fps", "30", "--size", "160x120",
+        "--keys", "15:r", cwd=tmp_path, env=no_display_env(), timeout=180,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    takes = list(tmp_path.glob("take-*.mcap"))
+    assert len(takes) == 1 and "take saved:" in r.stderr
+    from device.recording import Take
+
+    with Take.open(takes[0]) as take:
+        assert take.recovery.complete and take.hello_frame is not None
