@@ -18,6 +18,7 @@ import warnings
 
 import numpy as np
 
+import rig.ik
 from rig.ik import DLSSolver, IKTarget, solve_ccd, solve_dls
 from rig.skeleton import Skeleton, forward_kinematics
 from rig.transforms import quat_from_axis_angle, quat_identity
@@ -94,6 +95,12 @@ def main() -> None:
     solved = [solver.solve(start, None, [IKTarget(tip, g)], tolerance=tol) for g in goals]
     warm = [(r.local_rotations, g) for r, g in zip(solved, nudged, strict=True)]
 
+    def uncached_dls(s0, g):
+        # solve_dls caches its prepared solver per layout: clear it to time the setup too (the
+        # cost of the first call with a new skeleton / effector layout)
+        rig.ik._SOLVER_CACHE.clear()
+        return solve_dls(sk, s0, None, IKTarget(tip, g), 7, tolerance=tol)
+
     def ours_error(result, goal):
         return result.error, result.iterations
 
@@ -109,6 +116,12 @@ def main() -> None:
             "rig.ik solve_dls (one call)",
             cold,
             lambda s0, g: solve_dls(sk, s0, None, IKTarget(tip, g), 7, tolerance=tol),
+            ours_error,
+        ),
+        (
+            "rig.ik solve_dls, uncached (setup)",
+            cold,
+            lambda s0, g: uncached_dls(s0, g),
             ours_error,
         ),
         (
@@ -207,7 +220,8 @@ def main() -> None:
         print(
             f"speedup over ikpy, cold start: prepared "
             f"{cold_ikpy / ms['rig.ik DLSSolver.solve (prepared)']:.1f}x, one call "
-            f"{cold_ikpy / ms['rig.ik solve_dls (one call)']:.1f}x"
+            f"{cold_ikpy / ms['rig.ik solve_dls (one call)']:.1f}x, uncached one call "
+            f"{cold_ikpy / ms['rig.ik solve_dls, uncached (setup)']:.1f}x"
         )
         print(
             "speedup over ikpy, warm start (1 cm): "

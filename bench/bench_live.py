@@ -6,7 +6,8 @@ mapping + IK pins + FK + palette) on the default character, and the CPU use of a
 Rows: per-update cost (median, p99 ms) with a new sample every update (the usual case at
 60 Hz from a 1 kHz device), without pins / with the default pins (feet on the floor, which
 ground the character) / with all four pins enabled and targets (two-bone IK each), plus
-mapping.apply alone. Then CPU use of an update loop paced at 60 Hz: pipeline only (scripted
+mapping.apply alone, and the IK step alone for those 4 pins with the batched two-bone solver
+(what the pipeline uses) and with a prepared rig.ik.DLSSolver. Then CPU use of an update loop paced at 60 Hz: pipeline only (scripted
 in-process driver), and with the real driver reading the simulated armature over its pty
 (this process: update loop + the driver's reader thread, with the One Euro filter run once
 per frame or for every sample on the reader thread; the MicroPython firmware process is not
@@ -116,6 +117,28 @@ def main() -> int:
         live.set_pin_target(name, target)
     live.pins["l_foot"] = Pin("l_foot", np.array([0.25, 0.1, 0.1]))
     rows.append(("update, 4 position pins (two-bone)", *timed(live.update, args.frames)))
+    # the IK step alone for those 4 pins: the batched analytic two-bone solver the pipeline
+    # uses, against a prepared damped least squares solver (built once, solved per frame)
+    sk = character.skeleton
+    from rig.ik import DLSSolver, IKTarget, solve_two_bone
+    from rig.skeleton import forward_kinematics
+
+    goals = {"l_hand": [0.35, 1.2, 0.25], "r_hand": [-0.35, 1.2, 0.25],
+             "l_foot": [0.25, 0.1, 0.1], "r_foot": [-0.22, 0.1, 0.0]}  # fmt: skip
+    tips = np.array([sk.index(n) for n in goals])
+    mids = sk.parents[tips]
+    roots = sk.parents[mids]
+    target = np.array(list(goals.values()), dtype=np.float64)
+    q0, t0 = sk.rest_rotations.copy(), sk.rest_translations.copy()
+    w0 = forward_kinematics(sk, q0, t0)
+    rows.append(("IK alone: batched two-bone, 4 chains",
+                 *timed(lambda: solve_two_bone(w0[roots, :3, 3], w0[mids, :3, 3],
+                                               w0[tips, :3, 3], target), args.frames)))  # fmt: skip
+    dls = DLSSolver(
+        sk, [IKTarget(int(j), position=p) for j, p in zip(tips, target, strict=True)], 2
+    )
+    rows.append(("IK alone: prepared DLSSolver, 4 targets",
+                 *timed(lambda: dls.solve(q0, t0, iterations=30), args.frames)))  # fmt: skip
     live, _ = pipeline({})
     live.update()
     m = live.mapping

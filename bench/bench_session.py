@@ -119,6 +119,15 @@ def bench_export(folder: Path, seconds: float = 60.0) -> list[tuple[str, str]]:
                 (f"export {suffix[1:]} at {fps:g} fps ({seconds:g} s take)",
                  f"{result.frames / dt:,.0f} frames/s ({dt:.2f} s)")
             )  # fmt: skip
+    # The live pipeline's pins and grounding cost, and the filter at the device's rate.
+    for label, options in (("--no-pins", {"pins": False}), ("--filter", {"use_filter": True})):
+        t = time.perf_counter()
+        result = export_take(path, folder / "out.bvh", fps=30.0, progress=False, **options)
+        dt = time.perf_counter() - t
+        rows.append(
+            (f"export bvh at 30 fps {label} ({seconds:g} s take)",
+             f"{result.frames / dt:,.0f} frames/s ({dt:.2f} s)")
+        )  # fmt: skip
     return rows
 
 

@@ -59,12 +59,36 @@ class PosingSource:
         return self.frame
 
 
+class CpuPerFrame:
+    """on_frame hook: the process's CPU time (all threads, llvmpipe's included) per frame from
+    frame `skip` on. Unlike wall time it barely changes when other processes share the cores."""
+
+    def __init__(self, skip: int = 5) -> None:
+        self.skip = skip
+        self.first: tuple[int, float] | None = None
+        self.last: tuple[int, float] | None = None
+
+    def __call__(self, i: int, viewer) -> None:
+        if i == self.skip:
+            self.first = (i, time.process_time())
+        elif i > self.skip:
+            self.last = (i, time.process_time())
+
+    @property
+    def ms(self) -> float | None:
+        if self.first is None or self.last is None or self.last[0] == self.first[0]:
+            return None
+        return 1e3 * (self.last[1] - self.first[1]) / (self.last[0] - self.first[0])
+
+
 def frame_time(ctx, character: Character, size, seconds: float, skinning: str) -> dict:
+    cpu = CpuPerFrame()
     cpu0 = time.process_time()
     t0 = time.perf_counter()
     stats = run_offscreen(
         character, PosingSource(character),
         ViewOptions(size=size, exit_after=seconds, fps=0, skinning=skinning), ctx=ctx,
+        on_frame=cpu,
     )  # fmt: skip
     wall = time.perf_counter() - t0
     return {
@@ -72,6 +96,7 @@ def frame_time(ctx, character: Character, size, seconds: float, skinning: str) -
         "frame_ms_p50": stats["frame_ms_p50"],
         "frame_ms_p99": stats["frame_ms_p99"],
         "fps": stats["fps"],
+        "cpu_ms": cpu.ms,
         "cpu_percent": 100.0 * (time.process_time() - cpu0) / wall,
     }
 
@@ -135,12 +160,17 @@ def main() -> None:
         frame_time(ctx, heavy, size, args.seconds, "dqs"),
     ]
     print("\nframe time (unpaced, offscreen, includes glFinish)")
-    print(f"{'character':44s} {'ms p50':>8s} {'ms p99':>8s} {'fps':>7s} {'CPU %':>7s}")
+    print(
+        f"{'character':44s} {'ms p50':>8s} {'ms p99':>8s} {'fps':>7s} {'CPU %':>7s} "
+        f"{'CPU ms/frame':>12s}"
+    )
     for r in rows:
         print(
             f"{r['what']:44s} {fmt(r['frame_ms_p50']):>8s} {fmt(r['frame_ms_p99']):>8s} "
-            f"{fmt(r['fps']):>7s} {fmt(r['cpu_percent']):>7s}"
+            f"{fmt(r['fps']):>7s} {fmt(r['cpu_percent']):>7s} {fmt(r['cpu_ms']):>12s}"
         )
+    print("(CPU ms/frame: all threads of this process, llvmpipe's included; steadier than wall")
+    print(" time when other processes share the cores)")
     if args.no_device:
         return
     try:

@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from device import messages
 from device.errors import DeviceError
 from device.messages import AckStatus, MessageType, sample_payload_size
 
@@ -620,28 +621,17 @@ class _ChunkRef:
     length: int  # of the whole record
 
 
-@dataclass
-class SampleArrays:
-    """Decoded SAMPLE payloads of one channel count C, N of them (batch decode).
-
-    host_time_ns (N,) int64; sequence (N,) uint32; device_time_us (N,) uint64;
-    topology_generation (N,) uint16; flags (N,) uint8; counts (N, C) uint16; faults (N, C) bool.
-    """
+@dataclass(frozen=True)
+class SampleArrays(messages.SampleArrays):
+    """`device.messages.SampleArrays` of N recorded SAMPLE payloads of one channel count C,
+    with their receive times: host_time_ns (N,) int64; `index` (N,) is each sample's
+    position among the payloads decoded."""
 
     host_time_ns: np.ndarray
-    sequence: np.ndarray
-    device_time_us: np.ndarray
-    topology_generation: np.ndarray
-    flags: np.ndarray
-    counts: np.ndarray
-    faults: np.ndarray
 
     @property
     def channel_count(self) -> int:
         return int(self.counts.shape[1])
-
-    def __len__(self) -> int:
-        return int(self.sequence.shape[0])
 
 
 def decode_sample_payloads(payloads: list[bytes], host_time_ns: np.ndarray) -> SampleArrays:
@@ -651,20 +641,19 @@ def decode_sample_payloads(payloads: list[bytes], host_time_ns: np.ndarray) -> S
     `device.messages.sample_dtype` (PROTOCOL.md section 4); the channel count is taken from
     the payloads and checked.
     """
-    from device.messages import sample_dtype
-
     n = len(payloads)
     if n == 0:
-        return SampleArrays(*(np.zeros(0, t) for t in (np.int64, np.uint32, np.uint64)),
-                            np.zeros(0, np.uint16), np.zeros(0, np.uint8),
-                            np.zeros((0, 0), np.uint16), np.zeros((0, 0), bool))  # fmt: skip
+        empty = [np.zeros(0, t) for t in (np.uint32, np.uint64, np.uint16, np.uint8)]
+        counts, faults = np.zeros((0, 0), np.uint16), np.zeros((0, 0), bool)
+        return SampleArrays(*empty, counts, faults, np.zeros(0, np.int64), np.zeros(0, np.int64))
     raw = np.frombuffer(b"".join(payloads), np.uint8).reshape(n, -1)
     c = int(raw[0, 15])
     if raw.shape[1] != sample_payload_size(c) or np.any(raw[:, 15] != c):
         raise SessionError("SAMPLE payloads of different channel counts in one batch")
-    records = raw.view(sample_dtype(c)).reshape(n)
+    records = raw.view(messages.sample_dtype(c)).reshape(n)
     faults = np.unpackbits(records["faults"], axis=1, count=c, bitorder="little").view(np.bool_)
     return SampleArrays(
+        index=np.arange(n, dtype=np.int64),
         host_time_ns=np.asarray(host_time_ns, np.int64),
         sequence=records["sequence"].astype(np.uint32),
         device_time_us=records["device_time_us"].astype(np.uint64),

@@ -137,6 +137,24 @@ class Calibration:
             out[c0 : c0 + len(axes)] = entry.offsets
         return out
 
+    def mismatched(self, topology: Any) -> list[str]:
+        """One message per plugged module whose stored entry has other axes than the module
+        reports now (its offsets are not used: `channel_offsets` gives 0 there)."""
+        out = []
+        for m in topology.modules:
+            e = self.modules.get(int(m.module_id))
+            if e is None or not m.axes:
+                continue
+            axes = tuple(_AXIS[int(a.axis)] for a in m.axes)
+            if e.axes != axes:
+                where = f"calibration file {self.path}" if self.path else "calibration"
+                out.append(
+                    f"{where}: module 0x{int(m.module_id):08X} was calibrated with axes "
+                    f"{','.join(e.axes)} but reports {','.join(axes)}; its offsets are not "
+                    "used (run `rig calibrate` again)"
+                )
+        return out
+
     def covers(self, topology: Any) -> tuple[list[int], list[int]]:
         """(module ids calibrated, joint module ids without a usable entry) for `topology`."""
         have, missing = [], []

@@ -16,6 +16,8 @@ fixed, so a knee limited to X only behaves as a hinge.
 from __future__ import annotations
 
 import math
+import operator
+import threading
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -106,6 +108,9 @@ def _joint_index(skeleton: Skeleton, joint: int | str) -> int:
     return j
 
 
+_UNIT_LO, _UNIT_HI = (1.0 - 1e-9) ** 2, (1.0 + 1e-9) ** 2
+
+
 def _pose(
     skeleton: Skeleton, local_rotations, local_translations, copy: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -121,9 +126,11 @@ def _pose(
         t = np.asarray(local_translations, dtype=np.float64)
         if t.shape != (j, 3):
             raise RigError(f"IK: local_translations must be ({j}, 3), got {t.shape}")
-    norm = np.sqrt(np.einsum("ij,ij->i", q, q))
-    if np.abs(norm - 1.0).max() < 1e-9:  # the common case: already unit (NaN fails this test)
+    norm2 = np.einsum("ij,ij->i", q, q)
+    # the common case: already unit, |norm - 1| < 1e-9 (NaN fails these tests)
+    if norm2.max() < _UNIT_HI and norm2.min() > _UNIT_LO:
         return q, t
+    norm = np.sqrt(norm2)
     if not np.all(norm > 1e-12):  # also catches NaN
         bad = np.flatnonzero(~(norm > 1e-12))[:5].tolist()
         raise RigError(f"IK: local_rotations of joints {bad} are zero or not finite")
@@ -295,8 +302,6 @@ def _rotation_table() -> np.ndarray:
 _PRODUCT = _bilinear_product_table()
 _ROTATION = _rotation_table()
 _C1 = np.array([1, 2, 0])
-_FLOOR = [1.0]
-_DOWN = [0.25]
 _CONJ = np.array([-1.0, -1.0, -1.0, 1.0])
 _C2 = np.array([2, 0, 1])
 
@@ -321,9 +326,14 @@ def _quat_mul_rows(q: np.ndarray, p: np.ndarray) -> np.ndarray:
 def _solve3(a: np.ndarray, b: np.ndarray, diag: float = 0.0) -> np.ndarray:
     """(a + diag I)^-1 b for a symmetric positive definite 3x3 a, by Cramer's rule in Python
     floats (a LAPACK call costs more than the arithmetic at this size)."""
-    (a00, a01, a02), (_, a11, a12), (_, _, a22) = a.tolist()
+    return np.array(_solve3_rows(a.tolist(), b.tolist(), diag))
+
+
+def _solve3_rows(a: list, b: list, diag: float = 0.0) -> list:
+    """`_solve3` on Python lists: a (3 rows of 3), b (3,) -> x (3,)."""
+    (a00, a01, a02), (_, a11, a12), (_, _, a22) = a
     a00, a11, a22 = a00 + diag, a11 + diag, a22 + diag
-    b0, b1, b2 = b.tolist()
+    b0, b1, b2 = b
     c00 = a11 * a22 - a12 * a12
     c01 = a02 * a12 - a01 * a22
     c02 = a01 * a12 - a02 * a11
@@ -331,13 +341,11 @@ def _solve3(a: np.ndarray, b: np.ndarray, diag: float = 0.0) -> np.ndarray:
     c12 = a01 * a02 - a00 * a12
     c22 = a00 * a11 - a01 * a01
     inv_det = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
-    return np.array(
-        [
-            (c00 * b0 + c01 * b1 + c02 * b2) * inv_det,
-            (c01 * b0 + c11 * b1 + c12 * b2) * inv_det,
-            (c02 * b0 + c12 * b1 + c22 * b2) * inv_det,
-        ]
-    )
+    return [
+        (c00 * b0 + c01 * b1 + c02 * b2) * inv_det,
+        (c01 * b0 + c11 * b1 + c12 * b2) * inv_det,
+        (c02 * b0 + c12 * b1 + c22 * b2) * inv_det,
+    ]
 
 
 def _needs_clamp(limit: np.ndarray) -> bool:
@@ -350,10 +358,292 @@ def _needs_clamp(limit: np.ndarray) -> bool:
     return not (fixed.all() or (fixed.sum() == 2 and free.sum() == 1))
 
 
+# ----------------------------------------------------------------------------- DLS, small problems
+# A chain of a few joints costs less in Python floats than in numpy: the per-iteration work is a
+# few hundred flops, and each numpy call costs about as much as ~30 of them. DLSSolver uses the
+# functions below when the problem is small (see _SMALL_WORK) and the numpy loop otherwise; both
+# follow the same steps (same Jacobian, damping schedule, retraction and stopping rules).
+
+# lambda^2 is multiplied by _LAMBDA2_DOWN after each accepted step, down to _LAMBDA2_FLOOR times
+# its start value (damping * reach)^2: near the solution the step becomes nearly Gauss-Newton
+# (fast final convergence), while the start value still damps the first steps from singular
+# poses such as a straight chain (measured: 6.0 -> 5.8 iterations on bench/bench_ik.py, and
+# the worst case of 200 random targets 22 -> 13; other values within +-0.1 iteration)
+_LAMBDA2_FLOOR = 1e-2
+_LAMBDA2_DOWN = 0.25
+_SMALL_WORK = 1500  # m_rows^2 * n_dof (the J J^T flops) up to which the Python kernel is used
+_SMALL_SLOTS = 12  # and at most this many touched joints (measured: even at about 12)
+_IDENTITY_ROW = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+_IDENTITY_ROW_Q = (*_IDENTITY_ROW, 0.0, 0.0, 0.0, 1.0)  # with the world quaternion
+
+
+def _matrix_row(m: np.ndarray) -> tuple:
+    """4x4 transform -> the 12-tuple (r00, r01, r02, r10, ..., r22, tx, ty, tz) of the kernel."""
+    return (*m[:3, :3].reshape(-1).tolist(), *m[:3, 3].tolist())
+
+
+def _fk_rows(
+    qs: list, ts: list, parents: list, scales: list | None, world: list, position_only: frozenset
+) -> None:
+    """Chain FK in Python floats: world[k] = world[parents[k]] * (ts[k], qs[k], scales[k]) as
+    12-tuples (row-major rotation-scale, then translation); world[n:] holds the fixed bases.
+    Slots in `position_only` get their origin only (their rotation part is the parent's)."""
+    for k, (x, y, z, w), (tx, ty, tz), parent in zip(range(len(qs)), qs, ts, parents, strict=True):
+        r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz = world[parent]
+        if k in position_only:
+            # an effector's origin is all that is read (its rotation: the parent's, unused)
+            world[k] = (
+                r00, r01, r02, r10, r11, r12, r20, r21, r22,
+                px + r00 * tx + r01 * ty + r02 * tz,
+                py + r10 * tx + r11 * ty + r12 * tz,
+                pz + r20 * tx + r21 * ty + r22 * tz,
+            )  # fmt: skip
+            continue
+        x2, y2, z2 = x + x, y + y, z + z
+        xx, yy, zz = x * x2, y * y2, z * z2
+        xy, xz, yz = x * y2, x * z2, y * z2
+        wx, wy, wz = w * x2, w * y2, w * z2
+        l00, l01, l02 = 1.0 - yy - zz, xy - wz, xz + wy
+        l10, l11, l12 = xy + wz, 1.0 - xx - zz, yz - wx
+        l20, l21, l22 = xz - wy, yz + wx, 1.0 - xx - yy
+        if scales is not None:
+            sx, sy, sz = scales[k]
+            l00, l10, l20 = l00 * sx, l10 * sx, l20 * sx
+            l01, l11, l21 = l01 * sy, l11 * sy, l21 * sy
+            l02, l12, l22 = l02 * sz, l12 * sz, l22 * sz
+        world[k] = (
+            r00 * l00 + r01 * l10 + r02 * l20,
+            r00 * l01 + r01 * l11 + r02 * l21,
+            r00 * l02 + r01 * l12 + r02 * l22,
+            r10 * l00 + r11 * l10 + r12 * l20,
+            r10 * l01 + r11 * l11 + r12 * l21,
+            r10 * l02 + r11 * l12 + r12 * l22,
+            r20 * l00 + r21 * l10 + r22 * l20,
+            r20 * l01 + r21 * l11 + r22 * l21,
+            r20 * l02 + r21 * l12 + r22 * l22,
+            px + r00 * tx + r01 * ty + r02 * tz,
+            py + r10 * tx + r11 * ty + r12 * tz,
+            pz + r20 * tx + r21 * ty + r22 * tz,
+        )
+
+
+def _stepped(q: tuple, move: tuple, half: list) -> tuple:
+    """q (h, 1) normalized: one joint's rotation after a step (the Cayley retraction of `solve`).
+    move: (axis, dof) for a joint turning about one local axis (0, 1, 2), or (3, dof_x, dof_y,
+    dof_z) for any other; half: the half steps of the dofs, a 0 appended (the fixed axes' index)."""
+    x, y, z, w = q
+    a = move[0]
+    if a == 0:  # q (h e_x, 1): the product with one non-zero component, in fewer flops
+        h = half[move[1]]
+        nx, ny, nz, nw = x + w * h, y + z * h, z - y * h, w - x * h
+    elif a == 1:
+        h = half[move[1]]
+        nx, ny, nz, nw = x - z * h, y + w * h, z + x * h, w - y * h
+    elif a == 2:
+        h = half[move[1]]
+        nx, ny, nz, nw = x + y * h, y - x * h, z + w * h, w - z * h
+    else:
+        hx, hy, hz = half[move[1]], half[move[2]], half[move[3]]
+        nx = w * hx + x + y * hz - z * hy
+        ny = w * hy - x * hz + y + z * hx
+        nz = w * hz + x * hy - y * hx + z
+        nw = w - x * hx - y * hy - z * hz
+    n = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
+    return (nx * n, ny * n, nz * n, nw * n)
+
+
+def _fk_quat_rows(
+    qs: list,
+    ts: list,
+    parents: list,
+    world: list,
+    position_only: frozenset,
+    half: list | None = None,
+    moves: list | None = None,
+    ranged: dict | None = None,
+) -> list:
+    """`_fk_rows` for unit scales, composing quaternions (fewer flops than 3x3 products):
+    world[k] is a 16-tuple, the 12 of `_fk_rows` then the world quaternion (x, y, z, w).
+    With `half`, first applies a step to each slot's rotation in the same pass (`_stepped`
+    with moves[k], None for a slot without dofs, then the clamp ranged[k] = (rest, lo, hi) of
+    `_clamp_row`). Returns the rotations used."""
+    if half is None:
+        moves = [None] * len(qs)
+    out = []
+    for k, q, (tx, ty, tz), parent, move in zip(
+        range(len(qs)), qs, ts, parents, moves, strict=True
+    ):
+        if move is not None:
+            a = move[0]
+            if a < 3:  # _stepped for a joint turning about one axis, inlined (a call costs more)
+                x, y, z, w = q
+                h = half[move[1]]
+                if a == 0:
+                    x, y, z, w = x + w * h, y + z * h, z - y * h, w - x * h
+                elif a == 1:
+                    x, y, z, w = x - z * h, y + w * h, z + x * h, w - y * h
+                else:
+                    x, y, z, w = x + y * h, y - x * h, z + w * h, w - z * h
+                n = 1.0 / math.sqrt(x * x + y * y + z * z + w * w)
+                q = (x * n, y * n, z * n, w * n)
+            else:
+                q = _stepped(q, move, half)
+            if ranged and k in ranged:
+                q = _clamp_row(q, *ranged[k])
+        out.append(q)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz, ax, ay, az, aw = world[parent]
+        px += r00 * tx + r01 * ty + r02 * tz
+        py += r10 * tx + r11 * ty + r12 * tz
+        pz += r20 * tx + r21 * ty + r22 * tz
+        if k in position_only:
+            # an effector's origin is all that is read (its rotation: the parent's, unused)
+            world[k] = (r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz, ax, ay, az, aw)
+            continue
+        # the world rotation: parent * local
+        x, y, z, w = q
+        qx = aw * x + ax * w + ay * z - az * y
+        qy = aw * y - ax * z + ay * w + az * x
+        qz = aw * z + ax * y - ay * x + az * w
+        qw = aw * w - ax * x - ay * y - az * z
+        x2, y2, z2 = qx + qx, qy + qy, qz + qz
+        xx, yy, zz = qx * x2, qy * y2, qz * z2
+        xy, xz, yz = qx * y2, qx * z2, qy * z2
+        wx, wy, wz = qw * x2, qw * y2, qw * z2
+        world[k] = (
+            1.0 - yy - zz, xy - wz, xz + wy,
+            xy + wz, 1.0 - xx - zz, yz - wx,
+            xz - wy, yz + wx, 1.0 - xx - yy,
+            px, py, pz, qx, qy, qz, qw,
+        )  # fmt: skip
+    return out
+
+
+def _unit_columns(m: tuple) -> tuple:
+    """The rotation part (9-tuple, row-major) of a 12-tuple with its columns normalized (a
+    scaled joint's rotation)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = m[:9]
+    a = 1.0 / math.sqrt(r00 * r00 + r10 * r10 + r20 * r20)
+    b = 1.0 / math.sqrt(r01 * r01 + r11 * r11 + r21 * r21)
+    c = 1.0 / math.sqrt(r02 * r02 + r12 * r12 + r22 * r22)
+    return (r00 * a, r01 * b, r02 * c, r10 * a, r11 * b, r12 * c, r20 * a, r21 * b, r22 * c)
+
+
+def _rotation_error_row(g: tuple, c: tuple) -> tuple:
+    """World rotation vector (3-tuple) taking the rotation c (9-tuple) to g (9-tuple), as
+    `_rotation_error` does (which handles the half turn, where the axis is ill-conditioned)."""
+    g00, g01, g02, g10, g11, g12, g20, g21, g22 = g
+    c00, c01, c02, c10, c11, c12, c20, c21, c22 = c[:9]
+    # r = g c^T
+    r00 = g00 * c00 + g01 * c01 + g02 * c02
+    r11 = g10 * c10 + g11 * c11 + g12 * c12
+    r22 = g20 * c20 + g21 * c21 + g22 * c22
+    vx = 0.5 * ((g20 * c10 + g21 * c11 + g22 * c12) - (g10 * c20 + g11 * c21 + g12 * c22))
+    vy = 0.5 * ((g00 * c20 + g01 * c21 + g02 * c22) - (g20 * c00 + g21 * c01 + g22 * c02))
+    vz = 0.5 * ((g10 * c00 + g11 * c01 + g12 * c02) - (g00 * c10 + g01 * c11 + g02 * c12))
+    s = math.sqrt(vx * vx + vy * vy + vz * vz)
+    cos = 0.5 * (r00 + r11 + r22 - 1.0)
+    if s < 1e-6 and cos < 0.0:
+        goal = np.array(g, dtype=np.float64).reshape(1, 3, 3)
+        cur = np.array(c[:9], dtype=np.float64).reshape(1, 3, 3)
+        return tuple(_rotation_error(goal, cur)[0].tolist())
+    if s <= 1e-12:
+        return (vx, vy, vz)
+    f = math.atan2(s, cos) / s
+    return (vx * f, vy * f, vz * f)
+
+
+def _clamp_row(q: tuple, rest: tuple, lo: tuple, hi: tuple) -> tuple:
+    """`_clamp_rotations` for one rotation in Python floats: q (4-tuple) clamped to the Euler
+    XYZ limits lo/hi (3-tuples) relative to rest (4-tuple); q itself when within them."""
+    x, y, z, w = _qmul(_conj(rest), q)
+    r21 = 2.0 * (y * z + w * x)
+    r22 = -x * x - y * y + z * z + w * w
+    r20 = 2.0 * (x * z - w * y)
+    r10 = 2.0 * (x * y + w * z)
+    r00 = x * x - y * y - z * z + w * w
+    euler = (math.atan2(r21, r22), math.asin(min(max(-r20, -1.0), 1.0)), math.atan2(r10, r00))
+    clipped = tuple(min(max(e, a), b) for e, a, b in zip(euler, lo, hi, strict=True))
+    if clipped == euler:
+        return q
+    hx, hy, hz = (0.5 * c for c in clipped)
+    # R = Rz Ry Rx (extrinsic XYZ): q = qz qy qx
+    qe = _qmul(
+        _qmul((0.0, 0.0, math.sin(hz), math.cos(hz)), (0.0, math.sin(hy), 0.0, math.cos(hy))),
+        (math.sin(hx), 0.0, 0.0, math.cos(hx)),
+    )
+    return _qmul(rest, qe)
+
+
+def _goal_position(value) -> list:
+    """A target position as 3 Python floats."""
+    out = value.reshape(-1).tolist() if isinstance(value, np.ndarray) else [float(c) for c in value]
+    if len(out) != 3 or not all(map(math.isfinite, out)):
+        raise RigError(f"IK: a target position must be 3 finite coordinates, got {out}")
+    return out
+
+
+def _goal_rotation_rows(value) -> tuple:
+    """A target rotation (quaternion (x, y, z, w), normalized here) as its row-major rotation
+    matrix (9 Python floats), as quat_to_matrix(quat_normalize(q)) (zero: the identity)."""
+    c = value.reshape(-1).tolist() if isinstance(value, np.ndarray) else [float(v) for v in value]
+    if len(c) != 4 or not all(map(math.isfinite, c)):
+        raise RigError(f"IK: a target rotation must be a quaternion (4 finite numbers), got {c}")
+    x, y, z, w = c
+    n2 = x * x + y * y + z * z + w * w
+    if not n2 > 0.0:
+        return _IDENTITY_ROW[:9]
+    s = 2.0 / n2
+    xs, ys, zs = x * s, y * s, z * s
+    xx, yy, zz = x * xs, y * ys, z * zs
+    xy, xz, yz = x * ys, x * zs, y * zs
+    wx, wy, wz = w * xs, w * ys, w * zs
+    return (
+        1.0 - (yy + zz), xy - wz, xz + wy,
+        xy + wz, 1.0 - (xx + zz), yz - wx,
+        xz - wy, yz + wx, 1.0 - (xx + yy),
+    )  # fmt: skip
+
+
+def _inside_hinges(q_rows: list, hinges: list) -> bool:
+    """Whether the rotations q_rows[slot] (x, y, z, w) of zero-limited hinges have no component
+    (to 1e-12) on their fixed axes in delta = conj(rest) q: `solve`'s start test in Python
+    floats. hinges: (slot, the coefficient 4-tuples of those components of delta as linear
+    forms in q)."""
+    for s, forms in hinges:
+        x, y, z, w = q_rows[s]
+        for cx, cy, cz, cw in forms:
+            if abs(cx * x + cy * y + cz * z + cw * w) > 1e-12:
+                return False
+    return True
+
+
+def _cholesky_solve(a: list, b: list) -> list:
+    """x with a x = b for a symmetric positive definite a (list of rows), in Python floats."""
+    m = len(b)
+    low = [[0.0] * m for _ in range(m)]
+    for i in range(m):
+        row_i = low[i]
+        for j in range(i + 1):
+            row_j = low[j]
+            s = a[i][j] - sum(row_i[k] * row_j[k] for k in range(j))
+            row_i[j] = math.sqrt(s) if i == j else s / row_j[j]
+    y = [0.0] * m
+    for i in range(m):
+        y[i] = (b[i] - sum(low[i][k] * y[k] for k in range(i))) / low[i][i]
+    x = [0.0] * m
+    for i in reversed(range(m)):
+        x[i] = (y[i] - sum(low[k][i] * x[k] for k in range(i + 1, m))) / low[i][i]
+    return x
+
+
 class DLSSolver:
     """A damped least squares IK problem laid out once (joints, degrees of freedom, Jacobian
-    masks), then solved for any pose and goals with `solve`. `solve_dls` builds one per call;
+    masks), then solved for any pose and goals with `solve`. `solve_dls` caches one per layout;
     build it yourself to solve the same effectors every frame (the live pipeline's pins).
+    Small problems (up to _SMALL_SLOTS touched joints and _SMALL_WORK flops for J J^T, e.g. a
+    limb or a 7-joint chain with one or two effectors) run the loop in Python floats, where
+    numpy's per-call cost would dominate; larger ones run it over numpy arrays. Both do the
+    same steps (tests check they agree).
 
     targets      the effectors (their position/rotation are the default goals of `solve`)
     chain_length one value for every target or one per target (see the module docstring)
@@ -512,11 +802,74 @@ class DLSSolver:
             reach = max(reach, float(bone[path[:-1]].sum()))
         self.lam2 = (damping * max(reach, 1e-3)) ** 2
 
-        # scratch buffers of the hot loop (so a solver must not be shared between threads)
         n_p = len(joints)
+        self._moving_bases = any(b >= 0 for b in bases)
+        self._n_active = len(active)
+        self._buffers = False  # the numpy loop's scratch buffers: built on its first use
+
+        # the layout of the Python-float kernel (small problems: see _SMALL_WORK)
+        self._small = n_p <= _SMALL_SLOTS and self.m_rows**2 * max(self.n_dof, 1) <= _SMALL_WORK
+        self._k_parent = [int(p) for p in parent_slot]
+        self._k_scales = None if self.unit_scale else [tuple(r) for r in self.scales.tolist()]
+        self._k_dofs = list(zip(self.dof_slot.tolist(), self.dof_axis.tolist(), strict=True))
+        fixed_flat = set(self.hinge_fixed_flat.tolist())
+        self._k_hinges = []
+        for k, (s, (x, y, z, w)) in enumerate(
+            zip(self.hinge_slot.tolist(), self.hinge_rest.tolist(), strict=True)
+        ):
+            # (a q)_x, _y, _z for a = conj(rest) = (ax, ay, az, aw), as forms in (qx, qy, qz, qw)
+            ax, ay, az, aw = -x, -y, -z, w
+            forms = ((aw, -az, ay, ax), (az, aw, -ax, ay), (-ay, ax, aw, az))
+            self._k_hinges.append((s, [forms[a] for a in range(3) if 4 * k + a in fixed_flat]))
+        self._k_rest_t = skeleton.rest_translations[joints].tolist()
+        # quaternion FK needs pure rotations all the way from the root (bases included)
+        self._k_quat_fk = bool(np.all(skeleton.rest_scales == 1.0))
+        joints_list = joints.tolist()
+        self._joint_index = (
+            slice(joints_list[0], joints_list[-1] + 1)
+            if joints_list == list(range(joints_list[0], joints_list[-1] + 1))
+            else joints
+        )
+        # slots whose rotation nothing reads: no dof, no child slot, no rotation target
+        read_rotation = {*self.dof_slot.tolist(), *parent_slot, *self.rot_slot.tolist()}
+        self._k_position_only = frozenset(set(range(n_p)) - read_rotation)
+        # per active joint: its slot and the step index of its x, y, z axis (n_dof for a fixed
+        # axis: the kernel appends a zero there)
+        dof_index = {(j, a): d for d, (j, a) in enumerate(zip(dof_joint, dof_axis, strict=True))}
+        # per slot: how a step moves its rotation (see _stepped), None without dofs
+        self._k_moves: list[tuple | None] = [None] * n_p
+        for j in active:
+            axes_j = [dof_index.get((j, a), self.n_dof) for a in range(3)]
+            free = [a for a in range(3) if axes_j[a] < self.n_dof]
+            if len(free) == 1:  # about one local axis
+                self._k_moves[slot[j]] = (free[0], axes_j[free[0]])
+            else:
+                self._k_moves[slot[j]] = (3, *axes_j)
+        self._k_pos = [
+            (slot[effectors[i]], float(pos_w[k]), np.flatnonzero(influence[i]).tolist())
+            for k, i in enumerate(self.pos_t)
+        ]
+        self._k_rot = [
+            (slot[effectors[i]], float(rot_w[k]), np.flatnonzero(influence[i]).tolist())
+            for k, i in enumerate(self.rot_t)
+        ]
+        self._k_ranged = {
+            slot[j]: (tuple(rest), tuple(lo), tuple(hi))
+            for j, rest, lo, hi in zip(
+                ranged,
+                self.ranged_rest.tolist(),
+                self.ranged_lo.tolist(),
+                self.ranged_hi.tolist(),
+                strict=True,
+            )
+        }
+
+    def _build_buffers(self) -> None:
+        """The numpy loop's layout and scratch buffers (so a solver must not be shared between
+        threads; solve_dls's cache hands each solver to one call at a time)."""
+        n_p, bases, parent_slot = len(self.joints), self.bases, self.parent_slot
         self._world = np.empty((n_p + len(bases), 4, 4))
         self._world[n_p:] = np.eye(4)  # a base -1 is the model space
-        self._moving_bases = any(b >= 0 for b in bases)
         self._local = np.zeros((n_p, 4, 4))
         self._local[:, 3, 3] = 1.0
         self._fk_views = [
@@ -531,13 +884,15 @@ class DLSSolver:
             ]
         )  # (2, n_dof, 3): flat indices of world[slot, :3, axis] and world[slot, :3, 3]
         self._pe_view = self._world[int(self.pos_slot[0]), :3, 3] if self.pos_slot.size else None
-        self._dquat = np.zeros((len(active), 4))
+        self._dquat = np.zeros((self._n_active, 4))
         self._dquat[:, 3] = 1.0
-        self.full_dofs = self.n_dof == 3 * len(active)
+        self.full_dofs = self.n_dof == 3 * self._n_active
         # contiguous slots: slices instead of fancy indexing in the loop
         act_slot = self.active_slot
         if act_slot.size and np.array_equal(act_slot, np.arange(act_slot[0], act_slot[-1] + 1)):
             self.active_slot = slice(int(act_slot[0]), int(act_slot[-1]) + 1)
+
+        self._buffers = True
 
     def _base_worlds(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Model-space transforms (B, 4, 4) of the fixed parents of the chain roots."""
@@ -553,6 +908,256 @@ class DLSSolver:
                     m = m @ local[k]
             out[b] = m
         return out
+
+    def _small_step(self, world: list, e_pos: list, e_rot: list, lam2: float) -> list:
+        """The damped least squares step (n_dof floats) of the Python kernel for any targets:
+        J^T (J J^T + lambda^2 I)^-1 e with the rows of J and e scaled by the target weights."""
+        dofs, scales, n_dof = self._k_dofs, self._k_scales, self.n_dof
+        # the dofs' world axes and origins
+        geo = []
+        for s, a in dofs:
+            m = world[s]
+            if scales is None:
+                geo.append((m[a], m[3 + a], m[6 + a], m[9], m[10], m[11]))
+            else:
+                r = _unit_columns(m)
+                geo.append((r[a], r[3 + a], r[6 + a], m[9], m[10], m[11]))
+        rows, err = [], []
+        for (s, wgt, infl), (ex, ey, ez) in zip(self._k_pos, e_pos, strict=True):
+            m = world[s]
+            px, py, pz = m[9], m[10], m[11]
+            rx, ry, rz = [0.0] * n_dof, [0.0] * n_dof, [0.0] * n_dof
+            for d in infl:
+                ax, ay, az, ox, oy, oz = geo[d]
+                lx, ly, lz = px - ox, py - oy, pz - oz
+                rx[d] = wgt * (ay * lz - az * ly)
+                ry[d] = wgt * (az * lx - ax * lz)
+                rz[d] = wgt * (ax * ly - ay * lx)
+            rows += (rx, ry, rz)
+            err += (wgt * ex, wgt * ey, wgt * ez)
+        for (_, wgt, infl), (ex, ey, ez) in zip(self._k_rot, e_rot, strict=True):
+            rx, ry, rz = [0.0] * n_dof, [0.0] * n_dof, [0.0] * n_dof
+            for d in infl:
+                ax, ay, az = geo[d][:3]
+                rx[d], ry[d], rz[d] = wgt * ax, wgt * ay, wgt * az
+            rows += (rx, ry, rz)
+            err += (wgt * ex, wgt * ey, wgt * ez)
+        # step = J^T (J J^T + lambda^2 I)^-1 e
+        jjt = [[sum(map(operator.mul, ri, rj)) for rj in rows] for ri in rows]
+        for i, row in enumerate(jjt):
+            row[i] += lam2
+        if len(err) == 3:
+            y = _solve3_rows(jjt, err)
+        else:
+            y = _cholesky_solve(jjt, err)
+        step = [sum(map(operator.mul, col, y)) for col in zip(*rows, strict=True)]
+        return step
+
+    def _solve_small_pose(
+        self,
+        q: np.ndarray,
+        t: np.ndarray,
+        rest_translations: bool,
+        goals: list,
+        iterations: int,
+        tolerance: float,
+        rotation_tolerance: float,
+    ) -> IKResult:
+        """`solve` for small problems after the checks: goals and the start pose as Python
+        floats (projected into the limits), `_solve_small`, the result."""
+        pos_goal = [_goal_position(goals[i].position) for i in self.pos_t]
+        rot_goal = [_goal_rotation_rows(goals[i].rotation) for i in self.rot_t]
+        q_rows = q[self._joint_index].tolist()
+        q_p = None  # an array copy, only when a clamp is needed
+        if self._k_hinges and not _inside_hinges(q_rows, self._k_hinges):
+            # pure hinges with their fixed axes at 0 are inside the limits iff the rotation
+            # from rest has no component on the fixed axes (cheaper than Euler angles)
+            q_p = np.array(q_rows)
+            q_p[self.hinge_slot] = _clamp_rotations(
+                q_p[self.hinge_slot], self.hinge_rest, self.hinge_lo, self.hinge_hi
+            )
+        if self.other_limited_slot.size:
+            q_p = np.array(q_rows) if q_p is None else q_p
+            q_p[self.other_limited_slot] = _clamp_rotations(
+                q_p[self.other_limited_slot], self.other_rest, self.other_lo, self.other_hi
+            )
+        if q_p is not None:
+            q_rows = q_p.tolist()
+        if self._moving_bases:
+            base_worlds = self._base_worlds(q, t)
+            bases = [_matrix_row(m) for m in base_worlds]
+            if self._k_quat_fk:
+                base_q = quat_from_matrix(base_worlds[:, :3, :3]).tolist()
+                bases = [(*m, *bq) for m, bq in zip(bases, base_q, strict=True)]
+        else:
+            bases = [_IDENTITY_ROW_Q if self._k_quat_fk else _IDENTITY_ROW] * len(self.bases)
+        best_q, it, (perr, rerr) = self._solve_small(
+            q_rows,
+            self._k_rest_t if rest_translations else t[self.joints].tolist(),
+            bases,
+            pos_goal,
+            rot_goal,
+            iterations,
+            tolerance,
+            rotation_tolerance,
+        )
+        out = q.copy()
+        out[self._joint_index] = best_q
+        converged = bool(perr <= tolerance and rerr <= rotation_tolerance)
+        return IKResult(out, perr, it, converged, rerr)
+
+    def _solve_small(
+        self,
+        q_rows: list,
+        ts: list,
+        bases: list,
+        pos_goal: list,
+        rot_goal: list,
+        iterations: int,
+        tolerance: float,
+        rotation_tolerance: float,
+    ) -> tuple[list, int, tuple[float, float]]:
+        """The loop of `solve` in Python floats (small problems). q_rows (P lists of 4): the
+        touched joints' start rotations (inside the limits); ts (P lists of 3): their
+        translations; bases: the fixed parents' transforms (rows as `_fk_rows` writes them);
+        pos_goal (3-lists); rot_goal (row-major 9-tuples). Returns (the best rotations (P
+        4-tuples), iterations, (position error, rotation error))."""
+        qs = [tuple(r) for r in q_rows]
+        parents, scales, position_only = self._k_parent, self._k_scales, self._k_position_only
+        dofs, moves, ranged = self._k_dofs, self._k_moves, self._k_ranged
+        pos_t, rot_t = self._k_pos, self._k_rot
+        n_dof, max_step, single = self.n_dof, self.max_step, self.single_pos
+        lam2, lam2_min = self.lam2, self.lam2 * _LAMBDA2_FLOOR
+        quat_fk = self._k_quat_fk
+        world = [_IDENTITY_ROW_Q if quat_fk else _IDENTITY_ROW] * len(qs) + bases
+        best_q = qs
+        best_score = math.inf
+        best = (math.inf, math.inf)
+        rejected = stall = it = 0
+        reverted = False
+        half = None  # the step to apply before the next FK
+        while True:
+            if quat_fk:
+                qs = _fk_quat_rows(qs, ts, parents, world, position_only, half, moves, ranged)
+            else:
+                if half is not None:
+                    qs = [
+                        q if m is None else _stepped(q, m, half)
+                        for q, m in zip(qs, moves, strict=True)
+                    ]
+                    for s, args in ranged.items():
+                        qs[s] = _clamp_row(qs[s], *args)
+                _fk_rows(qs, ts, parents, scales, world, position_only)
+            half = None
+            # score: the weighted sum of squares the steps minimise; perr/rerr: worst target
+            score = perr2 = rerr2 = 0.0
+            e_pos = []
+            if single:
+                m = world[pos_t[0][0]]
+                gx, gy, gz = pos_goal[0]
+                ex, ey, ez = gx - m[9], gy - m[10], gz - m[11]
+                score = perr2 = ex * ex + ey * ey + ez * ez
+                e_pos.append((ex, ey, ez))
+            else:
+                for (s, wgt, _), (gx, gy, gz) in zip(pos_t, pos_goal, strict=True):
+                    m = world[s]
+                    ex, ey, ez = gx - m[9], gy - m[10], gz - m[11]
+                    sq = ex * ex + ey * ey + ez * ez
+                    perr2 = max(perr2, sq)
+                    score += wgt * wgt * sq
+                    e_pos.append((ex, ey, ez))
+            e_rot = []
+            for (s, wgt, _), g in zip(rot_t, rot_goal, strict=True):
+                m = world[s]
+                ex, ey, ez = _rotation_error_row(g, m if scales is None else _unit_columns(m))
+                sq = ex * ex + ey * ey + ez * ez
+                rerr2 = max(rerr2, sq)
+                score += wgt * wgt * sq
+                e_rot.append((ex, ey, ez))
+            perr, rerr = math.sqrt(perr2), math.sqrt(rerr2)
+            if reverted:
+                reverted = False  # back at the best pose: take a new, more damped step
+            elif score < best_score:
+                # accepted: trust the linear model a little more (Levenberg-Marquardt)
+                gain = (
+                    math.sqrt(best_score) - math.sqrt(score) if best_score < math.inf else math.inf
+                )
+                stall = stall + 1 if gain < 1e-3 * tolerance else 0
+                best_score, best, best_q = score, (perr, rerr), qs
+                lam2 = max(lam2 * _LAMBDA2_DOWN, lam2_min)
+                rejected = 0
+            else:
+                # the step overshot: back to the best pose, damp harder, try again
+                rejected += 1
+                if rejected >= 8 or it >= iterations:
+                    break
+                qs = best_q
+                lam2 *= 16.0  # lambda x 4
+                reverted = True
+                continue
+            if (perr <= tolerance and rerr <= rotation_tolerance) or it >= iterations:
+                break
+            if stall >= 4 or n_dof == 0:
+                break
+            it += 1
+            if single:
+                # one position target moving every dof (the common case): J^T built as
+                # columns, J J^T accumulated on the way, a 3x3 solve
+                s, wgt, _ = pos_t[0]
+                ex, ey, ez = e_pos[0]
+                m = world[s]
+                px, py, pz = m[9], m[10], m[11]
+                cols = []
+                a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+                for s, a in dofs:
+                    m = world[s]
+                    if scales is None:
+                        ax, ay, az = m[a], m[3 + a], m[6 + a]
+                    else:
+                        r = _unit_columns(m)
+                        ax, ay, az = r[a], r[3 + a], r[6 + a]
+                    lx, ly, lz = px - m[9], py - m[10], pz - m[11]
+                    cx = ay * lz - az * ly
+                    cy = az * lx - ax * lz
+                    cz = ax * ly - ay * lx
+                    cols.append((cx, cy, cz))
+                    a00 += cx * cx
+                    a01 += cx * cy
+                    a02 += cx * cz
+                    a11 += cy * cy
+                    a12 += cy * cz
+                    a22 += cz * cz
+                if wgt != 1.0:  # the weight scales J and e: w^2 J J^T, w e, step w J^T y
+                    w2 = wgt * wgt
+                    a00, a01, a02, a11, a12, a22 = (
+                        w2 * a00, w2 * a01, w2 * a02, w2 * a11, w2 * a12, w2 * a22
+                    )  # fmt: skip
+                    ex, ey, ez = wgt * ex, wgt * ey, wgt * ez
+                # (J J^T + lambda^2 I) y = e by Cramer's rule (as _solve3_rows, inlined)
+                a00, a11, a22 = a00 + lam2, a11 + lam2, a22 + lam2
+                c00 = a11 * a22 - a12 * a12
+                c01 = a02 * a12 - a01 * a22
+                c02 = a01 * a12 - a02 * a11
+                c11 = a00 * a22 - a02 * a02
+                c12 = a01 * a02 - a00 * a12
+                c22 = a00 * a11 - a01 * a01
+                inv_det = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+                y0 = (c00 * ex + c01 * ey + c02 * ez) * inv_det
+                y1 = (c01 * ex + c11 * ey + c12 * ez) * inv_det
+                y2 = (c02 * ex + c12 * ey + c22 * ez) * inv_det
+                if wgt != 1.0:
+                    y0, y1, y2 = wgt * y0, wgt * y1, wgt * y2
+                step = [cx * y0 + cy * y1 + cz * y2 for cx, cy, cz in cols]
+            else:
+                step = self._small_step(world, e_pos, e_rot, lam2)
+            biggest = max(map(abs, step))
+            if biggest > max_step:
+                f = max_step / biggest
+                step = [v * f for v in step]
+            # q <- q (omega / 2, 1) normalized (see solve), applied with the next FK
+            half = [0.5 * v for v in step]
+            half.append(0.0)  # the index of a fixed axis
+        return best_q, it, best
 
     def solve(
         self,
@@ -573,17 +1178,16 @@ class DLSSolver:
             for g, s in zip(goals, self.targets, strict=True)
         ):
             raise RigError("IK: solve() targets must match the solver's targets (joints and kinds)")
-        pos_goal = np.array([as_float(goals[i].position) for i in self.pos_t]).reshape(-1, 3)
+        if self._small:
+            return self._solve_small_pose(
+                q, t, local_translations is None, goals, iterations, tolerance, rotation_tolerance
+            )
+        pos_goal = np.array([_goal_position(goals[i].position) for i in self.pos_t]).reshape(-1, 3)
         rot_goal = None
         if self.rot_t:
-            rot_goal = quat_to_matrix(
-                quat_normalize(np.array([as_float(goals[i].rotation) for i in self.rot_t]))
-            )
+            rot_goal = np.array([_goal_rotation_rows(goals[i].rotation) for i in self.rot_t])
+            rot_goal = rot_goal.reshape(-1, 3, 3)
         n_p = len(self.joints)
-        world, local, fk_views = self._world, self._local, self._fk_views
-        if self._moving_bases:
-            world[n_p:] = self._base_worlds(q, t)
-        local[:, :3, 3] = t[self.joints]
         q_p = q[self.joints]
         if self.hinge_slot.size:
             # pure hinges with their fixed axes at 0: inside the limits iff the rotation from
@@ -597,11 +1201,17 @@ class DLSSolver:
             q_p[self.other_limited_slot] = _clamp_rotations(
                 q_p[self.other_limited_slot], self.other_rest, self.other_lo, self.other_hi
             )
+        if not self._buffers:
+            self._build_buffers()
+        world, local, fk_views = self._world, self._local, self._fk_views
+        if self._moving_bases:
+            world[n_p:] = self._base_worlds(q, t)
+        local[:, :3, 3] = t[self.joints]
         pos_slot, rot_slot = self.pos_slot, self.rot_slot
         dof_axis, dof_act = self.dof_axis, self.dof_act
         act_slot, ranged_slot = self.active_slot, self.ranged_slot
         row_w, lam2, m_rows = self.row_w, self.lam2, self.m_rows
-        lam2_min = lam2 * _FLOOR[0]
+        lam2_min = lam2 * _LAMBDA2_FLOOR
         rejected = 0
         reverted = False
         has_pos, has_rot = bool(self.pos_t), bool(self.rot_t)
@@ -641,7 +1251,10 @@ class DLSSolver:
                 perr = score = 0.0
                 e_pos = pos_goal  # (0, 3)
             if has_rot:
-                e_rot = _rotation_error(rot_goal, world[rot_slot, :3, :3])
+                cur = world[rot_slot, :3, :3]
+                if not self.unit_scale:  # the rotation of a scaled joint: unit columns
+                    cur = cur / np.linalg.norm(cur, axis=-2, keepdims=True)
+                e_rot = _rotation_error(rot_goal, cur)
                 sq = np.einsum("ij,ij->i", e_rot, e_rot)
                 rerr = math.sqrt(sq.max())
                 score += float(sq @ self.rot_w2)
@@ -656,7 +1269,7 @@ class DLSSolver:
                 stall = stall + 1 if gain < 1e-3 * tolerance else 0
                 best_score, best = score, (perr, rerr)
                 best_q[:] = q_p
-                lam2 = max(lam2 * _DOWN[0], lam2_min)
+                lam2 = max(lam2 * _LAMBDA2_DOWN, lam2_min)
                 rejected = 0
             else:
                 # the step overshot: back to the best pose, damp harder, try again
@@ -746,22 +1359,65 @@ def solve_dls(
     joint), d orientation / d angle = axis, rows scaled by the target weights), the step
     J^T (J J^T + lambda^2 I)^-1 e with lambda = damping * the chain's reach (metres), at most
     `max_step` radians per axis, applied as q <- q (omega / 2, 1) normalized, then the limits.
-    A step that increases the weighted error is undone and lambda raised (x4 per step; lowered
-    again after a good one). chain_length: one value for every target or one per target.
+    A step that increases the weighted error is undone and lambda raised (x4 per step; halved
+    after a good one, down to a tenth of its start, so the last steps are nearly Gauss-Newton).
+    chain_length: one value for every target or one per target.
     Stops when every target is within tolerance (metres) and rotation_tolerance (radians), when
     the error stops improving (unreachable targets end stretched toward them), or after
     `iterations` steps. Returns the best pose seen; `error` is the worst target's distance.
     Joints the solve does not move come back bit for bit (input rows that are not unit
-    quaternions are normalized). For repeated solves of the same effectors build a DLSSolver."""
+    quaternions are normalized). The prepared DLSSolver is cached (per skeleton object, effector
+    joints and kinds, weights, chain_length, locked, limits, damping and max_step), so repeated
+    calls with new goals skip the setup; building a DLSSolver yourself does the same explicitly."""
     if isinstance(targets, IKTarget):
         targets = [targets]
     if not targets:
         q, _ = _pose(skeleton, local_rotations, local_translations)
         return IKResult(q, 0.0, 0, True, 0.0)
-    solver = DLSSolver(skeleton, targets, chain_length, locked, limits, damping, max_step)
-    return solver.solve(
-        local_rotations, local_translations, None, iterations, tolerance, rotation_tolerance
+    targets = list(targets)
+    locked = tuple(locked)
+    try:
+        key = (
+            id(skeleton),
+            tuple(
+                (tg.joint, tg.position is None, tg.rotation is None, tg.weight, tg.rotation_weight)
+                for tg in targets
+            ),
+            chain_length
+            if chain_length is None or isinstance(chain_length, (int, np.integer))
+            else tuple(chain_length),
+            locked,
+            bool(limits),
+            float(damping),
+            float(max_step),
+        )
+        hash(key)
+    except TypeError:  # an unhashable joint or lock value: no caching
+        key = None
+    # taken out of the cache while in use: a solver's scratch buffers serve one solve at a time
+    solver = None
+    if key is not None:
+        with _SOLVER_CACHE_LOCK:
+            solver = _SOLVER_CACHE.pop(key, None)
+    if solver is None or solver.skeleton is not skeleton:
+        solver = DLSSolver(skeleton, targets, chain_length, locked, limits, damping, max_step)
+    result = solver.solve(
+        local_rotations, local_translations, targets, iterations, tolerance, rotation_tolerance
     )
+    if key is not None:
+        with _SOLVER_CACHE_LOCK:
+            _SOLVER_CACHE[key] = solver  # most recently used last
+            while len(_SOLVER_CACHE) > _SOLVER_CACHE_SIZE:
+                del _SOLVER_CACHE[next(iter(_SOLVER_CACHE))]
+    return result
+
+
+# solve_dls's prepared solvers, keyed by (id(skeleton), the targets' joints, kinds and weights,
+# chain_length, locked, limits, damping, max_step); each holds its skeleton, so an id in the
+# cache cannot be reused by another skeleton. Least recently used entries go first.
+_SOLVER_CACHE: dict[tuple, DLSSolver] = {}
+_SOLVER_CACHE_SIZE = 64
+_SOLVER_CACHE_LOCK = threading.Lock()
 
 
 # ----------------------------------------------------------------------------- CCD

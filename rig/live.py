@@ -8,9 +8,17 @@
     hud.show(frame.status.state, frame.status.device_rate_hz)
 
 `update()` reads `driver.latest()` (a lock-free swap) and drains `driver.events` with
-`get_nowait`; it does no I/O, no logging and no waiting. Its arrays are preallocated and
-overwritten by the next update: `LiveFrame.copy()` keeps one.
+`get_nowait`; it does no I/O and no waiting. (One exception: a topology change that leaves a
+mapping-file override unused, or that the file no longer fits, logs one warning line, once,
+on the "rig.live" logger, which prints to stderr when logging is not configured.) FK, palette
+and dual quaternions are written into preallocated buffers, overwritten by the next update:
+`LiveFrame.copy()` keeps one.
 
+- Mapping file: errors in the file itself (syntax, unknown key or bone, bad values) raise
+  `ConfigError` naming the file, line and key when the pipeline is made; so does a file that
+  does not fit the device connected then (e.g. 2 gains for a 1-axis module). If a later
+  topology (a hot-plug) no longer fits it, the automatic mapping is used and the status
+  warnings (and the log) say "mapping file ignored: ...".
 - Topology change: the mapping is rebuilt (never patched), the calibration offsets re-read
   for the new channel layout, the filter reset. When modules were only unplugged (a limb or
   part of one), the remaining modules keep their bones (`Mapping(previous=...)`) and the
@@ -23,15 +31,22 @@ overwritten by the next update: `LiveFrame.copy()` keeps one.
   not go below its rest height. With `ground=True` (default) the character is first moved down
   or up so the lowest floor-pinned foot stands at its rest height (crouching on the puppet
   lowers the hips); any floor-pinned foot still below the floor, and every position pin, is
-  then solved with two-bone IK (`rig.ik.solve_two_bone_chain`; `chain_length != 2` uses
-  damped least squares). Defaults for a humanoid: both feet on the floor (enabled), both hands
-  (disabled; enabling one without a target holds it where it is).
+  then solved: chains of two (`chain_length=2`, no rotation) with the analytic two-bone
+  solver (`rig.ik.solve_two_bone`), all such pins in one batched call when no chain lies
+  under another (else one after the other); other pins with one `rig.ik.DLSSolver` (damped
+  least squares), built once per pin layout and solved each frame. Moving a pin's target
+  does not rebuild anything; changing its kind (joint, floor/position, rotation, chain
+  length, pole, enabled) lays the pins out again. Defaults for a humanoid: both feet on the
+  floor (enabled), both hands (disabled; enabling one without a target holds it where it is).
 """
 
 from __future__ import annotations
 
+import logging
 import queue
+import threading
 import time
+import weakref
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -41,15 +56,16 @@ import numpy as np
 from rig.calibration import Calibration, apply_offsets
 from rig.errors import ConfigError, RigError
 from rig.filters import OneEuroFilter
-from rig.ik import IKTarget, solve_dls, solve_two_bone, solve_two_bone_chain
-from rig.mapping import Mapping, MappingOverrides, check_overrides, load_mapping_file
+from rig.ik import DLSSolver, IKTarget, solve_two_bone, solve_two_bone_chain
+from rig.mapping import (
+    Mapping,
+    MappingOverrides,
+    check_overrides,
+    load_mapping_file,
+)
 from rig.skeleton import apply_limits, forward_kinematics
 from rig.transforms import (
     dq_from_matrix,
-    quat_conjugate,
-    quat_from_matrix,
-    quat_mul,
-    quat_normalize,
 )
 
 __all__ = [
@@ -62,6 +78,7 @@ __all__ = [
     "FLOOR",
 ]
 
+_log = logging.getLogger("rig.live")
 FLOOR = "floor"
 STALL_S = 0.5  # no new sample for this long while connected: "stalled"
 STATS_INTERVAL_NS = 250_000_000  # driver.stats() (percentiles) at most 4 times a second
@@ -205,6 +222,191 @@ class _SampleStage:
         self.result = (sample, self.filter.step(calibrated, t_us * 1e-6).copy())
 
 
+def _rotation_from_quat(q: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Unit quaternions (N, 4) -> rotation matrices written into `out` (N, 3, 3) (may be a
+    view such as local[:, :3, :3]). R = (w^2 - v.v) I + 2 v v^T + 2 w [v]x."""
+    v = q[:, :3]
+    w = q[:, 3]
+    np.multiply(v[:, :, None], v[:, None, :], out=out)
+    out *= 2.0
+    d = w * w - np.einsum("ij,ij->i", v, v)
+    wv = 2.0 * w[:, None] * v
+    out[:, 0, 0] += d
+    out[:, 1, 1] += d
+    out[:, 2, 2] += d
+    out[:, 0, 1] -= wv[:, 2]
+    out[:, 1, 0] += wv[:, 2]
+    out[:, 0, 2] += wv[:, 1]
+    out[:, 2, 0] -= wv[:, 1]
+    out[:, 1, 2] -= wv[:, 0]
+    out[:, 2, 1] += wv[:, 0]
+    return out
+
+
+def _quat_from_rotation(r: np.ndarray) -> np.ndarray:
+    """Rotation matrices (N, 3, 3) -> unit quaternions (N, 4) with w >= 0 (a new array).
+    Shepperd's method: each row uses the candidate with the largest pivot, so 180 degree
+    turns are exact; the same result as rig.transforms.quat_from_matrix for rotations."""
+    n = r.shape[0]
+    rt = r.transpose(0, 2, 1)
+    sym = r + rt  # m_ij + m_ji
+    asym = r - rt  # m_ij - m_ji
+    d0, d1, d2 = r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]
+    pivot = np.empty((n, 4))
+    pivot[:, 0], pivot[:, 1], pivot[:, 2] = d0, d1, d2
+    np.add(d0 + d1, d2, out=pivot[:, 3])
+    tr = pivot[:, 3]
+    c = np.empty((n, 4, 4))  # row k: candidate k (= 4 q_k q)
+    c[:, 0, 0] = 1.0 + 2.0 * d0 - tr
+    c[:, 0, 1] = c[:, 1, 0] = sym[:, 0, 1]
+    c[:, 0, 2] = c[:, 2, 0] = sym[:, 0, 2]
+    c[:, 1, 2] = c[:, 2, 1] = sym[:, 1, 2]
+    c[:, 1, 1] = 1.0 + 2.0 * d1 - tr
+    c[:, 2, 2] = 1.0 + 2.0 * d2 - tr
+    c[:, 0, 3] = c[:, 3, 0] = asym[:, 2, 1]
+    c[:, 1, 3] = c[:, 3, 1] = asym[:, 0, 2]
+    c[:, 2, 3] = c[:, 3, 2] = asym[:, 1, 0]
+    c[:, 3, 3] = 1.0 + tr
+    q = c[np.arange(n), np.argmax(pivot, axis=1)]
+    q *= (np.where(q[:, 3] < 0.0, -1.0, 1.0) / np.sqrt(np.einsum("ij,ij->i", q, q)))[:, None]
+    return q
+
+
+class _PoseFK:
+    """Forward kinematics into preallocated buffers for one skeleton (the per-frame FK of
+    the pipeline; same result as rig.skeleton.forward_kinematics for one pose).
+
+    fk(local_rotations (J, 4) unit quaternions, local_translations (J, 3) metres, out
+    (J, 4, 4)) -> out, model-space joint transforms. Rest scales are applied (R @ diag(s))."""
+
+    def __init__(self, skeleton: Any) -> None:
+        j = skeleton.num_joints
+        parents = np.asarray(skeleton.parents)
+        levels = skeleton.depth_levels
+        self.roots = np.asarray(levels[0], dtype=np.intp)
+        # per depth level: (joints, their parents, a product buffer); a level whose joints
+        # are one contiguous run is written through a slice (no scatter)
+        self.levels = []
+        for idx in levels[1:]:
+            idx = np.asarray(idx, dtype=np.intp)
+            run = slice(int(idx[0]), int(idx[-1]) + 1) if np.all(np.diff(idx) == 1) else None
+            self.levels.append((idx, run, parents[idx].astype(np.intp), np.empty((len(idx), 4, 4))))
+        scales = np.asarray(skeleton.rest_scales, dtype=np.float64)
+        self.scales = None if np.all(scales == 1.0) else scales[:, None, :]
+        self.local = np.zeros((j, 4, 4))
+        self.local[:, 3, 3] = 1.0
+
+    def fk(self, q: np.ndarray, t: np.ndarray, out: np.ndarray) -> np.ndarray:
+        local = self.local
+        r = _rotation_from_quat(q, local[:, :3, :3])
+        if self.scales is not None:
+            r *= self.scales
+        local[:, :3, 3] = t
+        out[self.roots] = local[self.roots]
+        for idx, run, par, buf in self.levels:
+            if run is not None:
+                np.matmul(out[par], local[run], out=out[run])
+            else:
+                np.matmul(out[par], local[idx], out=buf)
+                out[idx] = buf
+        return out
+
+
+def _palette_dq(m: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Rigid matrices (J, 4, 4) (no scale) -> unit dual quaternions written into `out`
+    (J, 8) (real xyzw with w >= 0, dual xyzw); rig.transforms.dq_from_matrix's result."""
+    q = _quat_from_rotation(m[:, :3, :3])
+    t = m[:, :3, 3]
+    out[:, :4] = q
+    v, w = q[:, :3], q[:, 3]
+    # dual = 0.5 (t, 0) q = 0.5 (w t + t x v, -t.v)
+    out[:, 4:7] = 0.5 * (w[:, None] * t + np.cross(t, v))
+    out[:, 7] = -0.5 * np.einsum("ij,ij->i", t, v)
+    return out
+
+
+def _pin_kind(p: Pin) -> tuple:
+    """What a pin's solver layout depends on (not its target position)."""
+    kind = "floor" if isinstance(p.target, str) else ("none" if p.target is None else "pos")
+    return (p.joint, p.enabled, kind, p.rotation is None, p.chain_length, p.pole is None)
+
+
+class _PinPlan:
+    """The enabled pins laid out for solving, built once per pin layout (`_pin_kind`).
+
+    floor, floor_rest_y   (F,) joints of the floor pins and their rest heights (grounding)
+    two_*                 the pins solved by batched two-bone IK (chain_length 2, no
+                          rotation): tip/mid/root (N,) joints, rows (N, 4) = root's parent,
+                          root, mid's parent, mid; goal (N, 3) and active (N,) buffers
+    independent           no chain lies below another's root: all solved from one FK
+    dls                   one prepared rig.ik.DLSSolver for the other pins (all at once)
+    """
+
+    def __init__(
+        self, skeleton: Any, pins: dict[str, Pin], key: tuple, rest_world: np.ndarray
+    ) -> None:
+        sk = skeleton
+        par = sk.parents
+        self.pins = tuple(pins.values())
+        self.names = tuple(pins)
+        self.key = key
+        self.rest_y = rest_world[:, 1, 3].copy()
+        active = [(n, p) for n, p in pins.items() if p.enabled and p.target is not None]
+        floor = [sk.index(p.joint) for _, p in active if isinstance(p.target, str)]
+        self.floor = np.array(floor, dtype=np.intp)
+        self.floor_rest_y = self.rest_y[self.floor]
+        two = [(n, p) for n, p in active if p.chain_length == 2 and p.rotation is None]
+        rest = [(n, p) for n, p in active if not (p.chain_length == 2 and p.rotation is None)]
+        self.two_names = tuple(n for n, _ in two)
+        tip = np.array([sk.index(p.joint) for _, p in two], dtype=np.intp)
+        for _, p in two:
+            j = sk.index(p.joint)
+            if par[j] < 0 or par[par[j]] < 0:
+                raise RigError(
+                    f"pin on {p.joint!r}: a two-bone pin needs a parent and a grandparent joint"
+                )
+        mid = par[tip].astype(np.intp)
+        root = par[mid].astype(np.intp)
+        self.two_tip, self.two_mid, self.two_root = tip, mid, root
+        self.two_root_has_parent = par[root] >= 0
+        self.two_all_parented = bool(np.all(self.two_root_has_parent))
+        self.two_rows = np.stack(
+            [np.maximum(par[root], 0), root, par[mid], mid], axis=-1
+        ).astype(np.intp).reshape(-1, 4)  # fmt: skip
+        self.two_rest_y = self.rest_y[tip]
+        self.two_goal = np.zeros((len(two), 3))
+        self.two_active = np.zeros(len(two), dtype=bool)
+        self.two_has_pole = any(p.pole is not None for _, p in two)
+        self.two_limited = bool(np.any(sk.has_limits[root]) or np.any(sk.has_limits[mid]))
+        self.independent = _independent(sk, tip.tolist())
+        self.scaled = not bool(np.all(sk.rest_scales == 1.0))
+        self.dls_names = tuple(n for n, _ in rest)
+        self.dls_joints = tuple(sk.index(p.joint) for _, p in rest)
+        self.dls = None
+        if rest:
+            targets = [
+                IKTarget(j, position=np.zeros(3), rotation=p.rotation)
+                for j, (_, p) in zip(self.dls_joints, rest, strict=True)
+            ]
+            self.dls = DLSSolver(sk, targets, [p.chain_length for _, p in rest])
+        self.empty = not floor and not two and not rest
+
+
+def _independent(skeleton: Any, tips: list[int]) -> bool:
+    """True if no two-bone chain (tip, parent, grandparent) lies below another's root, so
+    all can be solved at once from one FK."""
+    sk = skeleton
+    roots = [int(sk.parents[int(sk.parents[j])]) for j in tips]
+    if min(roots, default=0) < 0:
+        return False
+    for a, tip in enumerate(tips):
+        above = set(sk.chain(tip))
+        for b, root in enumerate(roots):
+            if a != b and root in above:
+                return False
+    return True
+
+
 class LivePipeline:
     """Device samples -> posed skeleton and bone palette, one `update()` per displayed frame.
 
@@ -270,7 +472,14 @@ class LivePipeline:
         self._palette = np.zeros((j, 4, 4), dtype=np.float32)
         self._palette_dq = np.zeros((j, 8), dtype=np.float32)
         self._palette64 = np.zeros((j, 4, 4))
+        self._palette_dq64 = np.zeros((j, 8))
         self._inverse_bind = np.asarray(sk.inverse_bind, dtype=np.float64)
+        self._fk = _PoseFK(sk)
+        # a rigid palette (no scale anywhere) takes the buffered dual quaternion conversion
+        rigid = bool(np.all(sk.rest_scales == 1.0)) and np.allclose(
+            np.linalg.norm(self._inverse_bind[:, :3, :3], axis=-2), 1.0, atol=1e-6
+        )
+        self._rigid_palette = rigid
         self._raw = np.zeros(0)
         self._filtered = np.zeros(0)
         self._offsets = np.zeros(0)
@@ -288,9 +497,18 @@ class LivePipeline:
         self._faults = 0
         self._stats = None
         self._stats_ns = 0
+        self._closed = False
+        self._poller: threading.Thread | None = None
+        if driver is not None and callable(getattr(driver, "stats", None)):
+            self._poller = threading.Thread(
+                target=_poll_stats, args=(weakref.ref(self),), name="rig-live-stats", daemon=True
+            )
+            self._poller.start()
         self._dirty = True
         self._frame: LiveFrame | None = None
+        self._plan: _PinPlan | None = None
         self._warnings: tuple[str, ...] = ()
+        self._mapping_warnings: tuple[str, ...] = ()
         if filter_rate not in ("device", "frame"):
             raise RigError(f"filter_rate must be 'device' or 'frame', not {filter_rate!r}")
         self._stage: _SampleStage | None = None
@@ -298,12 +516,20 @@ class LivePipeline:
             getattr(driver, "add_sample_listener", None)
         )
         self._listener = self._on_sample  # one bound method object, to remove it again
+        self._pin_plan()  # a pin that cannot be solved (no chain above its joint): RigError now
+        self._logged: set[str] = set()
+        topology = getattr(driver, "topology", None) if driver is not None else None
+        if topology is not None:
+            # a mapping file that does not fit the device plugged in now is an error now
+            # (ConfigError naming the file and key), not a silent fallback
+            self._rebuild(topology, strict=True)
         if self._listening:
             driver.add_sample_listener(self._listener)
         self._update_palette()
 
     def close(self) -> None:
         """Stop listening to the driver (the driver itself is the caller's to stop)."""
+        self._closed = True
         if self._listening:
             remove = getattr(self.driver, "remove_sample_listener", None)
             if callable(remove):
@@ -350,8 +576,14 @@ class LivePipeline:
         self._dirty = True
 
     def add_pin(self, name: str, pin: Pin) -> None:
+        """Add or replace pin `name` (RigError if its joint or chain does not exist)."""
         self.skeleton.index(pin.joint)
+        pins = {**self.pins, name: pin}
+        # lay the pins out now, so a pin that cannot be solved is an error here, not later
+        plan = _PinPlan(self.skeleton, pins, tuple(_pin_kind(p) for p in pins.values()),
+                        self._rest_world)  # fmt: skip
         self.pins[name] = pin
+        self._plan = plan
         self._dirty = True
 
     def _pin(self, name: str) -> Pin:
@@ -376,6 +608,10 @@ class LivePipeline:
         path = self.calibration.save() if save else None
         if self._topology is not None:
             self._offsets = self.calibration.channel_offsets(self._topology)
+            self._warnings = (
+                *self._mapping_warnings,
+                *self.calibration.mismatched(self._topology),
+            )
         self._reset_filter()
         self._dirty = True
         return path
@@ -476,9 +712,10 @@ class LivePipeline:
         if self._listening:
             self._stage = _SampleStage(int(self._topology.generation), self._offsets, self._filter)
 
-    def _rebuild(self, topology: Any) -> None:
+    def _rebuild(self, topology: Any, strict: bool = False) -> None:
         """A new topology: new mapping, calibration offsets and filter; bones no longer driven
-        hold their last pose."""
+        hold their last pose. strict: a mapping file that does not fit raises ConfigError
+        (else the automatic mapping is used and a warning logged once)."""
         old_driven = self.mapping.driven_bones if self.mapping is not None else None
         try:
             mapping = Mapping(
@@ -486,8 +723,10 @@ class LivePipeline:
             )
             warnings = mapping.warnings
         except ConfigError as exc:
-            # a file that does not fit this topology (e.g. 2 gains for a 1-axis module):
-            # keep the puppet working with the automatic mapping and say why in the status
+            if strict:
+                raise
+            # a file that does not fit a topology plugged in later (e.g. 2 gains for a module
+            # now 1-axis): keep the puppet working with the automatic mapping and say why
             mapping = Mapping(topology, self.skeleton, None, self.module_names)
             warnings = (f"mapping file ignored: {exc}", *mapping.warnings)
         c = topology.channel_count
@@ -499,7 +738,13 @@ class LivePipeline:
         self._filtered = np.zeros(c)
         self._calibrated = np.zeros(c)
         self._last_device_us = None
-        self._warnings = tuple(warnings)
+        self._mapping_warnings = tuple(warnings)
+        self._warnings = (*warnings, *self.calibration.mismatched(topology))
+        for w in self._warnings:
+            if w not in self._logged:
+                # once per distinct warning, on a topology change only (never per frame)
+                self._logged.add(w)
+                _log.warning("warning: %s", w)
         if old_driven is not None:
             lost = np.flatnonzero(old_driven & ~mapping.driven_bones)
             self._held |= {int(j) for j in lost}
@@ -539,119 +784,135 @@ class LivePipeline:
         local = self._local
         local[:] = self._mapped
         self._translations[self._root] = sk.rest_translations[self._root]
-        active = [(n, p) for n, p in self.pins.items() if p.enabled]
-        if active:
-            self._solve_pins(active)
+        plan = self._pin_plan()
+        if plan.empty:
+            self._fk.fk(local, self._translations, self._world)
         else:
-            self._world[:] = forward_kinematics(sk, local, self._translations)
+            self._solve_pins(plan)
         self._update_palette()
 
-    def _solve_pins(self, active: list[tuple[str, Pin]]) -> None:
+    def _pin_plan(self) -> _PinPlan:
+        """The solver layout of the enabled pins, rebuilt only when a pin's kind changes
+        (joint, floor/position, rotation, chain length, pole, enabled), not its target."""
+        pins = tuple(self.pins.values())
+        plan = self._plan
+        if plan is not None and len(pins) == len(plan.pins):
+            for x, y in zip(pins, plan.pins, strict=True):
+                if x is not y:
+                    break
+            else:
+                return plan
+        key = tuple(_pin_kind(p) for p in pins)
+        if plan is not None and key == plan.key:
+            plan.pins = pins  # same layout, new targets: read every frame
+            plan.names = tuple(self.pins)
+            return plan
+        self._plan = plan = _PinPlan(self.skeleton, dict(self.pins), key, self._rest_world)
+        return plan
+
+    def _solve_pins(self, plan: _PinPlan) -> None:
         sk = self.skeleton
         local = self._local
         t = self._translations
-        world = forward_kinematics(sk, local, t)
-        floor = [(n, p) for n, p in active if isinstance(p.target, str) and p.target == FLOOR]
-        if floor and self.ground:
+        # FK straight into the output buffer (read before IK changes the pose, then redone)
+        world = self._fk.fk(local, t, self._world)
+        if plan.floor.size and self.ground:
             # stand the lowest floor-pinned joint on its rest height
-            heights = [
-                world[sk.index(p.joint), 1, 3] - self._rest_world[sk.index(p.joint), 1, 3]
-                for _, p in floor
-            ]
-            dy = float(min(heights))
+            dy = float(np.min(world[plan.floor, 1, 3] - plan.floor_rest_y))
             if dy != 0.0:
                 # the root's local translation is in model space unless it has a parent
                 t[self._root, 1] -= dy
                 world[:, 1, 3] -= dy
-        # targets of the pins that need solving
-        goals: list[tuple[int, np.ndarray, Pin]] = []
-        for _, p in active:
-            j = sk.index(p.joint)
-            if isinstance(p.target, str):
-                rest_y = self._rest_world[j, 1, 3]
-                pos = world[j, :3, 3]
-                if pos[1] >= rest_y - 1e-9:
-                    continue
-                goals.append((j, np.array([pos[0], rest_y, pos[2]]), p))
-            elif p.target is not None:
-                goals.append((j, np.asarray(p.target, dtype=np.float64), p))
-        if not goals:
-            self._world[:] = world
-            return
-        is_two = [g[2].chain_length == 2 and g[2].rotation is None for g in goals]
-        two = [g for g, k in zip(goals, is_two, strict=True) if k]
-        rest = [g for g, k in zip(goals, is_two, strict=True) if not k]
-        if two and not self._independent([g[0] for g in two]):
-            rest, two = goals, []
-        if two:
-            self._two_bone_batch(world, two)
-            world = forward_kinematics(sk, local, t)
-        for j, target, p in rest:
-            if p.chain_length == 2 and p.rotation is None:
-                res = solve_two_bone_chain(sk, local, t, tip_joint=j, target=target, pole=p.pole)
-            else:
-                res = solve_dls(
-                    sk, local, t,
-                    targets=[IKTarget(j, position=target, rotation=p.rotation)],
-                    chain_length=p.chain_length, iterations=30,
-                )  # fmt: skip
+        pins = self.pins
+        if plan.two_tip.size:
+            # targets (N, 3): floor pins below the floor go straight up onto it
+            goal = plan.two_goal
+            tip_pos = world[plan.two_tip, :3, 3]
+            active = plan.two_active
+            for k, name in enumerate(plan.two_names):
+                target = pins[name].target
+                if isinstance(target, str):
+                    y = plan.two_rest_y[k]
+                    active[k] = tip_pos[k, 1] < y - 1e-9
+                    goal[k, 0], goal[k, 1], goal[k, 2] = tip_pos[k, 0], y, tip_pos[k, 2]
+                else:
+                    active[k] = True
+                    goal[k] = target
+            if active.any():
+                if plan.independent:
+                    self._two_bone_batch(world, plan, active)
+                else:
+                    for k in np.flatnonzero(active):
+                        res = solve_two_bone_chain(
+                            sk, local, t, tip_joint=int(plan.two_tip[k]), target=goal[k],
+                            pole=pins[plan.two_names[k]].pole,
+                        )  # fmt: skip
+                        local[:] = res.local_rotations
+                self._fk.fk(local, t, world)
+        if plan.dls is not None:
+            targets = []
+            for j, name in zip(plan.dls_joints, plan.dls_names, strict=True):
+                p = pins[name]
+                if isinstance(p.target, str):
+                    # a floor pin moves only when below the floor (else its goal is where it is)
+                    pos = world[j, :3, 3]
+                    goal = np.array([pos[0], max(pos[1], plan.rest_y[j]), pos[2]])
+                else:
+                    goal = p.target
+                targets.append(IKTarget(j, position=goal, rotation=p.rotation))
+            res = plan.dls.solve(local, t, targets=targets, iterations=30)
             local[:] = res.local_rotations
-            world = forward_kinematics(sk, local, t)
-        self._world[:] = world
+            self._fk.fk(local, t, world)
 
-    def _independent(self, tips: list[int]) -> bool:
-        """True if no two-bone chain (tip, parent, grandparent) lies below another's root, so
-        all can be solved at once from one FK."""
-        sk = self.skeleton
-        roots = [int(sk.parents[int(sk.parents[j])]) for j in tips]
-        if min(roots, default=0) < 0:
-            return False
-        for a, tip in enumerate(tips):
-            above = set(sk.chain(tip))
-            for b, root in enumerate(roots):
-                if a != b and root in above:
-                    return False
-        return True
-
-    def _two_bone_batch(self, world: np.ndarray, goals: list[tuple[int, np.ndarray, Pin]]) -> None:
-        """Analytic two-bone IK for all `goals` at once (rig.ik.solve_two_bone, batched)."""
-        sk = self.skeleton
-        par = sk.parents
-        tip = np.array([g[0] for g in goals])
-        mid = par[tip]
-        root = par[mid]
-        target = np.stack([g[1] for g in goals])
-        poles = [g[2].pole for g in goals]
+    def _two_bone_batch(self, world: np.ndarray, plan: _PinPlan, active: np.ndarray) -> None:
+        """Analytic two-bone IK (rig.ik.solve_two_bone) for the active chains of `plan` at
+        once, from one FK `world` (J, 4, 4)."""
+        sel = np.flatnonzero(active)
+        tip, mid, root = plan.two_tip[sel], plan.two_mid[sel], plan.two_root[sel]
         pole = None
-        if any(p is not None for p in poles):
+        if plan.two_has_pole:
+            pins = self.pins
             # a pin without a pole keeps its bend plane: pole at its current mid joint
-            pole = np.stack(
-                [world[m, :3, 3] if p is None else np.asarray(p, dtype=np.float64)
-                 for m, p in zip(mid, poles, strict=True)]
-            )  # fmt: skip
-        sol = solve_two_bone(world[root, :3, 3], world[mid, :3, 3], world[tip, :3, 3], target, pole)
-        rot = world[:, :3, :3]
-        world_q = quat_from_matrix(rot / np.linalg.norm(rot, axis=-2)[:, None, :])
-        root_parent = par[root]
-        parent_q = np.where(
-            (root_parent >= 0)[:, None], world_q[np.maximum(root_parent, 0)], [0.0, 0.0, 0.0, 1.0]
+            pole = world[mid, :3, 3].copy()
+            for r, k in enumerate(sel):
+                p = pins[plan.two_names[k]].pole
+                if p is not None:
+                    pole[r] = p
+        sol = solve_two_bone(
+            world[root, :3, 3], world[mid, :3, 3], world[tip, :3, 3], plan.two_goal[sel], pole
         )
+        # world rotations (n, 4, 3, 3) of (root's parent, root, mid's parent, mid) per chain
+        w = world[plan.two_rows[sel].reshape(-1), :3, :3]
+        if plan.scaled:
+            w = w / np.linalg.norm(w, axis=-2)[:, None, :]
+        w = w.reshape(-1, 4, 3, 3)
+        if not plan.two_all_parented:
+            w[~plan.two_root_has_parent[sel], 0] = np.eye(3)
+        n = len(sel)
+        deltas = _rotation_from_quat(
+            np.concatenate([sol.root_delta, sol.mid_delta]), np.empty((2 * n, 3, 3))
+        )
+        d_root, d_mid = deltas[:n], deltas[n:]
+        # new world(root) = D_root W_root = P R_root'  ->  R_root' = P^T D_root W_root; the
+        # mid joint's parent moved rigidly with the root: R_mid' = (D_root W_mp)^T D_mid W_mid
+        new_local = np.empty((2 * n, 3, 3))
+        np.matmul(w[:, 0].transpose(0, 2, 1), d_root @ w[:, 1], out=new_local[:n])
+        np.matmul((d_root @ w[:, 2]).transpose(0, 2, 1), d_mid @ w[:, 3], out=new_local[n:])
+        q = _quat_from_rotation(new_local)
         local = self._local
-        # new world(root) = delta * world(root) = parent * q_root'
-        local[root] = quat_normalize(
-            quat_mul(quat_conjugate(parent_q), quat_mul(sol.root_delta, world_q[root]))
-        )
-        mid_parent_q = quat_mul(sol.root_delta, world_q[par[mid]])
-        local[mid] = quat_normalize(
-            quat_mul(quat_conjugate(mid_parent_q), quat_mul(sol.mid_delta, world_q[mid]))
-        )
-        if np.any(sk.has_limits[root]) or np.any(sk.has_limits[mid]):
-            local[:] = apply_limits(sk, local)
+        local[root] = q[:n]
+        local[mid] = q[n:]
+        if plan.two_limited:
+            local[:] = apply_limits(self.skeleton, local)
 
     def _update_palette(self) -> None:
         np.matmul(self._world, self._inverse_bind, out=self._palette64)
         self._palette[:] = self._palette64
-        self._palette_dq[:] = dq_from_matrix(self._palette64)
+        if self._rigid_palette:
+            _palette_dq(self._palette64, self._palette_dq64)
+            self._palette_dq[:] = self._palette_dq64
+        else:
+            self._palette_dq[:] = dq_from_matrix(self._palette64)
 
     def _status(self, now: int) -> LiveStatus:
         driver = self.driver
@@ -661,11 +922,12 @@ class LivePipeline:
                 False, "no device", 0.0, 0, 0, None, None, None, 0,
                 filter_enabled=self.filter_enabled,
             )  # fmt: skip
-        if self._stats is None or now - self._stats_ns >= STATS_INTERVAL_NS:
-            try:
-                self._stats = driver.stats()
-            except Exception:  # noqa: BLE001 - a driver without stats still shows a pose
-                self._stats = None
+        if self._stats_ns == 0 or (
+            self._poller is None and now - self._stats_ns >= STATS_INTERVAL_NS
+        ):
+            # the first frame reads them here; then the poller thread refreshes them, so
+            # their percentiles never land in an update (a ~0.2 ms spike every 15th frame)
+            self._stats = _driver_stats(driver)
             self._stats_ns = now
         st = self._stats
         connected = bool(getattr(driver, "connected", self._link == "streaming"))
@@ -722,6 +984,26 @@ class LivePipeline:
         driver, sim = open_device("mock", motion=motion)
         names = kwargs.pop("module_names", None) or sim_module_names(sim)
         return cls(character, driver, module_names=names, **kwargs), driver, sim
+
+
+def _driver_stats(driver: Any) -> Any:
+    try:
+        return driver.stats()
+    except Exception:  # noqa: BLE001 - a driver without stats still shows a pose
+        return None
+
+
+def _poll_stats(pipeline_ref: weakref.ref) -> None:
+    """Refresh `pipeline._stats` every STATS_INTERVAL_NS until the pipeline is closed or
+    gone (holds no reference to it between polls). One reference assignment publishes."""
+    while True:
+        time.sleep(STATS_INTERVAL_NS / 1e9)
+        live = pipeline_ref()
+        if live is None or live._closed:
+            return
+        live._stats = _driver_stats(live.driver)
+        live._stats_ns = time.monotonic_ns()
+        del live
 
 
 def sim_module_names(sim: Any) -> dict[int, str]:

@@ -550,8 +550,17 @@ class Mapping:
                     ) from None
             mi = by_key.get(k)
             if mi is None:
+                hint = ""
+                if not k.lower().startswith("0x") and not k.isdigit():
+                    known = sorted({n for n in self.module_names.values() if n})
+                    hint = (
+                        f" (module names: {', '.join(known)})"
+                        if known
+                        else " (this device does not name its modules: use the module id, "
+                        'e.g. "0x0000006F"; `rig monitor` lists them)'
+                    )
                 self._warnings.append(
-                    f"{ov.where(o)}: no joint module {o.key!r} is plugged in; override unused"
+                    f"{ov.where(o)}: no joint module {o.key!r} is plugged in; override unused{hint}"
                 )
                 continue
             module = dev[mi].module
@@ -1106,13 +1115,13 @@ def _segments(
     relative distance along the chain (`_match`). A skeleton chain may start with bones the
     device does not have (a clavicle before the shoulder, which the device's splitter plays):
     leading joints are left out when the rest of the chain fits the device's proportions
-    better, and then stay at rest. Joints between two matched ones (or after the last) are
-    rotated by the module upstream of them, so that module's rotation is distributed over
-    its joint and those (the device genuinely has fewer modules than bones there: one spine
-    module for spine + chest)."""
+    better (each costs TRIM_PENALTY, so a tie keeps the bone), and then stay at rest. Joints
+    between two matched ones (or after the last) are rotated by the module upstream of them,
+    so that module's rotation is distributed over its joint and those (the device genuinely
+    has fewer modules than bones there: one spine module for spine + chest)."""
     n, m = len(d_pivots), len(s_pivots)
     fd = _fractions(d_pivots, d_end)
-    best: tuple[float, int, list[int]] | None = None
+    best: tuple[float, list[int]] | None = None
     # one module says nothing about proportions: it starts at the chain's first joint
     for trim in range(0, m - n + 1 if n >= 2 else 1):
         fs = _fractions(s_pivots[trim:], s_end)
@@ -1121,9 +1130,9 @@ def _segments(
         cost, match = _match(fd, fs)
         cost += TRIM_PENALTY * trim
         if best is None or cost < best[0] - 1e-12:
-            best = (cost, trim, [trim + j for j in match])
+            best = (cost, [trim + j for j in match])
     assert best is not None
-    starts = best[2]
+    starts = best[1]
     ends = [*starts[1:], m]
     return [list(range(a, b)) for a, b in zip(starts, ends, strict=True)]
 

@@ -23,6 +23,7 @@ from device.recording import (
     FRAMES_TOPIC,
     Recovery,
     SampleArrays,
+    SessionError,
     Take,
     decode_sample_payloads,
 )
@@ -270,6 +271,11 @@ def session_info(path: str | os.PathLike[str], progress: bool = False) -> Sessio
     with Take.open(path) as take, Progress("reading", total=1.0, enabled=progress) as bar:
         decoded = decode_take(take, progress=lambda f: bar.update(completed=f))
         recovery = take.recovery
+        if decoded.frame_count == 0 and not recovery.complete:
+            raise SessionError(
+                f"{path}: damaged before its first frame ({recovery.reason}); "
+                "nothing of the take can be recovered"
+            )
         decoded_error = ""
         samples = sum(len(s.samples) for s in decoded.segments)
         duration = (decoded.end_ns - decoded.start_ns) / 1e9 if samples else 0.0
@@ -403,6 +409,7 @@ class ExportResult:
     fps: float
     duration_s: float
     character: str
+    damage: str = ""  # why the take was only partly readable ("" when it was intact)
 
 
 def parse_trim(text: str | None) -> tuple[float | None, float | None]:
@@ -546,6 +553,11 @@ def _load_character(spec: str | None, take: Take) -> tuple[Any, str]:
     if spec:
         if spec == "default":
             return default_character(), "default"
+        if not Path(spec).is_file():
+            raise RigError(
+                f"--character {spec}: no such file (give a .glb, .gltf or .bvh file, or "
+                "'default' for the built-in humanoid)"
+            )
         return load_character(spec), spec
     recorded = take.metadata.get("character")
     path = recorded.get("path") if isinstance(recorded, dict) else recorded
@@ -802,7 +814,9 @@ def export_take(
         if suffix == ".csv":
             _write_csv(out, times_s, names, poses.angles)
             bar.update(completed=100)
-            return ExportResult(out, "csv", count, fps, float(times_s[-1]), "")
+            return ExportResult(
+                out, "csv", count, fps, float(times_s[-1]), "", _damage(take.recovery)
+            )
         skeleton = char.skeleton
         translations = np.broadcast_to(
             skeleton.rest_translations, (count, skeleton.num_joints, 3)
@@ -824,7 +838,19 @@ def export_take(
             save_gltf(out, char, [clip])
             kind = "gltf"
         bar.update(completed=100)
-        return ExportResult(out, kind, count, fps, float(times_s[-1]), char_name)
+        return ExportResult(
+            out, kind, count, fps, float(times_s[-1]), char_name, _damage(take.recovery)
+        )
+
+
+def _damage(recovery: Recovery) -> str:
+    """One line on a take that was only partly readable ("" when it was intact)."""
+    if recovery.complete:
+        return ""
+    return (
+        f"the take is damaged: {recovery.recovered_bytes} of {recovery.file_bytes} bytes "
+        f"readable; {recovery.reason}; what was recovered is used"
+    )
 
 
 def _write_csv(path: Path, times_s: np.ndarray, names: list[str], angles: np.ndarray) -> None:
@@ -917,6 +943,7 @@ def live_recorder(
             mapping=mapping,
             filters=filters,
             calibration=calibration if getattr(calibration, "modules", None) else None,
+            module_names=getattr(pipeline, "module_names", None),
             pins=getattr(pipeline, "pins", "default"),
             ground=bool(getattr(pipeline, "ground", True)),
         )

@@ -74,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
                 if not sys.stdin.isatty():
                     print()
             except EOFError:
+                print()  # end the prompt line before the error
                 raise RigError(
                     "rig calibrate: no input to confirm the pose; pass --yes to capture now"
                 ) from None

@@ -51,4 +51,8 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
     )
     print(describe_export(result))
+    if result.damage:
+        import sys
+
+        print(f"rig: warning: {args.take}: {result.damage}", file=sys.stderr)
     return 0

@@ -153,13 +153,16 @@ def run(args: argparse.Namespace) -> int:
         end = None if args.duration is None else start + args.duration
         if args.json:
             next_print = start + 1.0
+            last_print = start
             while end is None or time.monotonic() < end:
                 now = time.monotonic()
                 if now >= next_print:
                     _print_json(driver, source, now - start)
+                    last_print = now
                     next_print += 1.0
                 time.sleep(max(0.0, min(next_print, end or next_print) - time.monotonic()))
-            if args.duration is not None and args.duration < 1.0:
+            if time.monotonic() - last_print > 0.05:
+                # The run ended between two once-a-second lines: the last one covers it all.
                 _print_json(driver, source, time.monotonic() - start)
         else:
             from rich.live import Live

@@ -147,7 +147,8 @@ def run(args: argparse.Namespace) -> int:
         stats = recorder.stats
         dropped = f", {stats.frames_dropped} dropped" if stats.frames_dropped else ""
         print(
-            f"\nwrote {path}: {stats.frames_written} frames, {stats.markers} markers{dropped}, "
+            ("\n" if sys.stderr.isatty() else "")
+            + f"wrote {path}: {stats.frames_written} frames, {stats.markers} markers{dropped}, "
             f"{path.stat().st_size / 1e6:.2f} MB",
             file=sys.stderr,
         )

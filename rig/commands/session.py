@@ -18,6 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Exit 0 for an intact take, 1 for a damaged one (the report covers what was
+    recovered; a line on stderr says so), 2 for a file that is no take at all."""
     import json
     import sys
 
@@ -27,8 +29,24 @@ def run(args: argparse.Namespace) -> int:
     from rig.session import format_info, session_info
 
     info = session_info(args.take, progress=not args.json)
-    if args.json:
-        print(json.dumps(info.to_json(), indent=2, default=str))
-    else:
-        print(format_info(info))
+    try:
+        if args.json:
+            print(json.dumps(info.to_json(), indent=2, default=str))
+        else:
+            print(format_info(info))
+        sys.stdout.flush()
+    except BrokenPipeError:  # `rig session info take.mcap | head`
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    health = info.health
+    if health["recovered"]:
+        print(
+            f"rig: warning: {info.path}: damaged take: {health['recovered_bytes']} of "
+            f"{health['file_bytes']} bytes readable; {health['reason']}; the report covers "
+            "what was recovered",
+            file=sys.stderr,
+        )
+        return 1
     return 0

@@ -4,6 +4,7 @@ rig view --mock                          simulated armature driving the default 
 rig view CHARACTER.glb                   a character alone (rest pose or its first animation)
 rig view CHARACTER.glb --port /dev/ttyACM0
 rig view --mock --offscreen --frames 300 --snapshot out.png --video out.mp4 --stats s.json
+rig view --mock --record-dir takes       R starts / stops a take: takes/take-YYYYmmdd-HHMMSS.mcap
 """
 
 from __future__ import annotations
@@ -181,7 +182,7 @@ def _recorder(pipeline, folder: Path, announce):
     a take still running when the viewer closes and prints its path."""
     from rig.session import live_recorder
 
-    recorder = live_recorder(pipeline.driver, pipeline, folder=folder)
+    recorder = live_recorder(pipeline.driver, pipeline, folder=Path(folder).absolute())
 
     def finish() -> None:
         try:

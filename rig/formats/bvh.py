@@ -364,8 +364,12 @@ def save_bvh(
     out: list[str] = ["HIERARCHY"]
 
     def fmt(v: float) -> str:
-        s = f"{v:.6f}"
-        return "0.000000" if s == "-0.000000" else s
+        # 9 significant digits: a round trip well inside 1e-6 of the skeleton's size; plain
+        # decimals (no exponent), which every BVH reader parses.
+        s = f"{v:.9g}"
+        if "e" in s:
+            s = f"{v:.12f}".rstrip("0").rstrip(".")
+        return "0" if s in ("-0", "") else s
 
     def write(j: int, depth: int) -> None:
         pad = "\t" * depth

@@ -7,7 +7,8 @@ A pose source is anything with `update(now_ns=None) -> frame` (never blocking), 
 `sample` (a `device.driver.Sample`, whose `host_time_ns` is when the sample reached the host).
 `rig.live.LivePipeline` is one; `rig.view.sources` has the rest pose and animation playback.
 
-Entry point: `run_viewer(character, source, ...)` opens a window or runs offscreen.
+Entry point: `run_viewer(character, source, ...)` opens a window or runs offscreen; both loops
+share `FrameLoop` (scripted keys, end condition, frame-rate cap).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ HELP: tuple[tuple[str | None, str], ...] = (
     ("K", "skeleton and device-module overlay"),
     ("S", "snapshot (PNG in the current folder)"),
     ("Space", "pause"),
-    ("R", "record (when recording is available)"),
+    ("R", "record a take (rig view with a device)"),
     ("H", "this help"),
     ("Esc, Q", "quit"),
     (None, "Mouse"),
@@ -177,7 +178,10 @@ class Viewer:
     ctx        moderngl context; character, source (pose source, see the module doc)
     playback   optional controller (paused, pause/resume/toggle_pause, step(n), seek(t_s),
                speed, position_s, duration_s, loop): adds a timeline and playback keys
-    recorder   optional object with recording, toggle(), add_marker(label): the R key
+    recorder   optional object with recording, toggle(), add_marker(label) and optionally
+               current_path (e.g. a device.recording.SessionRecorder from
+               rig.session.live_recorder): the R and M keys; a saved take is shown on the HUD
+               and passed to options.announce
     """
 
     def __init__(
@@ -217,6 +221,9 @@ class Viewer:
         self._message_until = 0.0
         self._hud_lines: list[tuple[str, tuple]] = []
         self._hud_next = 0.0
+        self._hud_dirty = True  # a key, message or resize: rebuild the quads at the next draw
+        self._hud_knob_px = -1
+        self._recording_since = 0.0
         self._message_visible = False
         self._scrubbing = False
         self._snapshot_request: Path | None = None
@@ -258,12 +265,12 @@ class Viewer:
 
     def refresh_hud(self) -> None:
         """Rebuild the HUD text at the next draw (it is otherwise refreshed at 4 Hz)."""
-        self._hud_next = 0.0
+        self._hud_next, self._hud_dirty = 0.0, True
 
     def notify(self, text: str, seconds: float = 2.5) -> None:
         self._message = text
         self._message_until = time.monotonic() + seconds
-        self._hud_next = 0.0
+        self._hud_next, self._hud_dirty = 0.0, True
 
     # -- input ---------------------------------------------------------------------------
     def handle_key(self, key: str) -> None:
@@ -276,7 +283,7 @@ class Viewer:
             self._handle_key(key.lower())
         except (RigError, DeviceError) as exc:
             self.notify(str(exc), seconds=5.0)
-        self._hud_next = 0.0
+        self._hud_next, self._hud_dirty = 0.0, True
 
     def _handle_key(self, key: str) -> None:
         pb = self.playback
@@ -357,6 +364,7 @@ class Viewer:
         recorder.toggle()
         path = getattr(recorder, "current_path", None)
         if recorder.recording:
+            self._recording_since = time.monotonic()
             self.notify(f"recording to {path}" if path else "recording", seconds=4.0)
         elif was_recording:
             self.notify(f"take saved: {path}" if path else "recording stopped", seconds=5.0)
@@ -397,6 +405,16 @@ class Viewer:
         w, h = self.viewport
         return 16.0, h - 30.0, w - 32.0, 10.0
 
+    def _timeline_fraction(self) -> float:
+        pb = self.playback
+        duration = float(pb.duration_s)
+        fraction = float(pb.position_s) / duration if duration > 0 else 0.0
+        return min(max(fraction, 0.0), 1.0)
+
+    def _timeline_knob_px(self) -> int:
+        _, _, tw, _ = self._timeline_rect()
+        return int(self._timeline_fraction() * tw)
+
     def on_timeline(self, x: float, y: float) -> bool:
         if self.playback is None:
             return False
@@ -432,7 +450,7 @@ class Viewer:
 
     def resize(self, width: int, height: int) -> None:
         self.viewport = (max(int(width), 1), max(int(height), 1))
-        self._hud_next = 0.0
+        self._hud_next, self._hud_dirty = 0.0, True
 
     # -- the frame -----------------------------------------------------------------------
     def draw(self, viewport: tuple[int, int] | None = None) -> int:
@@ -515,7 +533,8 @@ class Viewer:
             state = str(status_field(status, "state", "state_text", default="")) or (
                 "connected" if connected else "not connected"
             )
-            lines.append((f"device: {state}", GOOD if connected else WARN))
+            what = "take" if self.playback is not None else "device"  # a replay's "device"
+            lines.append((f"{what}: {state}", GOOD if connected else WARN))
             rate = status_field(status, "device_rate_hz", default=0.0) or 0.0
             latency = self.stats.latencies(last=120)
             lat = (
@@ -549,7 +568,12 @@ class Viewer:
             lines.append(("no device: rest pose", DIM))
         if self.playback is not None:
             pb = self.playback
-            state = "paused" if pb.paused else "playing"
+            if pb.paused:
+                state = "paused"
+            elif getattr(pb, "finished", False):
+                state = "end of take (Home restarts)"
+            else:
+                state = "playing"
             lines.append(
                 (
                     f"{state}  {pb.position_s:6.2f} / {pb.duration_s:.2f} s  x{pb.speed:g}"
@@ -562,20 +586,31 @@ class Viewer:
         if self.paused:
             lines.append(("PAUSED (Space resumes)", WARN))
         if self.recorder is not None and getattr(self.recorder, "recording", False):
-            lines.append(("REC", BAD))
+            path = getattr(self.recorder, "current_path", None)
+            seconds = time.monotonic() - self._recording_since
+            where = f"  {Path(path).name}" if path else ""
+            lines.append((f"REC {seconds:5.1f} s{where}   (R stops)", BAD))
         return lines
 
     def _draw_hud(self) -> None:
         now = time.monotonic()
-        rebuild = self.playback is not None  # the timeline moves every frame
+        rebuild = self._hud_dirty
+        if self.playback is not None:  # the timeline's knob: rebuilt when it moves a pixel
+            knob = self._timeline_knob_px()
+            if knob != self._hud_knob_px:
+                self._hud_knob_px = knob
+                rebuild = True
         if now >= self._hud_next:  # text changes at 4 Hz: readable numbers, little work
-            self._hud_lines = self.status_lines()
+            lines = self.status_lines()
             self._hud_next = now + 0.25
-            rebuild = True
+            if lines != self._hud_lines:
+                self._hud_lines = lines
+                rebuild = True
         message_visible = bool(self._message) and now < self._message_until
         if message_visible != self._message_visible:
             self._message_visible = message_visible
             rebuild = True
+        self._hud_dirty = False
         if not rebuild:  # most frames: the same quads, already on the GPU
             self.hud.draw(self.viewport, upload=False)
             return
@@ -591,21 +626,29 @@ class Viewer:
             self._draw_help(batch, w)
         else:
             hint = "H help"
-            batch.text(
-                w - batch.text_width(hint) - 12, h - lh - (44 if self.playback else 8), hint, DIM
-            )
+            above = 8 if self.playback is None else 44 + lh  # above the timeline's labels
+            batch.text(w - batch.text_width(hint) - 12, h - lh - above, hint, DIM)
         if self.playback is not None:
             tx, ty, tw, th = self._timeline_rect()
+            fraction = self._timeline_fraction()
             pb = self.playback
-            fraction = pb.position_s / pb.duration_s if pb.duration_s > 0 else 0.0
-            fraction = float(np.clip(fraction, 0.0, 1.0))
-            batch.rect(tx, ty, tw, th, (0.0, 0.0, 0.0, 0.6))
-            batch.rect(tx, ty, tw * fraction, th, (0.30, 0.70, 1.0, 0.9))
+            # The whole take as a visible track, the part played in blue, a white knob, and
+            # the position and length above its ends.
+            batch.rect(tx, ty, tw, th, (0.30, 0.32, 0.36, 0.85))
+            batch.rect(tx, ty, tw * fraction, th, (0.30, 0.70, 1.0, 0.95))
             batch.rect(tx + tw * fraction - 3, ty - 5, 6, th + 10, WHITE)
+            label_y = ty - lh - 8
+            batch.text(tx, label_y, f"{float(pb.position_s):.1f} s", WHITE)
+            end = f"{float(pb.duration_s):.1f} s"
+            batch.text(tx + tw - batch.text_width(end), label_y, end, DIM)
         self.hud.draw(self.viewport)
 
     def _draw_help(self, batch, width: float) -> None:
-        rows = HELP + (PLAYBACK_HELP if self.playback is not None else ())
+        # The general rows of keys a section below explains again are left out.
+        again = {k for k, _ in RECORDER_HELP if self.recorder is not None and k}
+        again |= {k for k, _ in PLAYBACK_HELP if self.playback is not None and k}
+        rows = tuple(row for row in HELP if row[0] not in again)
+        rows += PLAYBACK_HELP if self.playback is not None else ()
         rows += RECORDER_HELP if self.recorder is not None else ()
         lh = self.hud.atlas.line_height
         key_w = max(batch.text_width(k) for k, _ in rows if k) + 16

@@ -174,6 +174,7 @@ class HudRenderer:
         self.vao = ctx.vertex_array(
             program, [(self.vbo, "2f 2f 4f", "in_position", "in_uv", "in_color")]
         )
+        self._viewport: tuple[int, int] | None = None
 
     def draw(self, viewport: tuple[int, int], upload: bool = True) -> None:
         """Draw the batch; upload=False redraws what was uploaded last time."""
@@ -184,7 +185,9 @@ class HudRenderer:
             return
         if upload:
             self.vbo.write(self.batch.vertices[:n])
-        self.program["u_viewport"].value = (float(viewport[0]), float(viewport[1]))
+        if viewport != self._viewport:  # uniforms keep their value: written on change only
+            self._viewport = viewport
+            self.program["u_viewport"].value = (float(viewport[0]), float(viewport[1]))
         self.program["u_atlas"].value = 0
         self.texture.use(0)
         self.ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)

@@ -1,6 +1,14 @@
-"""GPU skinning renderer: the character's meshes skinned in the vertex shader (linear blend or
-dual quaternion, switchable per frame), lit shading, floor grid, skeleton and device-module
-overlays, and a transform-feedback path that returns the skinned vertices.
+"""GPU skinning renderer: the character's meshes skinned on the GPU (linear blend or dual
+quaternion, switchable per frame), lit shading, floor grid, skeleton and device-module
+overlays, and read-back of the skinned vertices.
+
+Each frame the vertices are skinned once, by a transform-feedback pass (vertex shader only,
+one invocation per vertex) into a buffer per mesh, and the draw reads that buffer with a
+pass-through vertex shader. Skinning in the drawing vertex shader instead costs more on
+llvmpipe: an indexed draw re-shades a vertex in each 1024-index segment that uses it (about
+twice per vertex even in a cache-friendly triangle order), and the skinning is the expensive
+part of the shading. Triangles are stored in a cache-friendly (Morton) order, with 16-bit
+indices where a mesh has at most 65,536 vertices.
 
 Importing this module creates no OpenGL context; `Renderer` draws with whatever moderngl
 context it is given (EGL offscreen in `rig.view.offscreen`, a window's in `rig.view.window`).
@@ -148,10 +156,12 @@ class _GpuMesh:
     ibo: object
     vao: object
     feedback_vao: object
+    skinned: object  # (V, 6) float32 skinned position and normal, written by transform feedback
     texture: object | None
     num_vertices: int
     num_indices: int
     cull_back_faces: bool
+    base_color: tuple[float, float, float, float]  # the uniform's value, made once
 
 
 class Renderer:
@@ -178,7 +188,7 @@ class Renderer:
         self.influences = max((m.joints.shape[1] for m in character.meshes), default=4)
         head = skinning_header(self.num_joints, self.influences)
         self.mesh_program = ctx.program(
-            vertex_shader=head + shader_source("mesh.vert"),
+            vertex_shader="#version 330 core\n" + shader_source("mesh.vert"),
             fragment_shader="#version 330 core\n" + shader_source("mesh.frag"),
         )
         self.feedback_program = ctx.program(
@@ -198,11 +208,18 @@ class Renderer:
             vertex_shader=plain + shader_source("hud.vert"),
             fragment_shader=plain + shader_source("hud.frag"),
         )
-        for program in (self.mesh_program, self.feedback_program):
-            program["Palette"].binding = 0
-            program["PaletteDQ"].binding = 1
+        # Uniforms that never change are set once (a program keeps its uniform values).
+        self.mesh_program["u_key_direction"].value = KEY_LIGHT
+        self.mesh_program["u_fill_direction"].value = FILL_LIGHT
+        self.mesh_program["u_tint"].value = (1.0, 1.0, 1.0)
+        self.feedback_program["Palette"].binding = 0
+        self.feedback_program["PaletteDQ"].binding = 1
+        self._skinning_uniform = self.feedback_program["u_skinning"]
 
         j = self.num_joints
+        self._palette_version = 0  # counts uploads
+        self._skinned_palette_version = -1  # the upload the skinned buffers hold
+        self._skinned_mode = ""
         self.palette_ubo = ctx.buffer(reserve=j * 64, dynamic=True)
         self.dq_ubo = ctx.buffer(reserve=j * 32, dynamic=True)
         # Staging copies, used only if the caller's arrays are not float32 C-contiguous.
@@ -217,7 +234,6 @@ class Renderer:
         for mesh in character.meshes:
             self.meshes.append(self._upload_mesh(mesh))
         self.num_vertices = sum(m.num_vertices for m in self.meshes)
-        self.feedback_buffer = ctx.buffer(reserve=max(self.num_vertices, 1) * 24)
         self._feedback_fbo = ctx.simple_framebuffer((4, 4))
 
         # Floor: grid lines (fading out with distance) and a contact shadow quad.
@@ -225,6 +241,7 @@ class Renderer:
         size = float(np.linalg.norm(upper - lower)) or 1.0
         self.bounds = (lower, upper)
         self.floor_y = float(lower[1])
+        self._bounds_centre_xz = (float(lower[0] + upper[0]) / 2, float(lower[2] + upper[2]) / 2)
         height = max(float(upper[1] - lower[1]), size * 0.3)
         self.grid_cell = float(10.0 ** np.round(np.log10(height / 10.0)))
         centre = (lower + upper) / 2.0
@@ -256,17 +273,35 @@ class Renderer:
         self._bone_child = np.flatnonzero(parents >= 0)
         self._bone_parent = parents[self._bone_child]
         self.joint_colors = np.tile(np.array(BONE_COLOR, dtype=np.float32), (j, 1))
+        # Scratch of the per-frame overlay update (no allocation per frame).
+        self._heads = np.zeros((j, 3), dtype=np.float32)
+        bones = len(self._bone_child)
+        self._bone_scratch = (
+            np.zeros((bones, 3), dtype=np.float32),
+            np.zeros((bones, 3), dtype=np.float32),
+            np.zeros((bones, 4), dtype=np.float32),
+        )
         self._moderngl = moderngl
 
     # -- set-up --------------------------------------------------------------------------
     def _upload_mesh(self, mesh: SkinnedMesh) -> _GpuMesh:
         ctx = self.ctx
         vertices = pack_vertices(mesh, self.num_joints)
-        faces = np.ascontiguousarray(mesh.faces, dtype=np.uint32)
+        faces = np.asarray(mesh.faces)
+        if faces.size:
+            faces = faces[cache_friendly_order(faces, mesh.positions)]
+        index_size = 2 if len(vertices) <= 1 << 16 else 4
+        faces = np.ascontiguousarray(faces, dtype=np.uint16 if index_size == 2 else np.uint32)
         vbo = ctx.buffer(vertices.tobytes() if len(vertices) else b"\0" * VERTEX_DTYPE.itemsize)
         ibo = ctx.buffer(faces.tobytes() if faces.size else b"\0\0\0\0")
         layout = [(vbo, VERTEX_FORMAT, *VERTEX_ATTRIBUTES)]
-        vao = ctx.vertex_array(self.mesh_program, _used(self.mesh_program, layout), ibo, 4)
+        skinned = ctx.buffer(reserve=max(len(vertices), 1) * 24)
+        content = [(skinned, "3f 3f", "in_position", "in_normal")]
+        if "in_uv" in self.mesh_program:
+            uv_at = VERTEX_DTYPE.fields["uv"][1]
+            rest = VERTEX_DTYPE.itemsize - uv_at - 8
+            content.append((vbo, f"{uv_at}x 2f {rest}x", "in_uv"))
+        vao = ctx.vertex_array(self.mesh_program, content, ibo, index_size)
         feedback_vao = ctx.vertex_array(self.feedback_program, _used(self.feedback_program, layout))
         texture = None
         if mesh.base_color_texture is not None and mesh.uvs is not None:
@@ -280,8 +315,8 @@ class Renderer:
             texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
             texture.repeat_x = texture.repeat_y = True
         return _GpuMesh(
-            mesh, vbo, ibo, vao, feedback_vao, texture, len(vertices), faces.size,
-            is_closed_consistent(faces),
+            mesh, vbo, ibo, vao, feedback_vao, skinned, texture, len(vertices), faces.size,
+            is_closed_consistent(faces), tuple(float(c) for c in mesh.base_color),
         )  # fmt: skip
 
     @property
@@ -306,13 +341,15 @@ class Renderer:
     ) -> None:
         """Overlay colours from (J,) bool masks: bones a device module drives (cyan), bones
         holding their last pose after their module was unplugged (orange), pinned (red)."""
-        self.joint_colors[:] = BONE_COLOR
-        if driven is not None:
-            self.joint_colors[np.asarray(driven, dtype=bool)] = DRIVEN_BONE_COLOR
-        if held is not None:
-            self.joint_colors[np.asarray(held, dtype=bool)] = HELD_BONE_COLOR
-        if pinned is not None:
-            self.joint_colors[np.asarray(pinned, dtype=bool)] = PINNED_BONE_COLOR
+        colors = self.joint_colors
+        colors[:] = BONE_COLOR
+        for mask, color in (
+            (driven, DRIVEN_BONE_COLOR),
+            (held, HELD_BONE_COLOR),
+            (pinned, PINNED_BONE_COLOR),
+        ):
+            if mask is not None:
+                np.copyto(colors, color, where=np.asarray(mask, dtype=bool)[:, None])
 
     # -- per frame -----------------------------------------------------------------------
     def upload_palette(self, palette: np.ndarray, palette_dq: np.ndarray) -> None:
@@ -329,30 +366,37 @@ class Renderer:
             palette_dq = self._dq_staging
         self.palette_ubo.write(palette)
         self.dq_ubo.write(palette_dq)
+        self._palette_version += 1
 
-    def _bind_bones(self, program) -> None:
+    def skin(self) -> None:
+        """Skin every mesh's vertices for the palette last uploaded into its `skinned` buffer
+        (transform feedback, one vertex shader run per vertex); a no-op if they already are.
+        Needs a framebuffer bound (EGL has none by default: the output would be all zero)."""
+        if (
+            self._skinned_palette_version == self._palette_version
+            and self._skinned_mode == self._skinning
+        ):
+            return
         self.palette_ubo.bind_to_uniform_block(0)
         self.dq_ubo.bind_to_uniform_block(1)
-        program["u_skinning"].value = 1 if self._skinning == "dqs" else 0
-
-    def skinned_vertices(self) -> tuple[np.ndarray, np.ndarray]:
-        """Transform feedback: the GPU-skinned (positions (V, 3), normals (V, 3)) float32 of all
-        meshes concatenated in mesh order, for the palette last uploaded."""
-        # EGL has no default framebuffer: without one bound the feedback output is all zero.
-        self._feedback_fbo.use()
-        self._bind_bones(self.feedback_program)
-        offset = 0
+        self._skinning_uniform.value = 1 if self._skinning == "dqs" else 0
+        points = self._moderngl.POINTS
         for m in self.meshes:
             if m.num_vertices:
-                m.feedback_vao.transform(
-                    self.feedback_buffer,
-                    mode=self._moderngl.POINTS,
-                    vertices=m.num_vertices,
-                    buffer_offset=offset,
-                )
-            offset += m.num_vertices * 24
-        data = np.frombuffer(self.feedback_buffer.read(size=max(offset, 0)), dtype=np.float32)
-        data = data.reshape(-1, 6)
+                m.feedback_vao.transform(m.skinned, mode=points, vertices=m.num_vertices)
+        self._skinned_palette_version = self._palette_version
+        self._skinned_mode = self._skinning
+
+    def skinned_vertices(self) -> tuple[np.ndarray, np.ndarray]:
+        """The GPU-skinned (positions (V, 3), normals (V, 3)) float32 of all meshes
+        concatenated in mesh order, for the palette last uploaded (read back from the GPU)."""
+        self._feedback_fbo.use()  # leaves it bound, as rendering binds its own framebuffer
+        self.skin()
+        parts = [
+            np.frombuffer(m.skinned.read(size=m.num_vertices * 24), dtype=np.float32)
+            for m in self.meshes
+        ]
+        data = np.concatenate(parts).reshape(-1, 6) if parts else np.zeros((0, 6), np.float32)
         return data[:, :3].copy(), data[:, 3:].copy()
 
     def render(
@@ -376,15 +420,12 @@ class Renderer:
         vp = camera.view_projection_bytes()
         eye = camera.eye_tuple()
 
+        self.skin()
         ctx.enable(mgl.DEPTH_TEST)
         ctx.front_face = "ccw"
         prog = self.mesh_program
-        self._bind_bones(prog)
         prog["u_view_projection"].write(vp)
         prog["u_eye"].value = eye
-        prog["u_key_direction"].value = KEY_LIGHT
-        prog["u_fill_direction"].value = FILL_LIGHT
-        prog["u_tint"].value = (1.0, 1.0, 1.0)
         for m in self.meshes:
             if not m.num_indices:
                 continue
@@ -394,7 +435,7 @@ class Renderer:
                 ctx.enable(mgl.CULL_FACE)
             else:
                 ctx.disable(mgl.CULL_FACE)
-            prog["u_base_color"].value = tuple(float(c) for c in m.mesh.base_color)
+            prog["u_base_color"].value = m.base_color
             prog["u_has_texture"].value = m.texture is not None
             if m.texture is not None:
                 prog["u_base_texture"].value = 0
@@ -407,14 +448,13 @@ class Renderer:
             ctx.enable(mgl.BLEND)
             ctx.blend_func = mgl.SRC_ALPHA, mgl.ONE_MINUS_SRC_ALPHA
             ctx.depth_mask = False
-            root = (
-                joint_world[0, :3, 3]
-                if joint_world is not None and len(joint_world)
-                else (self.bounds[0] + self.bounds[1]) / 2
-            )
+            if joint_world is not None and len(joint_world):
+                root_x, root_z = float(joint_world[0, 0, 3]), float(joint_world[0, 2, 3])
+            else:
+                root_x, root_z = self._bounds_centre_xz
             g = self.grid_program
             g["u_view_projection"].write(vp)
-            g["u_center"].value = (float(root[0]), self.floor_y, float(root[2]))
+            g["u_center"].value = (root_x, self.floor_y, root_z)
             g["u_radius"].value = self.shadow_radius
             self.shadow_vao.render(mgl.TRIANGLES)
             self.lines_program["u_view_projection"].write(vp)
@@ -431,11 +471,16 @@ class Renderer:
         j = self.num_joints
         n_lines = len(self._bone_child) * 2
         o = self._overlay
-        heads = joint_world[:, :3, 3]
-        o[0:n_lines:2, :3] = heads[self._bone_child]
-        o[1:n_lines:2, :3] = heads[self._bone_parent]
-        o[0:n_lines:2, 3:7] = self.joint_colors[self._bone_child]
-        o[1:n_lines:2, 3:7] = self.joint_colors[self._bone_child]
+        heads = self._heads
+        np.copyto(heads, joint_world[:, :3, 3])
+        child_heads, parent_heads, child_colors = self._bone_scratch
+        np.take(heads, self._bone_child, axis=0, out=child_heads)
+        np.take(heads, self._bone_parent, axis=0, out=parent_heads)
+        np.take(self.joint_colors, self._bone_child, axis=0, out=child_colors)
+        o[0:n_lines:2, :3] = child_heads
+        o[1:n_lines:2, :3] = parent_heads
+        o[0:n_lines:2, 3:7] = child_colors
+        o[1:n_lines:2, 3:7] = child_colors
         o[n_lines : n_lines + j, :3] = heads
         o[n_lines : n_lines + j, 3:7] = self.joint_colors
         self.overlay_vbo.write(o[: n_lines + j])
@@ -450,13 +495,12 @@ class Renderer:
 
     def release(self) -> None:
         for m in self.meshes:
-            for obj in (m.vao, m.feedback_vao, m.vbo, m.ibo, m.texture):
+            for obj in (m.vao, m.feedback_vao, m.skinned, m.vbo, m.ibo, m.texture):
                 if obj is not None:
                     obj.release()
         for obj in (
             self.palette_ubo,
             self.dq_ubo,
-            self.feedback_buffer,
             self._feedback_fbo,
             self.grid_vao,
             self.grid_vbo,
@@ -478,12 +522,14 @@ def floor_grid(
 ) -> np.ndarray:
     """Line vertices (N, 7) float32 (x, y, z, r, g, b, a) of a floor grid around `centre`
     (metres): major lines every 10 cells out to `extent`, minor lines every `cell` out to half
-    of it, the X axis red and the Z axis blue. Each line is cut into `segments` pieces whose
+    of it (25 cells at most), the X axis red and the Z axis blue. Each line is cut into `segments` pieces whose
     alpha fades with the distance from the centre (line count is what llvmpipe pays for)."""
     cx, cy, cz = centre
     rows = []
+    # Minor lines reach 25 cells at most: beyond that they are sub-pixel clutter, and each
+    # line costs llvmpipe a few microseconds (a wide scene would otherwise draw thousands).
     for spacing, reach, color, alpha in (
-        (cell, extent / 2.0, (0.40, 0.42, 0.46), 0.35),
+        (cell, min(extent / 2.0, 25.0 * cell), (0.40, 0.42, 0.46), 0.35),
         (cell * 10.0, extent, (0.60, 0.62, 0.67), 0.7),
     ):
         n = int(np.floor(reach / spacing))
@@ -520,6 +566,23 @@ def floor_grid(
         block[:, 6] = np.clip(1.0 - (d - 0.35) / 0.65, 0.0, 1.0) * 0.9
         rows.append(block)
     return np.concatenate(rows)
+
+
+def cache_friendly_order(faces: np.ndarray, positions: np.ndarray, bits: int = 10) -> np.ndarray:
+    """(F,) int64: an order of the triangles `faces` (F, 3) along a Morton (Z-order) curve of
+    their centroids (positions (V, 3) metres), so that consecutive triangles share vertices.
+    llvmpipe shades the vertices of an indexed draw per 1024-index segment through a 256-entry
+    direct-mapped cache; in this order it shades about 1.4 vertices per vertex instead of ~2."""
+    faces = np.asarray(faces, dtype=np.int64)
+    centroid = np.asarray(positions, dtype=np.float64)[faces].mean(axis=1)
+    lower = centroid.min(axis=0)
+    extent = max(float(np.ptp(centroid, axis=0).max()), 1e-12)
+    cell = ((centroid - lower) / extent * ((1 << bits) - 1)).astype(np.int64)
+    code = np.zeros(len(faces), dtype=np.int64)
+    for b in range(bits):  # interleave the bits of x, y, z
+        for axis in range(3):
+            code |= ((cell[:, axis] >> b) & 1) << (3 * b + axis)
+    return np.argsort(code, kind="stable")
 
 
 def _used(program, layout):

@@ -104,3 +104,22 @@ def test_missing_file_is_empty_and_broken_file_is_a_config_error(cfg):
     (cfg / "calibration.toml").write_text("[[[")
     with pytest.raises(ConfigError, match="not valid TOML"):
         Calibration.load()
+
+
+def test_an_entry_whose_axes_changed_is_reported_not_applied(tmp_path):
+    from rig.calibration import ModuleCalibration
+
+    topo, _ = build_topology()
+    path = tmp_path / "cal.toml"
+    cal = Calibration(
+        {
+            0x101: ModuleCalibration(0x101, ("Y", "X"), (0.1, 0.2)),  # spine reports Y, X, Y
+            0x106: ModuleCalibration(0x106, ("X",), (0.3,)),
+        },
+        path,
+    )
+    (msg,) = cal.mismatched(topo)
+    assert str(path) in msg and "0x00000101" in msg and "Y,X,Y" in msg and "rig calibrate" in msg
+    offsets = cal.channel_offsets(topo)
+    assert np.allclose(offsets[_channels(topo, 0x101)], 0.0)
+    assert np.allclose(offsets[_channels(topo, 0x106)], 0.3)

@@ -6,7 +6,7 @@ import queue
 
 import numpy as np
 import pytest
-from _humanoid import HUMANOID, build_skeleton, build_topology
+from _humanoid import HUMANOID, IDENT, K, build_skeleton, build_topology, port
 
 from device.driver import Disconnected, LinkStats, Reconnected, Sample
 from rig.calibration import Calibration
@@ -381,15 +381,39 @@ def test_mapping_file_errors(character, tmp_path):
     bad.write_text("[joints.l_elbow]\ntarget = 'tail'\n")
     with pytest.raises(ConfigError, match=r"bad.toml:2.*no bone 'tail'"):
         LivePipeline(character, ScriptedDriver(topo), mapping_overrides=bad)
-    # a file that does not fit the plugged-in modules: automatic mapping + a status warning
+    # a file that does not fit the modules plugged in at the start: an error right away
     odd = tmp_path / "odd.toml"
     odd.write_text("[joints.l_elbow]\ngain = [1, 2, 3]\n")
-    drv = ScriptedDriver(topo)
-    live = LivePipeline(character, drv, mapping_overrides=odd, module_names=names, pins={})
-    drv.push(np.zeros(topo.channel_count))
-    f = live.update()
+    with pytest.raises(ConfigError, match=r"odd.toml:2 \(joints.l_elbow.gain\).*1 axes"):
+        LivePipeline(character, ScriptedDriver(topo), mapping_overrides=odd, module_names=names)
+
+
+def test_a_mapping_file_that_stops_fitting_falls_back_with_a_warning(character, tmp_path, caplog):
+    """The file fits the device at the start; after a hot-plug it does not (the elbow is now
+    a 3-axis module): the puppet keeps working on the automatic mapping, the status says why
+    and one warning line is logged (printed on stderr by the CLI) - once, not per frame."""
+    topo, names = build_topology()
+    odd = tmp_path / "odd.toml"
+    odd.write_text("[joints.l_elbow]\ngain = [1, 2, 3]\n[joints.l_elbw]\nsign = -1\n")
+    spec = [s for s in HUMANOID if s[0] != "l_elbow"]
+    spec.insert(6, ("l_elbow", 0x106, K.TWIST_BEND_TWIST, "l_shoulder", 0,
+                    [port(IDENT, (0, 0.26, 0))]))  # fmt: skip
+    topo1, _ = build_topology(spec)
+    drv = ScriptedDriver(topo1)
+    with caplog.at_level("WARNING", logger="rig.live"):
+        live = LivePipeline(character, drv, mapping_overrides=odd, module_names=names, pins={})
+    typo = [r.getMessage() for r in caplog.records]
+    assert len(typo) == 1 and "'l_elbw' is plugged in" in typo[0] and "l_elbow" in typo[0]
+    caplog.clear()
+    drv.topology = topo2 = build_topology(generation=2)[0]
+    with caplog.at_level("WARNING", logger="rig.live"):
+        for _ in range(3):
+            drv.push(np.zeros(topo2.channel_count))
+            f = live.update()
     assert f.status.state == "streaming"
-    assert any("mapping file ignored" in w and "odd.toml" in w for w in f.status.warnings)
+    assert any("mapping file ignored" in w and "odd.toml:2" in w for w in f.status.warnings)
+    logged = [r.getMessage() for r in caplog.records]
+    assert len(logged) == 1 and "mapping file ignored" in logged[0] and "gain" in logged[0]
 
 
 class ListeningDriver(ScriptedDriver):
@@ -453,3 +477,137 @@ def test_listening_pipeline_follows_topology_changes(character):
     drv.push(np.zeros(topo2.channel_count))
     f = live.update()
     assert f.new_sample and np.allclose(pos(f, sk, "l_hand"), [0.46, 1.5, 0.26])
+
+
+def test_dls_pins_use_one_prepared_solver_across_frames(character):
+    """A pin with a longer chain (or a rotation) is solved by damped least squares with one
+    rig.ik.DLSSolver built for the pin layout: moving its target every frame reuses it and
+    the hand follows; changing a pin's kind lays the pins out again."""
+    topo, names = build_topology()
+    drv = ScriptedDriver(topo)
+    sk = character.skeleton
+    pins = {
+        "l_hand": Pin("l_hand", np.array([0.45, 1.25, 0.2]), chain_length=3),
+        "r_foot": Pin("r_foot", FLOOR),
+    }
+    live = LivePipeline(character, drv, module_names=names, filter_enabled=False, pins=pins)
+    drv.push(np.zeros(topo.channel_count))
+    f = live.update()
+    assert np.allclose(pos(f, sk, "l_hand"), [0.45, 1.25, 0.2], atol=1e-3)
+    plan = live._plan
+    assert plan.dls is not None and plan.dls_names == ("l_hand",)
+    for x in (0.40, 0.35, 0.30):
+        live.set_pin_target("l_hand", [x, 1.2, 0.25])
+        f = live.update()
+        assert np.allclose(pos(f, sk, "l_hand"), [x, 1.2, 0.25], atol=1e-3)
+        assert live._plan is plan  # same layout: not rebuilt
+    # the right leg still follows the device
+    assert np.allclose(pos(f, sk, "r_hand"), forward_kinematics(sk, sk.rest_rotations)[
+        sk.index("r_hand"), :3, 3])  # fmt: skip
+    live.add_pin("l_hand", Pin("l_hand", np.array([0.4, 1.3, 0.2])))  # now two-bone
+    f = live.update()
+    assert live._plan is not plan and live._plan.dls is None
+    assert np.allclose(pos(f, sk, "l_hand"), [0.4, 1.3, 0.2], atol=1e-4)
+
+
+def test_two_bone_pins_are_batched_and_floor_pins_only_act_below_the_floor(character):
+    """Hands with targets and feet on the floor: all four chains in one batched two-bone
+    solve; a foot above the floor is left alone (the other, on it, stays there)."""
+    topo, names = build_topology()
+    drv = ScriptedDriver(topo)
+    sk = character.skeleton
+    live = LivePipeline(character, drv, module_names=names, filter_enabled=False, ground=False)
+    live.set_pin_target("l_hand", [0.5, 1.3, 0.2])
+    live.set_pin_target("r_hand", [-0.5, 1.3, 0.2])
+    rest = forward_kinematics(sk, sk.rest_rotations)
+    angles = np.zeros(topo.channel_count)
+    angles[channel(topo, 0x10C)] = np.radians(40)  # left knee: the left foot rises
+    drv.push(angles)
+    f = live.update()
+    plan = live._plan
+    assert plan.independent and len(plan.two_names) == 4 and plan.dls is None
+    assert np.allclose(pos(f, sk, "l_hand"), [0.5, 1.3, 0.2], atol=1e-4)
+    assert np.allclose(pos(f, sk, "r_hand"), [-0.5, 1.3, 0.2], atol=1e-4)
+    assert pos(f, sk, "l_foot")[1] > rest[sk.index("l_foot"), 1, 3] + 0.02  # not pulled down
+    assert np.isclose(pos(f, sk, "r_foot")[1], rest[sk.index("r_foot"), 1, 3])
+
+
+def test_buffered_fk_and_palette_match_the_reference_functions(character):
+    """The pipeline's own FK and dual quaternion conversion (preallocated buffers) give what
+    rig.skeleton.forward_kinematics and rig.transforms.dq_from_matrix give, for random device
+    angles with pins solving."""
+    from rig.transforms import dq_from_matrix
+
+    topo, names = build_topology()
+    drv = ScriptedDriver(topo)
+    sk = character.skeleton
+    live = LivePipeline(character, drv, module_names=names, filter_enabled=False)
+    live.set_pin_target("l_hand", [0.4, 1.2, 0.3])
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        drv.push(rng.uniform(-1.5, 1.5, topo.channel_count))
+        f = live.update()
+        want = forward_kinematics(sk, f.local_rotations, live._translations)
+        assert np.allclose(f.joint_world, want, atol=1e-12)
+        assert np.allclose(f.palette_dq, dq_from_matrix(f.joint_world @ sk.inverse_bind), atol=1e-6)
+
+
+def test_a_pin_without_a_chain_is_refused_when_added(character):
+    from rig.errors import RigError
+
+    with pytest.raises(RigError, match="'spine'.*grandparent"):
+        LivePipeline(character, None, pins={"bad": Pin("spine", np.zeros(3))})
+    live = LivePipeline(character, None)
+    with pytest.raises(RigError, match="'hips'.*grandparent"):
+        live.add_pin("bad", Pin("hips", np.zeros(3)))
+    assert "bad" not in live.pins
+    assert live.update().status.state == "no device"
+
+
+def test_the_pipelines_rotation_conversions_match_rig_transforms():
+    """The buffered helpers of the hot path agree with rig.transforms, 180 degree turns and
+    the identity included."""
+    from rig.live import _palette_dq, _quat_from_rotation, _rotation_from_quat
+    from rig.transforms import dq_from_matrix, quat_from_matrix, quat_to_matrix
+
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(200, 4))
+    q[:5] = [[0, 0, 0, 1], [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0.6, 0.8, 0, 0]]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    r = quat_to_matrix(q)
+    assert np.allclose(_rotation_from_quat(q, np.empty((200, 3, 3))), r, atol=1e-12)
+    assert np.allclose(_quat_from_rotation(r), quat_from_matrix(r), atol=1e-12)
+    m = np.tile(np.eye(4), (200, 1, 1))
+    m[:, :3, :3] = r
+    m[:, :3, 3] = rng.normal(size=(200, 3))
+    assert np.allclose(_palette_dq(m, np.empty((200, 8))), dq_from_matrix(m), atol=1e-12)
+
+
+def test_link_stats_are_refreshed_off_the_update_thread(character):
+    """driver.stats() (percentiles over the latency history) runs on a poller thread, not in
+    update(); the poller stops with close()."""
+    import threading
+    import time
+
+    topo, names = build_topology()
+    drv = ScriptedDriver(topo)
+    callers = []
+    stats = drv.stats
+
+    def counting_stats():
+        callers.append(threading.current_thread().name)
+        return stats()
+
+    drv.stats = counting_stats
+    live = LivePipeline(character, drv, module_names=names, pins={})
+    drv.push(np.zeros(topo.channel_count))
+    assert live.update().status.device_rate_hz == 1000.0  # the first frame reads them inline
+    deadline = time.monotonic() + 3.0
+    while callers.count("rig-live-stats") < 2 and time.monotonic() < deadline:
+        live.update()
+        time.sleep(0.02)
+    assert callers.count("rig-live-stats") >= 2
+    assert callers.count(threading.current_thread().name) == 1
+    live.close()
+    live._poller.join(timeout=2.0)
+    assert not live._poller.is_alive()

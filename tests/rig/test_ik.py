@@ -419,3 +419,156 @@ def test_hot_loop_kernels_match_rig_transforms():
     np.testing.assert_allclose(
         _clamp_rotations(pose, sk.rest_rotations, lo, hi), apply_limits(sk, pose), atol=1e-12
     )
+
+
+# ----------------------------------------------------------------------------- DLS kernels
+
+
+def _solve_both(sk, targets, start, **kw):
+    """The same problem through the Python-float kernel and the numpy loop."""
+    solve_kw = {k: kw.pop(k) for k in ("iterations", "tolerance", "rotation_tolerance") if k in kw}
+    small = DLSSolver(sk, targets, **kw)
+    big = DLSSolver(sk, targets, **kw)
+    assert small._small
+    big._small = False
+    return small.solve(start, None, **solve_kw), big.solve(start, None, **solve_kw)
+
+
+def _assert_same(a, b):
+    assert a.iterations == b.iterations
+    assert a.converged == b.converged
+    assert a.error == pytest.approx(b.error, abs=1e-9)
+    assert a.rotation_error == pytest.approx(b.rotation_error, abs=1e-9)
+    np.testing.assert_allclose(a.local_rotations, b.local_rotations, atol=1e-9)
+
+
+def _rested_chain(limits=None, scales=None) -> Skeleton:
+    """chain_skeleton with non-identity rest rotations (and optional scales)."""
+    base = chain_skeleton(limits=limits)
+    rng = np.random.default_rng(21)
+    return Skeleton(
+        names=base.names,
+        parents=base.parents,
+        rest_translations=base.rest_translations,
+        rest_rotations=tf.quat_from_euler(rng.uniform(-0.3, 0.3, size=(8, 3))),
+        rest_scales=scales,
+        inverse_bind=base.inverse_bind,
+        limits=base.limits,
+    )
+
+
+def test_python_kernel_matches_numpy_loop_position_and_limits():
+    limits = np.full((8, 3, 2), np.nan)
+    limits[:7] = [[-0.6, 0.6], [-0.4, 0.4], [-0.6, 0.6]]
+    sk = _rested_chain(limits)
+    rng = np.random.default_rng(22)
+    start = tf.quat_mul(sk.rest_rotations, tf.quat_from_euler(rng.uniform(-0.2, 0.2, (8, 3))))
+    for goal in ([0.5, 0.9, 0.3], [0.9, 0.6, 0.0], [3.0, 0.5, -1.0]):  # the last: unreachable
+        a, b = _solve_both(sk, IKTarget(7, goal), start, chain_length=7)
+        _assert_same(a, b)
+        _assert_same(*_solve_both(sk, IKTarget(7, goal, weight=3.0), start, chain_length=7))
+        euler = tf.quat_to_euler(
+            tf.quat_mul(tf.quat_conjugate(sk.rest_rotations), a.local_rotations)
+        )
+        assert np.all(euler[:7] >= limits[:7, :, 0] - 1e-9)
+        assert np.all(euler[:7] <= limits[:7, :, 1] + 1e-9)
+
+
+def test_python_kernel_matches_numpy_loop_orientation_locks_and_base():
+    sk = _rested_chain()
+    rng = np.random.default_rng(23)
+    start = tf.quat_from_euler(rng.uniform(-0.4, 0.4, (8, 3)))
+    goal_rot = tf.quat_from_euler([0.4, -0.6, 0.9])
+    # chain_length=5: the chain hangs from j1, a moving base outside the solve
+    target = IKTarget("tip", [0.3, 0.8, 0.3], goal_rot, weight=2.0, rotation_weight=0.3)
+    a, b = _solve_both(
+        sk, target, start, chain_length=5, locked=["j4"], tolerance=1e-6, rotation_tolerance=1e-6
+    )
+    _assert_same(a, b)
+    for j in (0, 1, 4):
+        np.testing.assert_array_equal(a.local_rotations[j], start[j])
+    assert a.converged
+    # rotation only
+    a, b = _solve_both(sk, IKTarget(7, rotation=goal_rot), start, chain_length=3)
+    _assert_same(a, b)
+    assert a.converged and a.error == 0.0
+
+
+def test_python_kernel_matches_numpy_loop_two_weighted_effectors():
+    sk = y_skeleton()
+    a_goal, b_goal = np.array([2.0, 0.6, 0.0]), np.array([-0.2, -1.5, 0.0])
+    targets = [IKTarget("l3", a_goal, weight=3.0), IKTarget("r3", b_goal, weight=0.5)]
+    a, b = _solve_both(sk, targets, tf.quat_identity(9))
+    _assert_same(a, b)
+    reachable = [IKTarget("l3", [0.5, 1.0, 0.3]), IKTarget("r3", [-0.6, 0.3, -0.2], [0, 0, 0, 1])]
+    a, b = _solve_both(sk, reachable, tf.quat_identity(9), chain_length=[3, 2], tolerance=1e-6)
+    _assert_same(a, b)
+    assert a.converged
+
+
+def test_python_kernel_matches_numpy_loop_scales_and_hinges():
+    scales = np.ones((8, 3))
+    scales[2] = [1.2, 1.2, 1.2]
+    scales[4] = [0.8, 1.1, 0.9]
+    sk = _rested_chain(scales=scales)
+    goal_rot = tf.quat_from_euler([0.2, 0.3, -0.4])
+    a, b = _solve_both(sk, IKTarget(7, [0.4, 1.0, 0.2], goal_rot), tf.quat_identity(8))
+    _assert_same(a, b)
+    assert a.converged
+    world = forward_kinematics(sk, a.local_rotations)
+    assert np.linalg.norm(world[7, :3, 3] - [0.4, 1.0, 0.2]) == pytest.approx(a.error, abs=1e-12)
+    # hinges, from a start outside them (projected first)
+    axes = [1, 0, 1, 0, 1, 0, 1]
+    sk = chain_skeleton(limits=hinge_limits(8, axes))
+    start = tf.quat_from_euler(np.random.default_rng(24).uniform(-0.4, 0.4, size=(8, 3)))
+    a, b = _solve_both(sk, IKTarget(7, [0.3, 0.9, 0.2]), start, chain_length=7)
+    _assert_same(a, b)
+    assert a.converged
+
+
+def test_solve_dls_reuses_a_cached_solver():
+    from rig import ik
+
+    sk = chain_skeleton()
+    goals = reachable_targets(sk, 3, seed=25, moving=7)
+    ik._SOLVER_CACHE.clear()
+    first = solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, goals[0]), chain_length=7)
+    assert len(ik._SOLVER_CACHE) == 1
+    cached = next(iter(ik._SOLVER_CACHE.values()))
+    for g in goals:
+        res = solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, g), chain_length=7)
+        assert next(iter(ik._SOLVER_CACHE.values())) is cached
+        fresh = DLSSolver(sk, IKTarget(7, g), chain_length=7).solve(tf.quat_identity(8))
+        np.testing.assert_array_equal(res.local_rotations, fresh.local_rotations)
+    np.testing.assert_array_equal(
+        first.local_rotations,
+        solve_dls(
+            sk, tf.quat_identity(8), None, IKTarget(7, goals[0]), chain_length=7
+        ).local_rotations,
+    )
+    # another layout (weights, chain, another skeleton) is another solver
+    solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, goals[0], weight=2.0), chain_length=7)
+    solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, goals[0]), chain_length=6)
+    other = chain_skeleton()
+    res = solve_dls(other, tf.quat_identity(8), None, IKTarget(7, goals[0]), chain_length=7)
+    assert len(ik._SOLVER_CACHE) == 4
+    assert all(s.skeleton is sk or s.skeleton is other for s in ik._SOLVER_CACHE.values())
+    # bounded
+    for n in range(ik._SOLVER_CACHE_SIZE + 5):
+        solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, goals[0], weight=1.0 + n))
+    assert len(ik._SOLVER_CACHE) == ik._SOLVER_CACHE_SIZE
+    ik._SOLVER_CACHE.clear()
+
+
+@pytest.mark.parametrize("small", [True, False])
+def test_bad_goals_raise_rig_error(small):
+    sk = chain_skeleton()
+    solver = DLSSolver(sk, IKTarget(7, [0.2, 1.0, 0.0]), chain_length=7)
+    rot = DLSSolver(sk, IKTarget(7, rotation=[0, 0, 0, 1]), chain_length=3)
+    solver._small = rot._small = small  # both loops check the goals alike
+    with pytest.raises(RigError, match="3 finite coordinates"):
+        solver.solve(tf.quat_identity(8), None, [IKTarget(7, [0.2, np.nan, 0.0])])
+    with pytest.raises(RigError, match="3 finite coordinates"):
+        solver.solve(tf.quat_identity(8), None, [IKTarget(7, [0.2, 1.0])])
+    with pytest.raises(RigError, match="4 finite numbers"):
+        rot.solve(tf.quat_identity(8), None, [IKTarget(7, rotation=[0, 0, 1])])

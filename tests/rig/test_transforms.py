@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 
 import numpy as np
 import pytest
@@ -126,6 +127,35 @@ def test_log_exp_and_rotation_vector(q):
         Rotation.from_rotvec(rv).as_matrix(),
         atol=1e-10,
     )
+
+
+@pytest.mark.parametrize(
+    "q",
+    [
+        [5e-324, 5e-324, 5e-324, -1.0],  # subnormal axis, half turn: |v| rounds badly
+        [5e-324, 5e-324, 5e-324, 1.0],
+        [1e-160, -3e-161, 2e-160, 1.0],  # squares underflow
+        [1.0, 0.0, 0.0, 1e-310],  # a half turn with a subnormal w: v / w would overflow
+        [0.6, 0.0, 0.8, 1e-300],
+        [0.0, 0.0, 0.0, -1.0],
+    ],
+)
+def test_log_of_extreme_quaternions_is_exact_and_silent(q):
+    q = np.array(q)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow / invalid-value warnings
+        log = tf.quat_log(q)
+        back = tf.quat_exp(log)
+    assert np.all(np.isfinite(log))
+
+    def norm(v: np.ndarray) -> float:  # without underflow of the squares
+        big = np.abs(v).max()
+        return float(big * np.linalg.norm(v / big)) if big > 0 else 0.0
+
+    # |log| is the half angle atan2(|v|, w), even where |v| is tiny
+    assert norm(log) == pytest.approx(np.arctan2(norm(q[:3]), q[3]), rel=1e-12)
+    assert same_rotation(back, q, atol=1e-12)
+    np.testing.assert_allclose(back, q, atol=1e-12)
 
 
 def test_log_exp_tiny_rotation():

@@ -34,6 +34,20 @@ def write_take(path: Path, samples: int = 3000, flush_every: int = 50) -> list[t
     return frames
 
 
+def expected_samples(frames: list[tuple[int, bytes]]) -> list[tuple]:
+    """The `key` of every SAMPLE among recorded (time, payload) frames, decoded one by one."""
+    from device.messages import MessageType, decode_message
+
+    out = []
+    for _, p in frames:
+        if p[0] == MessageType.SAMPLE:
+            m = decode_message(p)
+            out.append(
+                (m.sequence, m.device_time_us, m.topology_generation, m.counts, m.faults, m.flags)
+            )
+    return out
+
+
 def wait_for(condition, timeout_s: float = 10.0, what: str = "condition") -> None:
     deadline = time.monotonic() + timeout_s
     while not condition():

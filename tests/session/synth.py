@@ -9,12 +9,14 @@ import numpy as np
 from device.messages import (
     AxisInfo,
     Hello,
+    MessageType,
     ModuleInfo,
     PortInfo,
     SampleMessage,
     TopologyBegin,
     TopologyEnd,
     encode_message,
+    sample_dtype,
 )
 
 IDENTITY_PORT = PortInfo((0, 0, 0, 16384), (0, 40, 0))
@@ -56,21 +58,27 @@ def sample_payload(sequence: int, generation: int = 1, channels: int = 3) -> byt
     )
 
 
-def sample_payloads_fast(first: int, n: int, generation: int = 1, channels: int = 3) -> list[bytes]:
-    """n SAMPLE payloads in one numpy pass (for hour-long takes); same layout as encode_message."""
+def sample_block(first: int, counts: np.ndarray, generation: int = 1) -> np.ndarray:
+    """(n, L) uint8 SAMPLE payloads in one numpy pass (the `device.messages.sample_dtype`
+    layout, as encode_message writes it): sequences from `first`, device time 1 s + 1 ms a
+    sample, counts (n, C) uint16, no faults or flags."""
+    n, c = counts.shape
     seq = np.arange(first, first + n, dtype=np.uint32)
-    c = channels
-    size = 17 + 2 * c + (c + 7) // 8
-    raw = np.zeros((n, size), np.uint8)
-    raw[:, 0] = 0x10
-    raw[:, 1:5] = seq.view(np.uint8).reshape(n, 4)
-    raw[:, 5:13] = (1_000_000 + seq.astype(np.uint64) * 1000).view(np.uint8).reshape(n, 8)
-    raw[:, 13:15] = np.full(n, generation, "<u2").view(np.uint8).reshape(n, 2)
-    raw[:, 15] = c
-    counts = ((8192 + seq[:, None].astype(np.int64) * (np.arange(c) + 1)) & 0x3FFF).astype("<u2")
-    raw[:, 17 : 17 + 2 * c] = counts.view(np.uint8).reshape(n, 2 * c)
-    flat = raw.tobytes()
-    return [flat[i * size : (i + 1) * size] for i in range(n)]
+    records = np.zeros(n, sample_dtype(c))
+    records["type"] = MessageType.SAMPLE
+    records["sequence"] = seq
+    records["device_time_us"] = 1_000_000 + seq.astype(np.uint64) * 1000
+    records["topology_generation"] = generation
+    records["channel_count"] = c
+    records["counts"] = counts
+    return records.view(np.uint8).reshape(n, -1)
+
+
+def ramp_sample_block(first: int, n: int, generation: int = 1, channels: int = 3) -> np.ndarray:
+    """(n, L) uint8 SAMPLE payloads (for hour-long takes): counts ramping per channel."""
+    seq = np.arange(first, first + n, dtype=np.int64)
+    counts = ((8192 + seq[:, None] * (np.arange(channels) + 1)) & 0x3FFF).astype(np.uint16)
+    return sample_block(first, counts, generation)
 
 
 # A humanoid assembly like the simulated armature's default one (ARCHITECTURE.md): the hub at
@@ -143,19 +151,7 @@ def humanoid_counts(n: int, first: int = 0, rate_hz: float = 1000.0) -> np.ndarr
 
 def humanoid_sample_block(first: int, n: int, generation: int = 1) -> np.ndarray:
     """(n, L) uint8 SAMPLE payloads of the humanoid motion (sequence from `first`)."""
-    c = HUMANOID_CHANNELS
-    seq = np.arange(first, first + n, dtype=np.uint32)
-    size = 17 + 2 * c + (c + 7) // 8
-    raw = np.zeros((n, size), np.uint8)
-    raw[:, 0] = 0x10
-    raw[:, 1:5] = seq.view(np.uint8).reshape(n, 4)
-    raw[:, 5:13] = (1_000_000 + seq.astype(np.uint64) * 1000).view(np.uint8).reshape(n, 8)
-    raw[:, 13:15] = np.full(n, generation, "<u2").view(np.uint8).reshape(n, 2)
-    raw[:, 15] = c
-    raw[:, 17 : 17 + 2 * c] = (
-        humanoid_counts(n, first).astype("<u2").view(np.uint8).reshape(n, 2 * c)
-    )
-    return raw
+    return sample_block(first, humanoid_counts(n, first), generation)
 
 
 def write_humanoid_take(path, seconds: float, rate_hz: int = 1000, metadata=None) -> None:

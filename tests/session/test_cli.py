@@ -74,14 +74,46 @@ def test_session_info_text_and_json(takes):
 
 
 def test_session_info_reports_a_recovered_file(takes):
+    # A damaged take: the report of what was recovered, one warning line, exit status 1.
     result = rig("session", "info", str(takes["cut"]), "--json")
-    assert result.returncode == 0, result.stderr
+    assert result.returncode == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    assert result.stderr.startswith("rig: warning:") and result.stderr.count("\n") == 1
+    assert "damaged take" in result.stderr and str(takes["cut"]) in result.stderr
     info = json.loads(result.stdout)
     assert info["health"]["recovered"] is True
     assert 0 < info["health"]["recovered_bytes"] < info["health"]["file_bytes"]
     assert 0 < info["sample_count"] < 3000
-    text = rig("session", "info", str(takes["cut"])).stdout
-    assert "RECOVERED" in text
+    text = rig("session", "info", str(takes["cut"]))
+    assert text.returncode == 1 and "RECOVERED" in text.stdout
+
+
+def test_a_damaged_take_still_exports_with_a_warning(takes):
+    out = takes["folder"] / "cut.csv"
+    result = rig("export", str(takes["cut"]), "-o", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "wrote" in result.stdout and out.stat().st_size > 0
+    assert result.stderr.startswith("rig: warning:") and "damaged" in result.stderr
+
+
+def test_a_take_cut_before_its_first_frame_is_a_clear_error(takes):
+    head = takes["folder"] / "head.mcap"
+    head.write_bytes(takes["good"].read_bytes()[:100])
+    assert_clean_failure(rig("session", "info", str(head)), "nothing", str(head))
+    assert_clean_failure(rig("export", str(head), "-o", str(takes["folder"] / "h.csv")), "no")
+
+
+def test_export_argument_errors_are_one_clear_line(takes):
+    take, folder = str(takes["humanoid"]), takes["folder"]
+    for args, word in [
+        (("--trim", "5:1"), "after the start"),
+        (("--trim", "5:9"), "nothing left"),
+        (("--fps", "-3"), "fps"),
+        (("--character", str(folder / "nope.glb")), "no such file"),
+    ]:
+        result = rig("export", take, "-o", str(folder / "x.bvh"), *args)
+        assert_clean_failure(result, word)
+        assert result.stderr.count("\n") == 1, result.stderr
 
 
 @pytest.mark.parametrize(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 import signal
@@ -9,9 +10,13 @@ import struct
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
-from device.recording import SAMPLE, Take
+from device.messages import MessageType
+from device.recording import Take
+
+SAMPLE = MessageType.SAMPLE
 
 HERE = Path(__file__).resolve().parent
 MAX_LOSS_NS = 200_000_000
@@ -64,7 +69,10 @@ def test_sigkill_loses_at_most_200_ms(tmp_path):
     print(f"loss over {len(losses)} kills: max {max(losses) / 1e6:.1f} ms")
 
 
-def _start_rig_record(out: Path) -> subprocess.Popen:
+@contextlib.contextmanager
+def _rig_record(out: Path) -> Iterator[subprocess.Popen]:
+    """`rig record --mock -o OUT` running (it has printed its first line); killed if still
+    running when the block ends."""
     env = dict(os.environ, RIG_NO_PROGRESS="1", PYTHONPATH=str(HERE.parents[1]))
     proc = subprocess.Popen(
         [sys.executable, "-m", "rig", "record", "--mock", "-o", str(out)],
@@ -73,24 +81,24 @@ def _start_rig_record(out: Path) -> subprocess.Popen:
         env=env,
         cwd=HERE.parents[1],
     )
-    line = proc.stderr.readline().decode()
-    assert line.startswith("recording"), line + proc.stderr.read().decode()
-    return proc
-
-
-def test_rig_record_killed_with_sigkill_keeps_all_but_the_last_200_ms(tmp_path):
-    out = tmp_path / "killed.mcap"
-    proc = _start_rig_record(out)
     try:
-        time.sleep(0.8)
-        kill_ns = time.monotonic_ns()
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(10)
+        line = proc.stderr.readline().decode()
+        assert line.startswith("recording"), line + proc.stderr.read().decode()
+        yield proc
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
         proc.stderr.close()
+
+
+def test_rig_record_killed_with_sigkill_keeps_all_but_the_last_200_ms(tmp_path):
+    out = tmp_path / "killed.mcap"
+    with _rig_record(out) as proc:
+        time.sleep(0.8)
+        kill_ns = time.monotonic_ns()
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
     with Take.open(out) as take:
         assert take.recovery.recovered
         samples = [t for t, p in take.iter_frames() if p[0] == SAMPLE]
@@ -104,17 +112,11 @@ def test_rig_record_killed_with_sigkill_keeps_all_but_the_last_200_ms(tmp_path):
 
 def test_rig_record_stopped_with_sigterm_finishes_the_take(tmp_path):
     out = tmp_path / "terminated.mcap"
-    proc = _start_rig_record(out)
-    try:
+    with _rig_record(out) as proc:
         time.sleep(0.5)
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(20) == 0
         assert b"wrote" in proc.stderr.read()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        proc.stderr.close()
     with Take.open(out) as take:
         assert take.recovery.complete
         assert sum(1 for _, p in take.iter_frames() if p[0] == SAMPLE) > 200

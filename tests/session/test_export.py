@@ -9,11 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from device.recording import Take
 from rig.errors import RigError
 from rig.session import export_take, parse_trim
-from tests.session.helpers import bvh_positions, live_pipeline_positions
 from tests.session.gltf_validator import validate
+from tests.session.helpers import bvh_positions, live_pipeline_positions
 from tests.session.synth import HUMANOID_CHANNELS, humanoid_counts, write_humanoid_take
 
 FPS = 30.0
@@ -62,6 +61,7 @@ def test_trim_exports_only_the_range(humanoid_take, tmp_path):
 
 def test_bvh_reimports_to_the_live_pipeline_poses(humanoid_take, tmp_path):
     from rig.formats import default_character
+    from rig.skeleton import rest_world
 
     out = tmp_path / "take.bvh"
     result = export_take(humanoid_take, out, fps=FPS, progress=False)
@@ -71,9 +71,8 @@ def test_bvh_reimports_to_the_live_pipeline_poses(humanoid_take, tmp_path):
         humanoid_take, character, FPS, calibration=False, filter_enabled=False
     )
     skeleton = character.skeleton
-    rest = skeleton.rest_world()[:, :3, 3] if hasattr(skeleton, "rest_world") else None
-    if rest is not None:  # the take moves the character: the export is not the rest pose
-        assert np.abs(expected - rest).max() > 0.05
+    # the take moves the character: the export is not the rest pose
+    assert np.abs(expected - rest_world(skeleton)[:, :3, 3]).max() > 0.05
     got = bvh_positions(out, skeleton.names, result.frames)
     assert got.shape == expected.shape
     assert np.abs(got - expected).max() <= 1e-6 * size

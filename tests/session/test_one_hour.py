@@ -18,7 +18,7 @@ from device.messages import (
     encode_message,
 )
 from device.recording import ReplayTransport, SessionWriter, Take
-from tests.session.synth import hello_payload, sample_payloads_fast, topology_payloads
+from tests.session.synth import hello_payload, ramp_sample_block, topology_payloads
 
 T0 = 100_000_000_000
 HOUR = 3_600_000  # samples at 1 kHz
@@ -37,7 +37,7 @@ def hour_take(tmp_path_factory) -> Path:
         if first == 1_600_000:  # a topology change half-way (generation 2, at 1800 s)
             n = HALF - first
             times = T0 + (first + np.arange(n, dtype=np.int64)) * 1_000_000
-            writer.add_frame_block(_block(first, n, 1), times)
+            writer.add_frame_block(ramp_sample_block(first, n, 1), times)
             for p in topology_payloads(2, 3):
                 writer.add_frame(p, T0 + HALF * 1_000_000 - 500_000)
             first, n = HALF, first + step - HALF
@@ -45,15 +45,9 @@ def hour_take(tmp_path_factory) -> Path:
             n = step
         generation = 1 if first < HALF else 2
         times = T0 + (first + np.arange(n, dtype=np.int64)) * 1_000_000
-        writer.add_frame_block(_block(first, n, generation), times)
+        writer.add_frame_block(ramp_sample_block(first, n, generation), times)
     writer.close()
     return path
-
-
-def _block(first: int, n: int, generation: int) -> np.ndarray:
-    return np.frombuffer(b"".join(sample_payloads_fast(first, n, generation)), np.uint8).reshape(
-        n, -1
-    )
 
 
 def test_hour_take_is_indexed(hour_take):

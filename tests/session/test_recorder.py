@@ -6,7 +6,8 @@ import sys
 import time
 from pathlib import Path
 
-from device.recording import SAMPLE, SessionRecorder, Take
+from device.messages import MessageType
+from device.recording import SessionRecorder, Take
 from rig.session import take_path_factory
 from tests.session.helpers import (
     Replay,
@@ -15,6 +16,8 @@ from tests.session.helpers import (
     write_take,
 )
 from tests.session.synth import hello_payload, sample_payload, topology_payloads
+
+SAMPLE = MessageType.SAMPLE
 
 
 def test_toggle_mid_session_records_a_replayable_take(tmp_path):

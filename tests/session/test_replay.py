@@ -7,23 +7,14 @@ import time
 import pytest
 
 from device.errors import DeviceError
-from device.messages import decode_message
 from device.recording import ReplayTransport, SessionError
-from tests.session.helpers import T0, Replay, key, wait_for, write_take
+from tests.session.helpers import T0, Replay, expected_samples, key, wait_for, write_take
 
 
 @pytest.fixture(scope="module")
 def take(tmp_path_factory):
     path = tmp_path_factory.mktemp("replay") / "take.mcap"
-    frames = write_take(path, samples=3000)
-    expected = []
-    for _, p in frames:
-        if p[0] == 0x10:
-            m = decode_message(p)
-            expected.append(
-                (m.sequence, m.device_time_us, m.topology_generation, m.counts, m.faults, m.flags)
-            )
-    return path, expected
+    return path, expected_samples(write_take(path, samples=3000))
 
 
 def test_replay_delivers_every_recorded_sample_exactly(take):

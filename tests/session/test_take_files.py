@@ -112,13 +112,19 @@ def test_file_cut_mid_chunk_loses_only_that_chunk(take_path, tmp_path):
         assert len(got) >= before - 1  # every earlier chunk is intact
 
 
-def test_corrupted_chunk_stops_the_scan_there(take_path, tmp_path):
-    path, frames = take_path
+def _damage_chunk(path, index: int):
+    """The take's bytes with one byte inside chunk `index`'s data flipped, and that chunk."""
     data = bytearray(path.read_bytes())
     with Take.open(path) as take:
-        chunk = take.chunks[10]
-    # Damage a byte inside the chunk's data and drop the summary (as after a crash).
+        chunk = take.chunks[index]
     data[chunk.offset + chunk.length - 20] ^= 0xFF
+    return data, chunk
+
+
+def test_corrupted_chunk_stops_the_scan_there(take_path, tmp_path):
+    path, frames = take_path
+    data, chunk = _damage_chunk(path, 10)
+    # ... and drop the summary (as after a crash).
     with Take.open(path) as take:
         summary_start = take.chunks[-1].offset + take.chunks[-1].length
     broken = tmp_path / "broken.mcap"
@@ -133,10 +139,7 @@ def test_corrupted_chunk_stops_the_scan_there(take_path, tmp_path):
 
 def test_corrupted_chunk_with_intact_summary_is_a_clear_error(take_path, tmp_path):
     path, _ = take_path
-    data = bytearray(path.read_bytes())
-    with Take.open(path) as take:
-        chunk = take.chunks[3]
-    data[chunk.offset + chunk.length - 20] ^= 0xFF
+    data, _ = _damage_chunk(path, 3)
     broken = tmp_path / "crc.mcap"
     broken.write_bytes(bytes(data))
     with Take.open(broken) as take, pytest.raises(SessionError, match="crc.mcap.*CRC|damaged"):

@@ -140,7 +140,8 @@ def test_record_key_toggles_the_recorder_hook(gl, simple):
     try:
         viewer.handle_key("r")
         assert recorder.recording
-        assert ("REC", (1.0, 0.35, 0.3, 1.0)) in viewer.status_lines()
+        rec = [(t, c) for t, c in viewer.status_lines() if t.startswith("REC")]
+        assert rec and rec[0][1] == (1.0, 0.35, 0.3, 1.0)
         viewer.handle_key("m")
         assert recorder.markers and len(recorder.markers) == 1
         viewer.handle_key("r")
@@ -200,6 +201,67 @@ def test_a_motion_without_meshes_shows_its_skeleton(gl, assets):
         image = np.frombuffer(fbo.read(components=3), dtype=np.uint8).reshape(360, 640, 3)
         yellow = (image[..., 0] > 200) & (image[..., 1] > 170) & (image[..., 2] < 120)
         assert yellow.sum() > 30
+    finally:
+        viewer.release()
+        fbo.release()
+
+
+def test_r_key_starts_and_saves_a_take_and_announces_it(gl, simple, tmp_path):
+    from device.recording import SessionRecorder, Take
+
+    paths = iter(tmp_path / f"take-{i}.mcap" for i in range(10))
+    recorder = SessionRecorder(lambda: next(paths), metadata={"character": "simple"})
+    said: list[str] = []
+    fbo = gl.simple_framebuffer((640, 360))
+    fbo.use()
+    options = ViewOptions(size=(640, 360), announce=said.append)
+    viewer = Viewer(gl, simple, RestPoseSource(simple), options, recorder=recorder)
+    try:
+        viewer.handle_key("r")
+        assert recorder.recording
+        rec = [t for t, _ in viewer.status_lines() if t.startswith("REC")]
+        assert rec and "take-0.mcap" in rec[0]
+        viewer.show_help = True
+        viewer.draw((640, 360))  # the help lists R once, under Recording
+        viewer.handle_key("m")
+        viewer.handle_key("r")
+        assert not recorder.recording
+        assert said == [f"take saved: {tmp_path / 'take-0.mcap'}"]
+        assert "take saved" in viewer._message
+        with Take.open(tmp_path / "take-0.mcap") as take:
+            assert take.recovery.complete
+            assert [m.label for m in take.markers()] == ["marker 0"]
+        assert not [t for t, _ in viewer.status_lines() if t.startswith("REC")]
+    finally:
+        recorder.stop()
+        viewer.release()
+        fbo.release()
+
+
+def test_help_lists_each_key_once(gl, simple):
+    source = AnimationSource(simple, simple.animations[0])
+
+    class Recorder:
+        recording = False
+        current_path = None
+
+    viewer, fbo = make_viewer(gl, simple, source, playback=source, recorder=Recorder())
+    try:
+        viewer.show_help = True
+        texts: list[str] = []
+        batch = viewer.hud.batch
+        original = batch.text
+
+        def spy(x, y, text, color, shadow=True):
+            texts.append(text)
+            return original(x, y, text, color, shadow)
+
+        batch.text = spy
+        viewer.handle_key("h")  # off
+        viewer.handle_key("h")  # on again: rebuilt with the spy
+        viewer.draw((640, 360))
+        assert texts.count("R") == 1 and texts.count("Space") == 1
+        assert "Recording" in texts and "Playback" in texts
     finally:
         viewer.release()
         fbo.release()

@@ -1,4 +1,4 @@
-// GPU skinning shared by the drawing and the transform-feedback programs.
+// GPU skinning of the transform-feedback pass (feedback.vert): each vertex skinned once a frame.
 // The renderer defines before this text:
 //   JOINT_COUNT  the character's joint count (the uniform arrays' length)
 //   INFLUENCES   4 or 8: how many influences the character's vertices use (4: one ivec4)
