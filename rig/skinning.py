@@ -217,7 +217,33 @@ def _check_palette(palette, columns: int, what: str) -> np.ndarray:
     return palette
 
 
-class LinearBlendSkinner:
+class _Skinner:
+    """The calling convention both skinners share; subclasses provide `_skin` and `_what`."""
+
+    num_joints: int
+    num_vertices: int
+    _what: str
+
+    def __call__(self, palette, out=None) -> tuple[np.ndarray, np.ndarray]:
+        """palette (J, 4, 4) -> (positions (V, 3), normals (V, 3)) float32 (written into `out`
+        = (positions, normals) when given)."""
+        palette = _check_palette(palette, self.num_joints, self._what)
+        positions, normals = _allocate_out(self.num_vertices, out)
+        self._skin(palette, positions, normals)
+        return positions, normals
+
+    def positions(self, palette, out=None) -> np.ndarray:
+        """palette (J, 4, 4) -> positions (V, 3) float32 only (no normals: less work)."""
+        palette = _check_palette(palette, self.num_joints, self._what)
+        positions = _allocate_positions(self.num_vertices, out)
+        self._skin(palette, positions, None)
+        return positions
+
+    def _skin(self, palette: np.ndarray, positions: np.ndarray, normals) -> None:
+        raise NotImplementedError
+
+
+class LinearBlendSkinner(_Skinner):
     """Linear blend skinning p' = sum_k w_k M_{j_k} p for one mesh; built once, called per frame.
 
     joints (V, K) int, weights (V, K), num_joints J, rest_positions (V, 3), rest_normals (V, 3).
@@ -259,20 +285,7 @@ class LinearBlendSkinner:
         self._t = np.empty((2, 3, c), dtype=np.float32)
         self._s = np.empty(c, dtype=np.float32)
 
-    def __call__(self, palette, out=None) -> tuple[np.ndarray, np.ndarray]:
-        """palette (J, 4, 4) -> (positions (V, 3), normals (V, 3)) float32 (written into `out`
-        = (positions, normals) when given)."""
-        palette = _check_palette(palette, self.num_joints, "linear blend skinning")
-        positions, normals = _allocate_out(self.num_vertices, out)
-        self._skin(palette, positions, normals)
-        return positions, normals
-
-    def positions(self, palette, out=None) -> np.ndarray:
-        """palette (J, 4, 4) -> positions (V, 3) float32 only (no normals: less work)."""
-        palette = _check_palette(palette, self.num_joints, "linear blend skinning")
-        positions = _allocate_positions(self.num_vertices, out)
-        self._skin(palette, positions, None)
-        return positions
+    _what = "linear blend skinning"
 
     def _skin(self, palette: np.ndarray, positions: np.ndarray, normals) -> None:
         k = 1 if normals is None else 2  # rows of the stacked (position, normal) work
@@ -309,7 +322,7 @@ class LinearBlendSkinner:
             _write_rows(normals[start:stop], nn)
 
 
-class DualQuaternionSkinner:
+class DualQuaternionSkinner(_Skinner):
     """Dual quaternion skinning (Kavan et al. 2008) for one mesh; built once, called per frame.
 
     Same interface as `LinearBlendSkinner`. Each vertex blends its influences' unit dual
@@ -367,20 +380,7 @@ class DualQuaternionSkinner:
         """Distinct (pivot, influence) joint pairs: the width of the sparse blend."""
         return len(self._pair_joint)
 
-    def __call__(self, palette, out=None) -> tuple[np.ndarray, np.ndarray]:
-        """palette (J, 4, 4) -> (positions (V, 3), normals (V, 3)) float32 (written into `out`
-        = (positions, normals) when given)."""
-        palette = _check_palette(palette, self.num_joints, "dual quaternion skinning")
-        positions, normals = _allocate_out(self.num_vertices, out)
-        self._skin(palette, positions, normals)
-        return positions, normals
-
-    def positions(self, palette, out=None) -> np.ndarray:
-        """palette (J, 4, 4) -> positions (V, 3) float32 only (no normals: less work)."""
-        palette = _check_palette(palette, self.num_joints, "dual quaternion skinning")
-        positions = _allocate_positions(self.num_vertices, out)
-        self._skin(palette, positions, None)
-        return positions
+    _what = "dual quaternion skinning"
 
     def _skin(self, palette: np.ndarray, positions: np.ndarray, normals) -> None:
         k = 1 if normals is None else 2  # rows of the stacked (position, normal) work
