@@ -8,8 +8,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 from .fakes import FakeArmature, PtyBridge
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -26,14 +24,6 @@ def rig(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
         cwd=ROOT,
         env=env,
     )
-
-
-def _sim_available() -> bool:
-    try:
-        from device.sim import SimulatedArmature  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 def check_monitor_lines(stdout: str, channels: int | None = None) -> list[dict]:
@@ -65,14 +55,12 @@ def test_monitor_json_over_a_pty() -> None:
     assert 300 < lines[-1]["rate_hz"] <= 520
 
 
-@pytest.mark.skipif(not _sim_available(), reason="device.sim (the simulated armature) missing")
 def test_monitor_mock_json() -> None:
     result = rig("monitor", "--mock", "--json", "--duration", "2")
     assert result.returncode == 0, result.stderr
     check_monitor_lines(result.stdout, channels=31)
 
 
-@pytest.mark.skipif(not _sim_available(), reason="device.sim (the simulated armature) missing")
 def test_devices_mock_lists_the_simulation() -> None:
     result = rig("devices", "--mock", "--json")
     assert result.returncode == 0, result.stderr

@@ -3,22 +3,16 @@ pseudo-terminal (or a fake hid.device), with unplugging, hot plug and link fault
 
 from __future__ import annotations
 
-import shutil
 import time
 
 import numpy as np
 import pytest
 
 from device.driver import Connected, Disconnected, Driver, Reconnected, Sample, TopologyChanged
+from device.sim import SimulatedArmature
 from device.transport import HidTransport
 
 from .test_driver import next_event, wait_for
-
-sim_module = pytest.importorskip("device.sim")
-if shutil.which("micropython") is None:
-    pytest.skip("the micropython binary is not installed", allow_module_level=True)
-
-SimulatedArmature = sim_module.SimulatedArmature
 
 
 @pytest.fixture

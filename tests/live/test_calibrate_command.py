@@ -17,7 +17,6 @@ def cfg(tmp_path, monkeypatch):
 
 
 def test_calibrate_mock_stores_offsets_per_module(cfg, capsys, monkeypatch):
-    pytest.importorskip("device.sim")
     monkeypatch.setattr("sys.stdin", io.StringIO("\n"))  # "press Enter"
     assert main(["calibrate", "--mock", "--samples", "8"]) == 0
     out = capsys.readouterr().out
@@ -35,7 +34,6 @@ def test_calibrate_needs_a_port_or_mock(capsys):
 
 
 def test_calibrate_without_input_asks_for_yes(monkeypatch, capsys):
-    pytest.importorskip("device.sim")
     monkeypatch.setattr("sys.stdin", io.StringIO(""))
     assert main(["calibrate", "--mock", "--samples", "3"]) == 2
     assert "--yes" in capsys.readouterr().err

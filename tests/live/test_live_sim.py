@@ -15,8 +15,6 @@ from rig.live import LivePipeline, close_device, open_device, sim_module_names
 from rig.skeleton import forward_kinematics
 from rig.transforms import quat_from_axis_angle, quat_rotate
 
-pytest.importorskip("device.sim")
-
 ELBOW = 0.8  # rad, left elbow
 KNEE = 0.5  # rad, right knee
 MOTION = {

@@ -3,6 +3,8 @@ window tests run `rig view` in a subprocess), test characters and a twisted-cyli
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -16,6 +18,8 @@ def gl():
     try:
         ctx = moderngl.create_standalone_context(require=330, backend="egl")
     except Exception as exc:  # no EGL / Mesa on this machine
+        if os.environ.get("CI"):  # CI installs Mesa: a missing context there is a failure
+            pytest.fail(f"no EGL OpenGL 3.3 context: {exc}")
         pytest.skip(f"no EGL OpenGL 3.3 context: {exc}")
     yield ctx
     ctx.release()

@@ -146,7 +146,9 @@ def x_display():
         return
     xvfb = shutil.which("Xvfb")
     if xvfb is None:
-        pytest.skip("no DISPLAY and no Xvfb")
+        if os.environ.get("CI"):  # .ci/run installs xvfb: a missing one there is a failure
+            pytest.fail("no DISPLAY and no Xvfb")
+        pytest.skip("no DISPLAY and no Xvfb (apt install xvfb xauth)")
     for number in range(91, 120):
         if (
             not Path(f"/tmp/.X11-unix/X{number}").exists()

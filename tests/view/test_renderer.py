@@ -77,10 +77,9 @@ def test_transform_feedback_matches_cpu_skinning(gl, assets, sample, mode):
 
 
 def test_default_character_feedback_matches_cpu(gl):
-    formats = pytest.importorskip("rig.formats")
-    if not hasattr(formats, "default_character"):
-        pytest.skip("rig.formats.default_character not available yet")
-    character = formats.default_character()
+    from rig.formats import default_character
+
+    character = default_character()
     renderer = Renderer(gl, character)
     try:
         _, palette, palette_dq = posed_palette(character, seed=3)

@@ -350,10 +350,8 @@ def test_saved_file_is_spec_clean_json(tmp_path, assets):
 
 
 def test_khronos_validator_reports_no_errors(tmp_path, assets):
+    # The session tests' runner, which installs the validator with npm when it is missing.
     validator = Path(__file__).resolve().parents[2] / "session" / "gltf_validator.py"
-    modules = Path.home() / ".cache" / "tangible-rig" / "node" / "node_modules" / "gltf-validator"
-    if not validator.is_file() or not modules.is_dir():
-        pytest.skip("the Khronos glTF-Validator is not installed here (see tests/session)")
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("_gv", validator)
