@@ -57,12 +57,6 @@ def run(args: argparse.Namespace) -> int:
         raise RigError(f"--frames must be at least 1, not {args.frames}")
     if args.video is not None and not args.offscreen:
         raise RigError("--video works with --offscreen only")
-    if not args.offscreen and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise DisplayError(
-            "no display (DISPLAY and WAYLAND_DISPLAY are unset): use `rig play TAKE --offscreen "
-            "--frames N --video out.mp4`, or start one (Xvfb :1 & export DISPLAY=:1)"
-        )
-
     from device.driver import Driver
     from device.recording import ReplayTransport
     from rig.live import LivePipeline
@@ -70,7 +64,13 @@ def run(args: argparse.Namespace) -> int:
     from rig.view.app import run_viewer
     from rig.view.cli_args import view_options
 
+    # Open the take first: a missing or broken file is the error to report, display or not.
     transport = ReplayTransport(args.take, speed=args.speed, loop=args.loop)
+    if not args.offscreen and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise DisplayError(
+            "no display (DISPLAY and WAYLAND_DISPLAY are unset): use `rig play TAKE --offscreen "
+            "--frames N --video out.mp4`, or start one (Xvfb :1 & export DISPLAY=:1)"
+        )
     character, _ = load_take_character(args.character, transport.take)
     settings = live_settings(transport.take)
     if args.mapping is not None:
