@@ -75,6 +75,9 @@ log = logging.getLogger("device.driver")
 
 _SAMPLE = int(MessageType.SAMPLE)
 _TOPOLOGY_TYPES = (TopologyBegin, ModuleInfo, TopologyEnd)
+# Longest the reader leaves received bytes undecoded while decoding is paused (a frame's
+# update takes ~1 ms; the cap keeps the link alive if the pausing thread never resumes).
+PAUSE_MAX_S = 0.004
 
 # ---------------------------------------------------------------------------------------------
 # Public data
@@ -330,6 +333,8 @@ class Driver:
         self._pending_reconnected: Reconnected | None = None
         self._expected_serial: str | None = None
         self._topology_received = False
+        self._decoding = threading.Event()  # cleared by pause_decoding()
+        self._decoding.set()
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -432,6 +437,18 @@ class Driver:
 
     def remove_frame_listener(self, fn: Callable[[bytes, int], None]) -> None:
         self._frame_listeners = [f for f in self._frame_listeners if f is not fn]
+
+    def pause_decoding(self) -> None:
+        """Until resume_decoding() (at most PAUSE_MAX_S), the reader thread stamps the bytes it
+        receives with their arrival time but decodes them only afterwards. For a frame loop:
+        numpy's indexing releases the GIL, and each release would otherwise hand the GIL to
+        the reader for its ~0.2 ms of per-sample Python, in the middle of the frame's update.
+        Samples arriving meanwhile are too late for that frame anyway; none are lost."""
+        self._decoding.clear()
+
+    def resume_decoding(self) -> None:
+        """End pause_decoding(): the reader decodes what arrived meanwhile."""
+        self._decoding.set()
 
     def stats(self) -> LinkStats:
         d = self._decoder
@@ -693,6 +710,9 @@ class Driver:
             return
         now = time.monotonic_ns()
         self._last_rx_ns = now
+        decoding = self._decoding
+        if not decoding.is_set():
+            decoding.wait(PAUSE_MAX_S)  # releases the GIL at once: see pause_decoding
         payloads = self._decoder.feed(data)
         if not payloads:
             return

@@ -499,6 +499,7 @@ class LivePipeline:
         self._stats_ns = 0
         self._closed = False
         self._poller: threading.Thread | None = None
+        self._updated = threading.Event()  # set after each update (for the poller)
         if driver is not None and callable(getattr(driver, "stats", None)):
             self._poller = threading.Thread(
                 target=_poll_stats, args=(weakref.ref(self),), name="rig-live-stats", daemon=True
@@ -516,6 +517,11 @@ class LivePipeline:
             getattr(driver, "add_sample_listener", None)
         )
         self._listener = self._on_sample  # one bound method object, to remove it again
+        pause = getattr(driver, "pause_decoding", None)
+        resume = getattr(driver, "resume_decoding", None)
+        self._pause_reader = (
+            (pause, resume) if callable(pause) and callable(resume) else (None, None)
+        )
         self._pin_plan()  # a pin that cannot be solved (no chain above its joint): RigError now
         self._logged: set[str] = set()
         topology = getattr(driver, "topology", None) if driver is not None else None
@@ -620,6 +626,20 @@ class LivePipeline:
 
     def update(self, now_ns: int | None = None) -> LiveFrame:
         """One frame: never blocks, no I/O. Returns the LiveFrame (buffers reused)."""
+        # The driver's reader leaves samples arriving during this update undecoded until it
+        # returns (Driver.pause_decoding): else each GIL release inside numpy hands it the
+        # GIL for its per-sample work, and the wall time of the update doubles at the p99.
+        pause, resume = self._pause_reader
+        if pause is not None:
+            pause()
+        try:
+            return self._update(now_ns)
+        finally:
+            if resume is not None:
+                resume()
+            self._updated.set()  # the stats poller runs now, between updates
+
+    def _update(self, now_ns: int | None) -> LiveFrame:
         now = time.monotonic_ns() if now_ns is None else int(now_ns)
         driver = self.driver
         new_sample = False
@@ -995,9 +1015,18 @@ def _driver_stats(driver: Any) -> Any:
 
 def _poll_stats(pipeline_ref: weakref.ref) -> None:
     """Refresh `pipeline._stats` every STATS_INTERVAL_NS until the pipeline is closed or
-    gone (holds no reference to it between polls). One reference assignment publishes."""
+    gone (holds no reference to it between polls). One reference assignment publishes.
+    Each poll waits for the end of an update (up to 0.1 s), so that driver.stats() (its
+    percentiles release and retake the GIL several times) runs between frames' updates."""
     while True:
         time.sleep(STATS_INTERVAL_NS / 1e9)
+        live = pipeline_ref()
+        if live is None or live._closed:
+            return
+        updated = live._updated
+        del live
+        updated.clear()
+        updated.wait(0.1)
         live = pipeline_ref()
         if live is None or live._closed:
             return

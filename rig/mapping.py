@@ -819,16 +819,29 @@ def _ro(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _hamilton_tensor() -> np.ndarray:
+    """(4, 16): row i = the (4, 4) matrix M_i with (a after b)_k = sum_ij a_i b_j M_i[j, k]."""
+    t = np.zeros((4, 4, 4))
+    x, y, z, w = range(4)
+    for (i, j), (k, sign) in {
+        (w, x): (x, 1), (x, w): (x, 1), (y, z): (x, 1), (z, y): (x, -1),
+        (w, y): (y, 1), (x, z): (y, -1), (y, w): (y, 1), (z, x): (y, 1),
+        (w, z): (z, 1), (x, y): (z, 1), (y, x): (z, -1), (z, w): (z, 1),
+        (w, w): (w, 1), (x, x): (w, -1), (y, y): (w, -1), (z, z): (w, -1),
+    }.items():  # fmt: skip
+        t[i, j, k] = sign
+    return t.reshape(4, 16)
+
+
+_HAMILTON = _hamilton_tensor()
+
+
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (N, 4) arrays (a after b), without the dtype checks of quat_mul."""
-    ax, ay, az, aw = a.T
-    bx, by, bz, bw = b.T
-    out = np.empty(a.shape)
-    out[:, 0] = aw * bx + ax * bw + ay * bz - az * by
-    out[:, 1] = aw * by - ax * bz + ay * bw + az * bx
-    out[:, 2] = aw * bz + ax * by - ay * bx + az * bw
-    out[:, 3] = aw * bw - ax * bx - ay * by - az * bz
-    return out
+    """Hamilton product of (N, 4) arrays (a after b), without the dtype checks of quat_mul.
+    Two matmuls with a constant tensor rather than ~20 small ufunc calls: this runs several
+    times per displayed frame, where each numpy call's overhead is most of its cost."""
+    m = (a @ _HAMILTON).reshape(-1, 4, 4)
+    return (b[:, None, :] @ m)[:, 0]
 
 
 def _rotation_vector(q: np.ndarray) -> np.ndarray:

@@ -294,3 +294,32 @@ def test_samples_are_read_only(device: FakeArmature) -> None:
         for array in (sample.counts, sample.angles, sample.faults):
             with pytest.raises(ValueError):
                 array[0] = 0
+
+
+def test_paused_decoding_loses_nothing_and_keeps_arrival_times(device: FakeArmature) -> None:
+    """A frame loop pauses decoding during its update: the reader waits (at most PAUSE_MAX_S
+    per read, so the link stays alive when nobody resumes), stamps bytes on arrival, and
+    decodes them all afterwards."""
+    from device.driver import PAUSE_MAX_S
+
+    with Driver(device.transport, rate_hz=500) as driver:
+        next_event(driver, Connected)
+        seen: list[tuple[int, int, int]] = []  # (sequence, host_time_ns, decoded at ns)
+        driver.add_sample_listener(
+            lambda s: seen.append((s.sequence, s.host_time_ns, time.monotonic_ns()))
+        )
+        wait_for(lambda: len(seen) > 5, what="samples")
+        driver.pause_decoding()
+        paused_at = time.monotonic_ns()
+        time.sleep(0.15)  # far longer than PAUSE_MAX_S: the cap keeps samples flowing
+        during = [s for s in seen if s[2] > paused_at]
+        driver.resume_decoding()
+        count = len(seen)
+        wait_for(lambda: len(seen) > count + 20, what="samples after resume")
+        sequences = [s[0] for s in seen]
+        assert sequences == list(range(sequences[0], sequences[0] + len(sequences)))
+        assert during, "a pause never stops the link for longer than PAUSE_MAX_S"
+        # while paused, samples are stamped when their bytes arrived, before being decoded
+        assert all(decoded >= stamped for _, stamped, decoded in during)
+        assert max(decoded - stamped for _, stamped, decoded in during) > 0.5 * PAUSE_MAX_S * 1e9
+        assert driver.stats().dropped == 0
