@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from device.driver import Driver
     from device.recording import ReplayTransport
     from rig.live import LivePipeline
-    from rig.session import live_settings, load_take_character
+    from rig.session import live_settings, load_take_character, recorded_ik
     from rig.view.app import run_viewer
     from rig.view.cli_args import view_options
 
@@ -73,6 +73,8 @@ def run(args: argparse.Namespace) -> int:
         )
     character, _ = load_take_character(args.character, transport.take)
     settings = live_settings(transport.take)
+    # The pins and grounding the take was recorded with, as the export uses them.
+    settings["pins"], settings["ground"] = recorded_ik(transport.take, character.skeleton)
     if args.mapping is not None:
         settings["mapping_overrides"] = args.mapping
     if args.start:

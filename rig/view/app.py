@@ -564,6 +564,11 @@ class Viewer:
                     WHITE,
                 )
             )
+            # Mapping and calibration warnings (a file ignored after a hot-plug, an override
+            # for a module that is not plugged in): at most two, each cut to one HUD line.
+            for warning in tuple(status_field(status, "warnings", default=()) or ())[:2]:
+                text = str(warning)
+                lines.append((f"warning: {text[:90]}{'...' if len(text) > 90 else ''}", WARN))
         elif self.playback is None:
             lines.append(("no device: rest pose", DIM))
         if self.playback is not None:

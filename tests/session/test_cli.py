@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.session.helpers import write_take
@@ -194,3 +195,31 @@ def test_record_mock_then_info_and_export(takes):
     header = (folder / "mock.csv").read_text().splitlines()[0].split(",")
     assert len(header) == 1 + 31
     assert any(name.startswith("l_elbow-") for name in header)  # the assembly's names
+
+
+def test_play_uses_the_pins_the_take_was_recorded_with(tmp_path, monkeypatch):
+    """`rig play` builds its pipeline with the recorded IK pins and grounding, as `rig export`
+    does, so a replay shows the pose the animator saw."""
+    import rig.live
+    from rig.cli import main
+
+    take = tmp_path / "pinned.mcap"
+    ik = {
+        "ground": False,
+        "pins": {"l_hand": {"joint": "l_hand", "target": [0.4, 1.2, 0.2], "enabled": True}},
+    }
+    write_humanoid_take(take, 1.0, metadata={"character": {"path": "default"}, "ik": ik})
+    built = []
+    real = rig.live.LivePipeline
+
+    def capture(*args, **kwargs):
+        built.append(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(rig.live, "LivePipeline", capture)
+    assert main(["play", str(take), "--offscreen", "--frames", "3", "--size", "160x120"]) == 0
+    (kwargs,) = built
+    assert kwargs["ground"] is False
+    assert set(kwargs["pins"]) == {"l_hand"}
+    assert kwargs["pins"]["l_hand"].joint == "l_hand" and kwargs["pins"]["l_hand"].enabled
+    np.testing.assert_allclose(kwargs["pins"]["l_hand"].target, [0.4, 1.2, 0.2])

@@ -265,3 +265,33 @@ def test_help_lists_each_key_once(gl, simple):
     finally:
         viewer.release()
         fbo.release()
+
+
+def test_hud_shows_mapping_warnings(gl, humanoid):
+    """Warnings of the live pipeline (a mapping file ignored after a hot-plug, an override for
+    a module that is not plugged in) reach the HUD, each on one line."""
+    from dataclasses import replace
+
+    from rig.live import LivePipeline
+
+    pipeline = LivePipeline(humanoid, None, calibration=False)
+    long_warning = "mapping file ignored: my.toml:3 (joints.l_elbow.gain): " + "x" * 200
+
+    class WarningSource:
+        def update(self, now_ns=None):
+            frame = pipeline.update(now_ns)
+            return replace(frame, status=replace(frame.status, warnings=(long_warning,)))
+
+        def __getattr__(self, name):
+            return getattr(pipeline, name)
+
+    viewer, fbo = make_viewer(gl, humanoid, WarningSource())
+    try:
+        viewer.draw()
+        warnings = [t for t, _ in viewer.status_lines() if t.startswith("warning:")]
+        assert len(warnings) == 1
+        assert warnings[0].startswith("warning: mapping file ignored: my.toml:3")
+        assert len(warnings[0]) < 110
+    finally:
+        viewer.release()
+        fbo.release()
