@@ -3,7 +3,7 @@
     python bench/bench_weights.py [--obj ../shared/assets/mesh/makehuman_base_hm08.obj]
                                   [--repeats 3] [--voxels 128]
 
-The `body` group of the OBJ (quads, split into triangles inside) is the skin; the joint
+The `body` group of the OBJ (quads, read as triangles) is the skin; the joint
 positions are the centroids of the `joint-*` helper groups; the skeleton is a 23-joint body
 (spine, neck, head, clavicles, arms, legs, no fingers or toes). Prints seconds per stage
 (laplacian, visibility, solve) as the median of the repeats. Times are noisy on a shared
@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rig.formats.mesh import group_centroids, read_obj
 from rig.skeleton import Skeleton
 from rig.weights import bone_heat, bone_segments
 
@@ -39,24 +40,6 @@ JOINTS = (
 )  # fmt: skip
 
 
-def read_obj_groups(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Vertices (N, 3) and each `g` group's faces (F, n), 0-based."""
-    verts: list[list[str]] = []
-    groups: dict[str, list[list[int]]] = {}
-    current = "default"
-    with open(path) as f:
-        for line in f:
-            if line.startswith("v "):
-                verts.append(line.split()[1:4])
-            elif line.startswith("g "):
-                current = line.split(maxsplit=1)[1].strip()
-            elif line.startswith("f "):
-                groups.setdefault(current, []).append(
-                    [int(t.split("/")[0]) - 1 for t in line.split()[1:]]
-                )
-    return np.array(verts, dtype=np.float64), {k: np.array(v) for k, v in groups.items()}
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--obj", type=Path, default=DEFAULT_OBJ)
@@ -65,21 +48,17 @@ def main() -> None:
     args = ap.parse_args()
 
     t = time.perf_counter()
-    vertices, groups = read_obj_groups(args.obj)
-    body = groups["body"]
-    used = np.unique(body)
-    remap = np.full(len(vertices), -1)
-    remap[used] = np.arange(len(used))
+    helpers = group_centroids(args.obj)
+    verts, triangles, _ = read_obj(args.obj, ["body"])
     names = [n for n, _ in JOINTS]
     parents = [-1 if p is None else names.index(p) for _, p in JOINTS]
-    pos = np.array([vertices[np.unique(groups[f"joint-{n}"])].mean(axis=0) for n in names])
+    pos = np.array([helpers[f"joint-{n}"] for n in names])
     skeleton = Skeleton.from_world_positions(names, parents, pos)
-    verts, quads = vertices[used], remap[body]
     t_parse = time.perf_counter() - t
     segments, _ = bone_segments(skeleton.parents, pos)
 
     runs = [
-        bone_heat(verts, quads, skeleton, voxel_resolution=args.voxels, progress=False)
+        bone_heat(verts, triangles, skeleton, voxel_resolution=args.voxels, progress=False)
         for _ in range(args.repeats)
     ]
     med = {k: statistics.median(r.timings[k] for r in runs) for k in runs[0].timings}
@@ -87,7 +66,7 @@ def main() -> None:
     notes = runs[0].notes or ["none"]
 
     print(
-        f"\nbone heat weights, MakeHuman hm08 body: {len(verts):,} vertices, {2 * len(quads):,} "
+        f"\nbone heat weights, MakeHuman hm08 body: {len(verts):,} vertices, {len(triangles):,} "
         f"triangles, {skeleton.num_joints} joints / {len(segments)} bone segments, "
         f"voxel resolution {args.voxels}, 4 influences (OBJ parse {t_parse:.2f} s, not counted)\n"
     )

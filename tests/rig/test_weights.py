@@ -310,25 +310,6 @@ def test_cotangent_laplacian_and_inside_volume_basics():
 # ----------------------------------------------------------------------------- MakeHuman
 
 
-def read_obj_groups(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Vertices (N, 3) and, per `g` group, its faces (F, n) as 0-based indices (polygons of one
-    size per group, as in the MakeHuman base mesh)."""
-    verts: list[list[str]] = []
-    groups: dict[str, list[list[int]]] = {}
-    current = "default"
-    with open(path) as f:
-        for line in f:
-            if line.startswith("v "):
-                verts.append(line.split()[1:4])
-            elif line.startswith("g "):
-                current = line.split(maxsplit=1)[1].strip()
-            elif line.startswith("f "):
-                groups.setdefault(current, []).append(
-                    [int(t.split("/")[0]) - 1 for t in line.split()[1:]]
-                )
-    return np.array(verts, dtype=np.float64), {k: np.array(v) for k, v in groups.items()}
-
-
 MAKEHUMAN_JOINTS = (
     # name, parent
     ("pelvis", None), ("spine-4", "pelvis"), ("spine-3", "spine-4"), ("spine-2", "spine-3"),
@@ -343,22 +324,21 @@ MAKEHUMAN_JOINTS = (
 
 
 def makehuman_body(path: Path):
-    """(vertices (V, 3), quads (F, 4), Skeleton) of the `body` group; joint positions are the
-    centroids of the `joint-*` helper groups."""
-    vertices, groups = read_obj_groups(path)
-    body = groups["body"]
-    used = np.unique(body)
-    remap = np.full(len(vertices), -1)
-    remap[used] = np.arange(len(used))
+    """(vertices (V, 3), triangles (F, 3), Skeleton) of the `body` group; joint positions are
+    the centroids of the `joint-*` helper groups."""
+    from rig.formats.mesh import group_centroids, read_obj
+
+    helpers = group_centroids(path)
+    vertices, triangles, _ = read_obj(path, ["body"])
     names = [n for n, _ in MAKEHUMAN_JOINTS]
     parents = [-1 if p is None else names.index(p) for _, p in MAKEHUMAN_JOINTS]
-    pos = np.array([vertices[np.unique(groups[f"joint-{n}"])].mean(axis=0) for n in names])
-    return vertices[used], remap[body], Skeleton.from_world_positions(names, parents, pos)
+    pos = np.array([helpers[f"joint-{n}"] for n in names])
+    return vertices, triangles, Skeleton.from_world_positions(names, parents, pos)
 
 
 def test_makehuman_body_hands_follow_the_hand_or_forearm(assets):
-    vertices, quads, skeleton = makehuman_body(assets / "mesh" / "makehuman_base_hm08.obj")
-    result = bone_heat(vertices, quads, skeleton, progress=False)
+    vertices, triangles, skeleton = makehuman_body(assets / "mesh" / "makehuman_base_hm08.obj")
+    result = bone_heat(vertices, triangles, skeleton, progress=False)
     joints, weights = result.joints, result.weights
     check_weights(joints, weights, len(vertices), 4, skeleton.num_joints)
     assert result.num_components == 1
