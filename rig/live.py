@@ -771,18 +771,8 @@ class LivePipeline:
         self._held -= {int(j) for j in np.flatnonzero(mapping.driven_bones)}
         self._dirty = True
 
-    def _consume_filtered(self, sample: Any, filtered: np.ndarray) -> None:
-        """A sample the reader thread already calibrated and filtered."""
-        self._last_sample = sample
-        if self._link in ("connecting", "reconnecting"):
-            self._link = "streaming"
-        self._had_sample = True
-        self._faults = int(np.count_nonzero(sample.faults))
-        self._raw[:] = sample.angles
-        self._filtered[:] = filtered
-        self.mapping.apply(self._filtered, self._mapped)
-
-    def _consume(self, sample: Any) -> None:
+    def _note_sample(self, sample: Any) -> None:
+        """Bookkeeping of every consumed sample: link state, faults, raw angles."""
         self._last_sample = sample
         # not from "unplugged": a sample read just before the cable came out is no reconnect
         if self._link in ("connecting", "reconnecting"):
@@ -790,6 +780,15 @@ class LivePipeline:
         self._had_sample = True
         self._faults = int(np.count_nonzero(sample.faults))
         self._raw[:] = sample.angles
+
+    def _consume_filtered(self, sample: Any, filtered: np.ndarray) -> None:
+        """A sample the reader thread already calibrated and filtered."""
+        self._note_sample(sample)
+        self._filtered[:] = filtered
+        self.mapping.apply(self._filtered, self._mapped)
+
+    def _consume(self, sample: Any) -> None:
+        self._note_sample(sample)
         apply_offsets(self._raw, self._offsets, out=self._calibrated)
         t_us = int(sample.device_time_us)
         if self._last_device_us is not None and t_us < self._last_device_us:

@@ -10,16 +10,8 @@
 import json
 import math
 
-KINDS = {
-    "HUB": 0,
-    "TWIST": 1,
-    "BEND": 2,
-    "TWIST_BEND_TWIST": 3,
-    "TWIST_UNIVERSAL_TWIST": 4,
-    "SPLITTER": 5,
-    "TERMINAL": 6,
-    "EXTENSION": 7,
-}
+from armature.protocol import KINDS
+
 KIND_AXES = {0: [], 1: [1], 2: [0], 3: [1, 0, 1], 4: [1, 0, 2, 1], 5: [], 6: [], 7: []}
 KIND_PORTS = {
     0: (1, 5),

@@ -8,17 +8,7 @@ import json
 from binascii import crc32
 
 import machine
-
-KINDS = {
-    "HUB": 0,
-    "TWIST": 1,
-    "BEND": 2,
-    "TWIST_BEND_TWIST": 3,
-    "TWIST_UNIVERSAL_TWIST": 4,
-    "SPLITTER": 5,
-    "TERMINAL": 6,
-    "EXTENSION": 7,
-}
+from armature.protocol import KINDS
 
 
 def unique_module_id():

@@ -28,6 +28,8 @@
 
 import struct
 
+from armature import protocol as P
+
 OP_IDENTIFY = 1
 OP_READ = 2
 OP_ZERO = 3
@@ -44,12 +46,7 @@ def request(op, route=b"", args=b""):
 def identity_record(module_id, kind, axes, ports, connected):
     """axes: list of (axis, bits, zero_counts, polarity); ports: list of (rotation4, offset3)."""
     parts = [struct.pack("<IBBBB", module_id, kind, len(axes), len(ports), connected)]
-    for axis, bits, zero, polarity in axes:
-        parts.append(struct.pack("<BBHb", axis, bits, zero, polarity))
-    for rot, off in ports:
-        parts.append(
-            struct.pack("<hhhhhhh", rot[0], rot[1], rot[2], rot[3], off[0], off[1], off[2])
-        )
+    P.pack_axes_ports(parts, axes, ports)
     return b"".join(parts)
 
 

@@ -71,6 +71,30 @@ KIND_SPLITTER = 5
 KIND_TERMINAL = 6
 KIND_EXTENSION = 7
 
+
+def pack_axes_ports(parts, axes, ports):
+    """Append the axis (5 bytes) and port (14 bytes) records of PROTOCOL.md section 5 to parts.
+    axes: (axis, bits, zero_counts, polarity); ports: (rotation Q14 x4, offset mm x3)."""
+    for axis, bits, zero, polarity in axes:
+        parts.append(struct.pack("<BBHb", axis, bits, zero, polarity))
+    for rot, off in ports:
+        parts.append(
+            struct.pack("<hhhhhhh", rot[0], rot[1], rot[2], rot[3], off[0], off[1], off[2])
+        )
+
+
+# Kind names as assembly and provisioning files spell them.
+KINDS = {
+    "HUB": 0,
+    "TWIST": 1,
+    "BEND": 2,
+    "TWIST_BEND_TWIST": 3,
+    "TWIST_UNIVERSAL_TWIST": 4,
+    "SPLITTER": 5,
+    "TERMINAL": 6,
+    "EXTENSION": 7,
+}
+
 ALL_MODULES = 0xFFFFFFFF
 
 # Exact body length of every host command (type -> length), and its struct layout.
@@ -333,12 +357,7 @@ def module_payload(generation, index, module_id, kind, parent_id, parent_port, a
             len(ports),
         )
     ]
-    for axis, bits, zero, polarity in axes:
-        parts.append(struct.pack("<BBHb", axis, bits, zero, polarity))
-    for rot, off in ports:
-        parts.append(
-            struct.pack("<hhhhhhh", rot[0], rot[1], rot[2], rot[3], off[0], off[1], off[2])
-        )
+    pack_axes_ports(parts, axes, ports)
     return b"".join(parts)
 
 
