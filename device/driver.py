@@ -11,6 +11,14 @@ device goes away (found again by its USB serial number, since the port name may 
 The application thread only reads `latest()`, iterates `samples()`, drains `events` and sends
 commands (`set_rate`, `zero_calibrate`), which wait for the device's ACK.
 
+Nothing the device sends can make the driver grow without bound or flood the host: `events`
+keeps the newest EVENT_QUEUE_MAX events (an application that never drains it loses the
+oldest, counted in `LinkStats.events_dropped`); the device's LOG lines reach the log (and
+`events`) at most LOG_LINES_PER_S a second, the rest counted in `LinkStats.log_suppressed`;
+sequence jumps no lost samples can explain count as `resyncs`, not as drops, and impossible
+latencies (a device clock that steps back or runs wild) are left out of the percentiles and
+counted in `latency_rejected`.
+
 Listeners run on the reader thread and must be quick: `add_sample_listener(fn(Sample))`,
 `add_frame_listener(fn(payload: bytes, host_time_ns: int))`. The frame listener receives
 every frame that passed the framing checks (COBS, length, CRC), as its payload (type byte +
@@ -25,6 +33,7 @@ import logging
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -32,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from device.errors import (
+    DeviceBusyError,
     DeviceError,
     DisconnectedError,
     HandshakeError,
@@ -75,9 +85,23 @@ log = logging.getLogger("device.driver")
 
 _SAMPLE = int(MessageType.SAMPLE)
 _TOPOLOGY_TYPES = (TopologyBegin, ModuleInfo, TopologyEnd)
+_TOPOLOGY_TYPE_BYTES = frozenset(int(t.TYPE) for t in _TOPOLOGY_TYPES)
 # Longest the reader leaves received bytes undecoded while decoding is paused (a frame's
 # update takes ~1 ms; the cap keeps the link alive if the pausing thread never resumes).
 PAUSE_MAX_S = 0.004
+# Events kept for an application that does not drain `events` (the oldest are dropped): a
+# TopologyChanged of 64 modules holds ~64 kB, so a topology flood stays under ~8 MB.
+EVENT_QUEUE_MAX = 128
+# Device LOG lines passed on per second (per driver, i.e. per hub); the rest are counted and
+# summed up in one line, so a LOG flood cannot fill stderr and starve the viewer.
+LOG_LINES_PER_S = 20
+# Latencies outside [-(half the PING round trip + LATENCY_SLACK_NS), LATENCY_MAX_NS] cannot
+# be real (the clock offset estimate is off by at most half a round trip): not in the stats.
+LATENCY_MAX_NS = 10_000_000_000
+LATENCY_SLACK_NS = 1_000_000
+# How long START_STREAM is retried while the device answers BUSY (a topology scan), and how
+# often: the scan of a healthy armature ends within a few hundred milliseconds.
+BUSY_RETRY_S = 0.1
 
 # ---------------------------------------------------------------------------------------------
 # Public data
@@ -154,6 +178,14 @@ class LinkStats:
     latency_p99_ms: float | None
     rtt_ms: float | None  # smallest PING round trip in the sync window
     topology_generation: int | None
+    # Added later, with defaults: code that builds LinkStats positionally keeps working.
+    resyncs: int = 0  # sequence jumps no loss explains (backwards, or > 1 s of samples ahead)
+    latency_rejected: int = 0  # impossible latencies left out of the percentiles
+    log_suppressed: int = 0  # device LOG lines over LOG_LINES_PER_S, not logged nor queued
+    events_dropped: int = 0  # oldest events dropped from a full `Driver.events`
+    # the header of the last sample counted in `stale` (what did not fit the topology)
+    stale_generation: int | None = None
+    stale_channels: int | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -172,6 +204,12 @@ class LinkStats:
             "latency_ms": {"p50": self.latency_p50_ms, "p99": self.latency_p99_ms},
             "rtt_ms": self.rtt_ms,
             "topology_generation": self.topology_generation,
+            "resyncs": self.resyncs,
+            "latency_rejected": self.latency_rejected,
+            "log_suppressed": self.log_suppressed,
+            "events_dropped": self.events_dropped,
+            "stale_generation": self.stale_generation,
+            "stale_channels": self.stale_channels,
         }
 
 
@@ -197,6 +235,55 @@ class _Ring:
         return self.values[:n].copy()
 
 
+class EventQueue:
+    """`Driver.events`: a FIFO of `DeviceEvent`s that never holds more than `maxsize`.
+
+    The consumer API of `queue.SimpleQueue` (`get(block, timeout)`, `get_nowait()`,
+    `empty()`, `qsize()`; `queue.Empty` when there is nothing). `put` never blocks the reader
+    thread: when full it drops the oldest event and counts it in `dropped`, so an application
+    that never drains the queue keeps a bounded backlog instead of growing without end.
+    """
+
+    def __init__(self, maxsize: int = EVENT_QUEUE_MAX) -> None:
+        if maxsize < 1:
+            raise ValueError(f"EventQueue maxsize must be at least 1, not {maxsize}")
+        self.maxsize = maxsize
+        self.dropped = 0
+        self._items: deque[DeviceEvent] = deque()
+        self._cond = threading.Condition(threading.Lock())
+
+    def put(self, item: DeviceEvent, block: bool = True, timeout: float | None = None) -> None:
+        """Append `item`, dropping the oldest event if full (`block`, `timeout`: ignored, as
+        in SimpleQueue, whose put never blocks either)."""
+        with self._cond:
+            if len(self._items) >= self.maxsize:
+                self._items.popleft()
+                self.dropped += 1
+            self._items.append(item)
+            self._cond.notify()
+
+    def put_nowait(self, item: DeviceEvent) -> None:
+        self.put(item)
+
+    def get(self, block: bool = True, timeout: float | None = None) -> DeviceEvent:
+        """The oldest event; waits up to `timeout` s (forever if None) when `block`, else
+        raises queue.Empty at once."""
+        with self._cond:
+            if not self._items:
+                if not block or not self._cond.wait_for(lambda: self._items, timeout):
+                    raise queue.Empty
+            return self._items.popleft()
+
+    def get_nowait(self) -> DeviceEvent:
+        return self.get(block=False)
+
+    def empty(self) -> bool:
+        return not self._items
+
+    def qsize(self) -> int:
+        return len(self._items)
+
+
 class _ClockSync:
     """Device -> host clock offset from PING round trips: the minimum-RTT ping of a window.
 
@@ -210,12 +297,15 @@ class _ClockSync:
         self._recent: list[tuple[int, int]] = []  # (rtt_ns, offset_ns)
         self.offset_ns: int | None = None
         self.rtt_ns: int | None = None
+        # Smallest latency that can be real: the offset is off by at most half a round trip.
+        self.min_latency_ns = -LATENCY_SLACK_NS
 
     def reset(self) -> None:
         self._pending.clear()
         self._recent.clear()
         self.offset_ns = None
         self.rtt_ns = None
+        self.min_latency_ns = -LATENCY_SLACK_NS
 
     def sent(self, ping_token: int, host_ns: int) -> None:
         self._pending[ping_token] = host_ns
@@ -233,6 +323,7 @@ class _ClockSync:
         if len(self._recent) > self._window:
             del self._recent[0]
         self.rtt_ns, self.offset_ns = min(self._recent)
+        self.min_latency_ns = -(self.rtt_ns // 2 + LATENCY_SLACK_NS)
 
 
 def _version_advice(device_major: int) -> str:
@@ -290,7 +381,8 @@ class Driver:
         self._silence_timeout_s = silence_timeout_s
         self.reconnect_timeout_s = reconnect_timeout_s
 
-        self.events: queue.SimpleQueue[DeviceEvent] = queue.SimpleQueue()
+        # Bounded (EventQueue): the oldest events go when an application never drains it.
+        self.events = EventQueue()
         self._latest: Sample | None = None
         self._topology: Topology | None = None
         self._hello: Hello | None = None
@@ -319,11 +411,22 @@ class Driver:
         self._samples = 0
         self._dropped = 0
         self._stale = 0
+        self._stale_layout: tuple[int, int] | None = None  # (generation, channels) last stale
         self._protocol_errors = 0
         self._reconnects = 0
         self._lost_in_reconnects = 0
         self._last_sequence: int | None = None
         self._last_sample_host_ns: int | None = None
+        self._last_device_us = -1  # device time of the last sample (-1: none this connection)
+        self._resyncs = 0
+        self._latency_rejected = 0
+        self._clock_reset_ns = 0  # when a device clock step last reset the clock sync
+        # LOG rate limit: a one-second window, lines passed and suppressed in it.
+        self._log_window_ns = 0
+        self._log_lines = 0
+        self._log_window_suppressed = 0
+        self._log_suppressed = 0
+        self._topology_problem: str | None = None  # why the last topology was refused
         self._reconnect_gap: tuple[int, Sample | None] | None = None  # (disconnect ns, last)
         self._arrivals = _Ring(4096)
         self._latencies = _Ring(2048)
@@ -471,6 +574,8 @@ class Driver:
             malformed=d.malformed + self._protocol_errors,
             oversize=d.oversize,
             stale=self._stale,
+            stale_generation=None if self._stale_layout is None else self._stale_layout[0],
+            stale_channels=None if self._stale_layout is None else self._stale_layout[1],
             bytes_discarded=d.bytes_discarded,
             reconnects=self._reconnects,
             lost_in_reconnects=self._lost_in_reconnects,
@@ -479,6 +584,10 @@ class Driver:
             latency_p99_ms=p99,
             rtt_ms=None if rtt is None else round(rtt / 1e6, 3),
             topology_generation=None if topo is None else topo.generation,
+            resyncs=self._resyncs,
+            latency_rejected=self._latency_rejected,
+            log_suppressed=self._log_suppressed,
+            events_dropped=self.events.dropped,
         )
 
     # -- commands (any thread) ---------------------------------------------------------------
@@ -589,6 +698,9 @@ class Driver:
                 if not self._reconnect_wait():
                     return
             except (ProtocolVersionError, TopologyError) as exc:
+                self._error = exc  # before the event: a consumer woken by it finds the reason
+                if self._connected:  # refused in the middle of a stream: say why it ended
+                    self._on_disconnect(str(exc))
                 self._fail(exc)
                 return
             except DeviceError as exc:
@@ -682,6 +794,7 @@ class Driver:
         self._assembler.reset()
         self._clock.reset()
         self._last_sequence = None
+        self._last_device_us = -1
         old_topology = self._topology
         self._expected_serial = None if first or self._hello is None else self._hello.serial_number
         self._handshake(transport)
@@ -774,11 +887,22 @@ class Driver:
 
     def _request_topology_and_wait(self, transport: Transport) -> None:
         self._topology_received = False
+        self._topology_problem = None
+        self._assembler.problem = None
         start = time.monotonic()
         next_request = start
         while not self._topology_received:
             now = time.monotonic()
             if now - start > self.topology_timeout_s:
+                problem = self._topology_problem or self._assembler.problem
+                if problem is not None:
+                    # The device did answer, with something unusable: say what, since
+                    # replugging will not fix a module that reports nonsense.
+                    raise HandshakeError(
+                        f"{transport.info.path}: the armature sent an invalid topology: "
+                        f"{problem}; check the module it names (reseat or replace it) and "
+                        "its firmware, or replug the hub"
+                    )
                 raise HandshakeError(
                     f"{transport.info.path}: the armature sent no complete topology within "
                     f"{self.topology_timeout_s:g} s; replug it"
@@ -791,7 +915,12 @@ class Driver:
                 raise DisconnectedError("stopping")
 
     def _start_stream(self, transport: Transport) -> None:
-        for _attempt in range(3):
+        """START_STREAM until ACKed: up to 3 unanswered tries; BUSY (the hub is scanning its
+        module bus) is retried every BUSY_RETRY_S for 2 * command_timeout_s (start() allows
+        for that), then reported as what it is."""
+        unanswered = 0
+        busy_since: float | None = None
+        while True:
             token = self._token()
             entry: list[Any] = [threading.Event(), None]
             with self._pending_lock:
@@ -805,7 +934,27 @@ class Driver:
                 with self._pending_lock:
                     self._pending.pop(token, None)
             status = entry[1]
-            if status is None or status == AckStatus.BUSY:
+            if status is None:
+                unanswered += 1
+                if unanswered >= 3:
+                    break
+                continue
+            if status == AckStatus.BUSY:
+                now = time.monotonic()
+                if busy_since is None:
+                    busy_since = now
+                elif now - busy_since >= 2 * self.command_timeout_s:
+                    raise DeviceBusyError(
+                        f"{transport.info.path}: the armature answered BUSY to START_STREAM "
+                        f"for {now - busy_since:.1f} s: its hub is still scanning the module "
+                        "bus (a scan that never ends usually means a loose or faulty module); "
+                        "check that every module is seated, then replug the hub"
+                    )
+                retry = now + BUSY_RETRY_S
+                while time.monotonic() < retry:  # keep reading: a new topology may arrive
+                    self._pump(0.02)
+                    if self._stop.is_set():
+                        raise DisconnectedError("stopping")
                 continue
             if status == AckStatus.BAD_ARGUMENT:
                 top = self._hello.max_rate_hz if self._hello else "?"
@@ -816,7 +965,9 @@ class Driver:
                 )
             self._check_status(status, "START_STREAM")
             return
-        raise HandshakeError(f"{transport.info.path}: the armature did not ACK START_STREAM")
+        raise HandshakeError(
+            f"{transport.info.path}: the armature did not ACK START_STREAM (3 tries); replug it"
+        )
 
     def _send_ping(self) -> None:
         token = self._token()
@@ -841,6 +992,8 @@ class Driver:
             now = time.monotonic_ns()
             if now >= self._next_ping_ns:
                 self._send_ping()
+            if self._log_window_suppressed and now - self._log_window_ns >= 1_000_000_000:
+                self._end_log_window(now)  # the flood stopped: still say how much was cut
             if now - self._last_rx_ns > silence:
                 raise DisconnectedError(
                     f"{self._describe()}: no data for {silence / 1e9:g} s (device stalled)"
@@ -860,6 +1013,7 @@ class Driver:
             return
         if topology is None or gen != topology.generation or c != topology.channel_count:
             self._stale += 1
+            self._stale_layout = (gen, c)  # one reference assignment: read by stats()
             return
         counts = np.frombuffer(payload, "<u2", c, SAMPLE_HEAD_SIZE)
         faults = np.unpackbits(
@@ -874,14 +1028,23 @@ class Driver:
         last = self._last_sequence
         if last is not None:
             gap = (seq - last - 1) & 0xFFFFFFFF
-            if 0 < gap < 0x80000000:
-                self._dropped += gap
+            if gap:
+                self._sequence_gap(gap, host_ns)  # rare: its arithmetic stays off this path
         self._last_sequence = seq
+        self._last_sample_host_ns = host_ns
         self._samples += 1
         self._arrivals.push(host_ns)
-        offset = self._clock.offset_ns
-        if offset is not None:
-            self._latencies.push((host_ns - (t_us * 1000 - offset)) / 1e6)
+        clock = self._clock
+        offset = clock.offset_ns
+        if t_us < self._last_device_us:
+            self._device_clock_stepped_back(host_ns)
+        elif offset is not None:
+            latency_ns = host_ns - t_us * 1000 + offset
+            if clock.min_latency_ns <= latency_ns <= LATENCY_MAX_NS:
+                self._latencies.push(latency_ns / 1e6)
+            else:
+                self._latency_rejected += 1
+        self._last_device_us = t_us
         if self._reconnect_gap is not None:
             self._report_reconnect_gap(sample)
         self._latest = sample
@@ -894,6 +1057,32 @@ class Driver:
             except Exception:  # noqa: BLE001
                 log.exception("sample listener failed")
 
+    def _sequence_gap(self, gap: int, host_ns: int) -> None:
+        """`gap` sequence numbers skipped: lost samples if the link could have lost that many
+        since the last sample (its time plus 1 s at the stream rate), else a resync (the
+        device jumped, backwards or far ahead), which says nothing about lost samples."""
+        last_ns = self._last_sample_host_ns
+        elapsed_ns = 0 if last_ns is None else max(0, host_ns - last_ns)
+        if gap <= self._plausible_samples(elapsed_ns):
+            self._dropped += gap
+        else:
+            self._resyncs += 1
+
+    def _plausible_samples(self, elapsed_ns: int) -> int:
+        """The most samples the device can have produced in `elapsed_ns`, plus 1 s of them."""
+        return self.rate_hz * (elapsed_ns + 1_000_000_000) // 1_000_000_000
+
+    def _device_clock_stepped_back(self, host_ns: int) -> None:
+        """A sample older than the previous one: the device clock stepped back (a reset
+        without HELLO) or runs backwards. Its latency means nothing; the clock offset from
+        before the step is stale, so sync again (at most once a second: a clock that keeps
+        running backwards must not turn into a PING flood)."""
+        self._latency_rejected += 1
+        if host_ns - self._clock_reset_ns >= 1_000_000_000:
+            self._clock_reset_ns = host_ns
+            self._clock.reset()
+            self._next_ping_ns = 0  # the stream loop pings at once
+
     def _report_reconnect_gap(self, sample: Sample) -> None:
         lost_at_ns, before = self._reconnect_gap  # type: ignore[misc]
         self._reconnect_gap = None
@@ -903,7 +1092,8 @@ class Driver:
         else:
             gap_s = (sample.host_time_ns - before.host_time_ns) / 1e9
             dseq = (sample.sequence - before.sequence) & 0xFFFFFFFF
-            if sample.device_time_us > before.device_time_us and 0 < dseq < 0x80000000:
+            plausible = self._plausible_samples(sample.host_time_ns - before.host_time_ns)
+            if sample.device_time_us > before.device_time_us and 0 < dseq <= plausible:
                 lost = dseq - 1  # the same boot: the sequence tells exactly
             else:
                 lost = max(0, round(gap_s * self.rate_hz) - 1)  # rebooted: estimate
@@ -919,15 +1109,23 @@ class Driver:
         except ProtocolError as exc:
             self._protocol_errors += 1
             log.debug("dropped a malformed frame: %s", exc)
+            if payload[0] in _TOPOLOGY_TYPE_BYTES:
+                # It passed the CRC: the device sent it so (e.g. a MODULE with 9 axes). The
+                # topology it belongs to can never complete; the handshake error says why.
+                self._topology_problem = str(exc)
             return
         if isinstance(msg, _TOPOLOGY_TYPES):
             try:
                 topology = self._assembler.feed(msg)
             except TopologyError as exc:
                 self._protocol_errors += 1
-                log.warning("%s", exc)
+                text = str(exc)
+                if text != self._topology_problem:  # a device repeating it must not flood
+                    log.warning("the armature sent an invalid topology: %s", text)
+                self._topology_problem = text
                 return
             if topology is not None:
+                self._topology_problem = None
                 self._set_topology(topology)
         elif isinstance(msg, Pong):
             self._clock.received(msg.token, msg.device_time_us, host_ns)
@@ -939,22 +1137,68 @@ class Driver:
                 entry[0].set()
         elif isinstance(msg, Hello):
             if self._connected and self._hello is not None:
-                # An unsolicited HELLO while streaming: the device rebooted. Its sequence
-                # restarts; ask for its topology and stream again.
-                self._last_sequence = None
-                self._hello = msg
-                if msg.protocol_major == PROTOCOL_MAJOR:
-                    self._send(RequestTopology(self._token()))
-                    self._send(StartStream(self._token(), self.rate_hz))
+                self._on_hello_while_streaming(msg)
             else:
                 self._handshake_hello = msg
         elif isinstance(msg, Log):
-            self.events.put(DeviceLog(msg.level, msg.text))
-            log.log(10 + 10 * msg.level, "armature: %s", msg.text)
+            self._on_log(msg, host_ns)
         elif isinstance(msg, Attached | Detached):
             pass  # the full topology of the new generation follows
         else:
             self._protocol_errors += 1  # a host-to-device type from the device
+
+    def _on_hello_while_streaming(self, msg: Hello) -> None:
+        """An unsolicited HELLO while streaming: the device rebooted (or another one took the
+        port). The same checks as the handshake: another serial number is another device
+        (disconnect; reconnecting accepts only ours back), another major version is refused
+        (ProtocolVersionError, the driver stops). Our hub rebooted: its sequence and clock
+        restart; ask for its topology and stream again."""
+        old = self._hello
+        assert old is not None
+        where = self._describe()
+        if msg.serial_number != old.serial_number:
+            raise DisconnectedError(
+                f"{where}: hub {msg.serial_number!r} announced itself in the middle of the "
+                f"stream of hub {old.serial_number!r}; treating it as another device and "
+                f"looking for {old.serial_number!r} again"
+            )
+        if msg.protocol_major != PROTOCOL_MAJOR:
+            raise ProtocolVersionError(
+                f"{where}: the armature restarted speaking protocol "
+                f"{msg.protocol_major}.{msg.protocol_minor}, this host speaks "
+                f"{PROTOCOL_MAJOR}.{PROTOCOL_MINOR}; {_version_advice(msg.protocol_major)}"
+            )
+        self._last_sequence = None
+        self._last_device_us = -1
+        self._clock.reset()  # the device clock restarted with it
+        self._next_ping_ns = 0
+        self._hello = msg
+        self._send(RequestTopology(self._token()))
+        self._send(StartStream(self._token(), self.rate_hz))
+
+    def _on_log(self, msg: Log, host_ns: int) -> None:
+        """Pass a device LOG line to the log and `events`, at most LOG_LINES_PER_S a second;
+        count the rest and sum them up in one line when the second is over."""
+        if host_ns - self._log_window_ns >= 1_000_000_000:
+            self._end_log_window(host_ns)
+        if self._log_lines >= LOG_LINES_PER_S:
+            self._log_window_suppressed += 1
+            self._log_suppressed += 1
+            return
+        self._log_lines += 1
+        self.events.put(DeviceLog(msg.level, msg.text))
+        log.log(10 + 10 * msg.level, "armature: %s", msg.text)
+
+    def _end_log_window(self, now_ns: int) -> None:
+        if self._log_window_suppressed:
+            log.warning(
+                "armature: %d device log lines suppressed (more than %d a second)",
+                self._log_window_suppressed,
+                LOG_LINES_PER_S,
+            )
+        self._log_window_ns = now_ns
+        self._log_lines = 0
+        self._log_window_suppressed = 0
 
     def _set_topology(self, topology: Topology) -> None:
         old = self._topology

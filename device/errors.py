@@ -26,6 +26,10 @@ class HandshakeError(DeviceError):
     """The device did not answer the handshake."""
 
 
+class DeviceBusyError(HandshakeError):
+    """The device kept answering BUSY (a topology scan that does not finish)."""
+
+
 class ProtocolVersionError(DeviceError):
     """The device speaks an incompatible protocol version."""
 

@@ -104,6 +104,13 @@ def _port_from_wire(rotation_q14: tuple[int, ...], offset_mm: tuple[int, ...]) -
     )
 
 
+def _ports_from_wire(m: ModuleInfo) -> tuple[Port, ...]:
+    try:
+        return tuple(_port_from_wire(p.rotation_q14, p.offset_mm) for p in m.ports)
+    except TopologyError as exc:  # name the module: the user has to find it on the armature
+        raise TopologyError(f"module {m.index} (id 0x{m.module_id:08X}): {exc}") from None
+
+
 @dataclass(frozen=True, eq=False)
 class Topology:
     """The validated module tree of one generation; modules in index (depth-first) order."""
@@ -130,13 +137,18 @@ class Topology:
         by_id: dict[int, Module] = {}
         children: dict[int, list[Module]] = {}
         used_ports: set[tuple[int, int]] = set()
+        # Every id, to tell a dangling parent from one that comes later (a cycle, or a tree
+        # not sent depth-first): the two need different advice.
+        all_ids = {m.module_id for m in mods}
         offset = 0
         for i, m in enumerate(mods):
             where = f"topology {generation}, module {i} (id 0x{m.module_id:08X})"
             if m.index != i:
                 raise TopologyError(f"{where}: index {m.index} out of order")
             if m.module_id in by_id:
-                raise TopologyError(f"{where}: module id appears twice")
+                raise TopologyError(
+                    f"{where}: module id appears twice (also module {by_id[m.module_id].index})"
+                )
             if m.module_id in (0, 0xFFFFFFFF):
                 raise TopologyError(f"{where}: reserved module id")
             axes_ok, ports_ok = KIND_LAYOUT[ModuleKind(m.kind)]
@@ -153,8 +165,14 @@ class Topology:
             else:
                 parent = by_id.get(m.parent_id)
                 if parent is None:
+                    if m.parent_id == m.module_id:
+                        why = "it is its own parent (a cycle)"
+                    elif m.parent_id in all_ids:
+                        why = "it comes later (a cycle, or modules not in depth-first order)"
+                    else:
+                        why = "no module has that id"
                     raise TopologyError(
-                        f"{where}: parent 0x{m.parent_id:08X} is not an earlier module"
+                        f"{where}: parent 0x{m.parent_id:08X} is not an earlier module; {why}"
                     )
                 if m.parent_port >= len(parent.ports):
                     raise TopologyError(
@@ -210,7 +228,7 @@ class Topology:
                     axes=tuple(
                         Axis(a.axis, a.resolution_bits, a.zero_counts, a.polarity) for a in m.axes
                     ),
-                    ports=tuple(_port_from_wire(p.rotation_q14, p.offset_mm) for p in m.ports),
+                    ports=_ports_from_wire(m),
                     channel_offset=offset,
                 )
             )
@@ -293,12 +311,18 @@ class TopologyAssembler:
     `feed(msg)` returns the finished Topology, or None. A message of another generation, a
     missing or repeated index, or a second BEGIN discards the partial topology (counted in
     `discarded`); an inconsistent complete one raises TopologyError from `feed`.
+
+    `problem` says why the last topology was discarded when no lossy link can explain it (an
+    index beyond the announced count, an index twice, BEGIN and END disagreeing): the device
+    itself is at fault, and the driver's handshake error repeats it. A finished topology
+    clears it. A missing index is not recorded: a frame lost to a CRC error does that.
     """
 
     def __init__(self) -> None:
         self._begin: TopologyBegin | None = None
         self._modules: dict[int, ModuleInfo] = {}
         self.discarded = 0
+        self.problem: str | None = None
 
     @property
     def in_progress(self) -> bool:
@@ -322,7 +346,19 @@ class TopologyAssembler:
             self.reset()
             return None
         if isinstance(msg, ModuleInfo):
-            if msg.index >= begin.module_count or msg.index in self._modules:
+            if msg.index >= begin.module_count:
+                self.problem = (
+                    f"topology {begin.generation}: module index {msg.index} (id "
+                    f"0x{msg.module_id:08X}) but TOPOLOGY_BEGIN announced "
+                    f"{begin.module_count} modules"
+                )
+                self.reset()
+                return None
+            if msg.index in self._modules:
+                self.problem = (
+                    f"topology {begin.generation}: module index {msg.index} sent twice (ids "
+                    f"0x{self._modules[msg.index].module_id:08X} and 0x{msg.module_id:08X})"
+                )
                 self.reset()
                 return None
             self._modules[msg.index] = msg
@@ -331,8 +367,21 @@ class TopologyAssembler:
             modules = [self._modules.get(i) for i in range(begin.module_count)]
             self._begin = None
             self._modules = {}
-            if any(m is None for m in modules) or msg.module_count != begin.module_count:
+            if msg.module_count != begin.module_count:
+                self.problem = (
+                    f"topology {begin.generation}: TOPOLOGY_BEGIN announced "
+                    f"{begin.module_count} modules, TOPOLOGY_END {msg.module_count}"
+                )
                 self.discarded += 1
                 return None
-            return Topology.from_messages(begin, modules, msg)  # type: ignore[arg-type]
+            if any(m is None for m in modules):
+                self.discarded += 1
+                return None
+            try:
+                topology = Topology.from_messages(begin, modules, msg)  # type: ignore[arg-type]
+            except TopologyError as exc:
+                self.problem = str(exc)
+                raise
+            self.problem = None
+            return topology
         return None

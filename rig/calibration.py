@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import math
 import time
-import tomllib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -35,9 +34,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 
 from rig.config import CALIBRATION_FILE, config_path, ensure_config_dir
 from rig.errors import ConfigError, RigError
+from rig.fileio import finite_float, parse_toml, read_text
 from rig.filters import wrap_angle
 
 __all__ = [
@@ -171,72 +172,39 @@ class Calibration:
     @classmethod
     def load(cls, path: str | Path | None = None) -> Calibration:
         """The calibration in `path` (default: calibration.toml in the config dir); an empty
-        one if the file does not exist. ConfigError naming the file if it is malformed."""
+        one if the file does not exist. ConfigError naming the file, the key and the value if
+        it is malformed (with what to do: the file is ours, so deleting it is always safe)."""
         path = Path(path) if path is not None else default_calibration_path()
         if not path.exists():
             return cls({}, path)
+        source = f"calibration file {path}"
         try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(
-                f"calibration file {path} is not valid TOML: {exc}; fix it or delete it and run "
-                "`rig calibrate` again"
-            ) from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"calibration file {path} cannot be read: {exc}") from None
-        version = data.get("version", 1)
-        if version != 1:
-            raise ConfigError(f"calibration file {path}: unsupported version {version!r}")
-        mods_t = data.get("modules", {})
-        if not isinstance(mods_t, dict):
-            raise ConfigError(f"calibration file {path}: 'modules' must be a table")
-        mods = {}
-        for key, t in mods_t.items():
-            where = f"calibration file {path}: modules.{key}"
-            try:
-                mid = int(key, 0)
-            except ValueError:
-                raise ConfigError(
-                    f"{where}: the key must be a module id such as 0x00000105"
-                ) from None
-            if not isinstance(t, dict):
-                raise ConfigError(f"{where} must be a table")
-            axes = t.get("axes")
-            offs = t.get("offsets_rad")
-            if not (isinstance(axes, list) and all(a in _AXIS for a in axes)):
-                raise ConfigError(f'{where}.axes must be a list of "X", "Y", "Z", got {axes!r}')
-            if not (
-                isinstance(offs, list)
-                and len(offs) == len(axes)
-                and all(isinstance(x, int | float) and math.isfinite(x) for x in offs)
-            ):
-                raise ConfigError(
-                    f"{where}.offsets_rad must be {len(axes)} finite numbers, got {offs!r}"
-                )
-            mods[mid] = ModuleCalibration(
-                mid, tuple(axes), tuple(float(x) for x in offs),
-                str(t.get("captured", "")), str(t.get("character", "")),
-            )  # fmt: skip
+            data = parse_toml(read_text(path, "calibration file"), source)
+            mods = _parse_modules(data, source)
+        except ConfigError as exc:
+            raise ConfigError(f"{exc}; fix it or delete it and run `rig calibrate` again") from None
         return cls(mods, path)
 
     def to_toml(self) -> str:
-        lines = [
-            "# Tangible Rig rest-pose calibration, written by `rig calibrate`.",
-            "# offsets_rad: what each module axis reads in the character's rest pose.",
-            "version = 1",
-            "",
-        ]
+        """The file's text. Written with tomli-w so that any string (a character name with a
+        backslash or a quote) is escaped and the file always reads back."""
+        doc: dict[str, Any] = {"version": 1, "modules": {}}
         for mid in sorted(self.modules):
             e = self.modules[mid]
-            lines.append(f"[modules.0x{mid:08X}]")
-            lines.append("axes = [" + ", ".join(f'"{a}"' for a in e.axes) + "]")
-            lines.append("offsets_rad = [" + ", ".join(repr(float(x)) for x in e.offsets) + "]")
+            entry: dict[str, Any] = {
+                "axes": list(e.axes),
+                "offsets_rad": [float(x) for x in e.offsets],
+            }
             if e.captured:
-                lines.append(f'captured = "{e.captured}"')
+                entry["captured"] = e.captured
             if e.character:
-                lines.append('character = "' + e.character.replace('"', "'") + '"')
-            lines.append("")
-        return "\n".join(lines)
+                entry["character"] = e.character
+            doc["modules"][f"0x{mid:08X}"] = entry
+        header = (
+            "# Tangible Rig rest-pose calibration, written by `rig calibrate`.\n"
+            "# offsets_rad: what each module axis reads in the character's rest pose.\n"
+        )
+        return header + tomli_w.dumps(doc)
 
     def save(self, path: str | Path | None = None) -> Path:
         """Write the file atomically (default: the config dir); returns the path."""
@@ -257,6 +225,58 @@ class Calibration:
             ) from None
         self.path = path
         return path
+
+
+# an offset is a rest-pose reading in radians; circular_mean gives [-pi, pi), a hand edit may
+# use [0, 2pi): anything beyond one turn either way is not a reading
+_MAX_OFFSET = 2.0 * math.pi
+
+
+def _parse_modules(data: dict[str, Any], source: str) -> dict[int, ModuleCalibration]:
+    """The `[modules.ID]` entries of a parsed calibration file, every key and value checked."""
+    version = data.get("version", 1)
+    if isinstance(version, bool) or version != 1:
+        raise ConfigError(f"{source}: version = {version!r} is not supported (only 1)")
+    mods_t = data.get("modules", {})
+    if not isinstance(mods_t, dict):
+        raise ConfigError(f"{source}: 'modules' must be a table, not {mods_t!r}")
+    mods = {}
+    for key, t in mods_t.items():
+        where = f"{source}: modules.{key}"
+        try:
+            mid = int(key, 0)
+        except ValueError:
+            raise ConfigError(f"{where}: the key must be a module id such as 0x00000105") from None
+        if not 0 < mid < 0xFFFFFFFF:
+            raise ConfigError(f"{where}: module id {mid:#x} is not in 0x00000001..0xFFFFFFFE")
+        if not isinstance(t, dict):
+            raise ConfigError(f"{where} must be a table, not {t!r}")
+        axes = t.get("axes")
+        offs = t.get("offsets_rad")
+        if not (
+            isinstance(axes, list)
+            and 1 <= len(axes) <= 4
+            and all(isinstance(a, str) and a in _AXIS for a in axes)
+        ):
+            raise ConfigError(f'{where}.axes must be 1 to 4 of "X", "Y", "Z", got {axes!r}')
+        if not (isinstance(offs, list) and len(offs) == len(axes)):
+            raise ConfigError(
+                f"{where}.offsets_rad must be {len(axes)} numbers (one per axis), got {offs!r}"
+            )
+        offsets = tuple(
+            finite_float(x, f"{where}.offsets_rad", low=-_MAX_OFFSET, high=_MAX_OFFSET)
+            for x in offs
+        )
+        text = {}
+        for k in ("captured", "character"):
+            v = t.get(k, "")
+            if not isinstance(v, str):
+                raise ConfigError(f"{where}.{k} must be a string, got {v!r}")
+            text[k] = v
+        mods[mid] = ModuleCalibration(
+            mid, tuple(axes), offsets, text["captured"], text["character"]
+        )
+    return mods
 
 
 def capture_angles(

@@ -31,7 +31,9 @@ class SkinnedMesh:
     weights          (V, K) float32, influence weights, each row sums to 1 (0 for unused slots)
     uvs              (V, 2) float32 or None, texture coordinates (glTF convention: v down)
     base_color       (4,) float32 RGBA in linear space
-    base_color_texture (H, W, 4) uint8 RGBA or None (sRGB)
+    base_color_texture (H, W, 4) uint8 RGBA or None (sRGB; row 0 at the top, glTF's v = 0)
+    colors           (V, 4) float32 or None, linear RGBA vertex colours in [0, 1] multiplying
+                     the base colour (glTF COLOR_0)
     """
 
     name: str
@@ -45,9 +47,14 @@ class SkinnedMesh:
         default_factory=lambda: np.array([0.8, 0.8, 0.8, 1.0], dtype=np.float32)
     )
     base_color_texture: np.ndarray | None = None
+    colors: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         v = len(self.positions)
+        if self.colors is not None and np.shape(self.colors) != (v, 4):
+            raise RigError(
+                f"mesh {self.name!r}: colors {np.shape(self.colors)} must be (V={v}, 4) RGBA"
+            )
         if self.joints.shape != self.weights.shape or len(self.joints) != v:
             raise RigError(
                 f"mesh {self.name!r}: joints {self.joints.shape} and weights "
@@ -76,12 +83,23 @@ class Character:
         return sum(m.num_vertices for m in self.meshes)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Axis-aligned bounds (min (3,), max (3,)) of the bind-pose meshes."""
-        if not self.meshes:
+        """Axis-aligned bounds (min (3,), max (3,)) metres of the meshes skinned to the rest
+        pose: what the character looks like before it moves. This differs from the bind-pose
+        vertices when the rest pose is not the bind pose (e.g. one mesh bound by many skins
+        whose joints place the copies apart); an empty character gives zeros."""
+        if not self.meshes or not self.num_vertices:
             z = np.zeros(3)
             return z, z
-        pts = np.concatenate([m.positions for m in self.meshes])
-        return pts.min(axis=0).astype(np.float64), pts.max(axis=0).astype(np.float64)
+        palette = rest_palette(self.skeleton)
+        lower = np.full(3, np.inf)
+        upper = np.full(3, -np.inf)
+        for m in self.meshes:
+            if not m.num_vertices:
+                continue
+            p = skin_points(palette, m.joints, m.weights, m.positions)
+            lower = np.minimum(lower, p.min(axis=0))
+            upper = np.maximum(upper, p.max(axis=0))
+        return lower, upper
 
     def animation(self, key: str | int) -> Animation:
         """An animation by name or index; RigError listing the available ones otherwise."""
@@ -99,3 +117,37 @@ class Character:
                 return a
         names = ", ".join(repr(a.name) for a in self.animations)
         raise RigError(f"{self.name}: no animation {key!r}; it has {names}")
+
+
+def rest_palette(skeleton: Skeleton) -> np.ndarray:
+    """The bone palette (J, 4, 4) of the rest pose: rest joint_world @ inverse_bind, the world
+    composed joint by joint (parents come first), so it is linear in J for any depth."""
+    from rig.skeleton import local_matrices
+
+    local = local_matrices(skeleton, skeleton.rest_rotations)
+    world = local.copy()
+    for j, p in enumerate(skeleton.parents.tolist()):
+        if p >= 0:
+            np.matmul(world[p], local[j], out=world[j])
+    return world @ skeleton.inverse_bind
+
+
+def skin_points(
+    palette: np.ndarray, joints: np.ndarray, weights: np.ndarray, positions: np.ndarray
+) -> np.ndarray:
+    """Linear blend skinned positions (V, 3) float64 of bind positions (V, 3) metres, with
+    influences joints/weights (V, K) and palette (J, 4, 4). Rows are normalized as rig.skinning
+    does; a vertex without weight stays at its bind position. Identity palettes cost nothing."""
+    p = np.asarray(positions, dtype=np.float64)
+    if np.allclose(palette, np.eye(4), atol=1e-12, rtol=0):
+        return p
+    w = np.asarray(weights, dtype=np.float64)
+    total = w.sum(axis=1, keepdims=True)
+    w = np.where(total > 0, w / np.where(total > 0, total, 1.0), 0.0)
+    out = np.where(total > 0, 0.0, p)
+    j = np.where(w > 0, np.asarray(joints, dtype=np.int64), 0)  # unused slots may hold anything
+    for k in range(j.shape[1]):  # one influence slot at a time: (V, 3, 4) temporaries only
+        m = palette[j[:, k], :3, :]
+        moved = np.einsum("vij,vj->vi", m[:, :, :3], p) + m[:, :, 3]
+        out += w[:, k : k + 1] * moved
+    return out

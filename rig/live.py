@@ -119,6 +119,9 @@ class LiveStatus:
     sample_age_ms: float | None = None
     warnings: tuple[str, ...] = ()
     sensor_faults: int = 0  # channels of the last sample whose sensor reports a fault
+    # Why no sample is being used while "connecting" or "stalled" (e.g. "412 samples ignored:
+    # they do not fit topology #3 (31 channels)"); "" when there is nothing to explain.
+    reason: str = ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -421,6 +424,9 @@ class LivePipeline:
     ground            floor pins move the character onto the floor (see the module doc)
     filter_rate       "device": filter every sample on the driver's reader thread (when the
                       driver has add_sample_listener); "frame": once per update
+    poll_stats        refresh driver.stats() on a thread of its own (4 Hz); False: in update(),
+                      when its now_ns has moved on by 0.25 s (a frame-exact replay passes take
+                      time, so the numbers shown are the same in every run)
     """
 
     def __init__(
@@ -436,6 +442,7 @@ class LivePipeline:
         min_cutoff: float | None = None,
         beta: float | None = None,
         filter_rate: str = "device",
+        poll_stats: bool = True,
     ) -> None:
         self.character = character
         self.skeleton = sk = character.skeleton
@@ -495,12 +502,16 @@ class LivePipeline:
         self._link = "no device" if driver is None else "connecting"
         self._had_sample = False
         self._faults = 0
+        # the driver's stale / malformed counters when the last sample was used (the reason
+        # shown while connecting or stalled counts only what was ignored since)
+        self._stale_at_sample = 0
+        self._malformed_at_sample = 0
         self._stats = None
         self._stats_ns = 0
         self._closed = False
         self._poller: threading.Thread | None = None
         self._updated = threading.Event()  # set after each update (for the poller)
-        if driver is not None and callable(getattr(driver, "stats", None)):
+        if poll_stats and driver is not None and callable(getattr(driver, "stats", None)):
             self._poller = threading.Thread(
                 target=_poll_stats, args=(weakref.ref(self),), name="rig-live-stats", daemon=True
             )
@@ -942,7 +953,8 @@ class LivePipeline:
                 filter_enabled=self.filter_enabled,
             )  # fmt: skip
         if self._stats_ns == 0 or (
-            self._poller is None and now - self._stats_ns >= STATS_INTERVAL_NS
+            # (also when now went back: a replay's take-time clock after a backward seek)
+            self._poller is None and not 0 <= now - self._stats_ns < STATS_INTERVAL_NS
         ):
             # the first frame reads them here; then the poller thread refreshes them, so
             # their percentiles never land in an update (a ~0.2 ms spike every 15th frame)
@@ -955,6 +967,7 @@ class LivePipeline:
             age = (now - self._last_new_ns) / 1e6
         error = getattr(driver, "error", None)
         link = self._link
+        reason = ""
         if error is not None and not connected:
             state = f"failed: {error}"
         elif link == "unplugged" or (self._had_sample and not connected):
@@ -964,12 +977,18 @@ class LivePipeline:
             state = "reconnecting"
         elif not self._had_sample:
             state = "connecting"
+            reason = self._idle_reason(st, connected)
         elif age is not None and age > STALL_S * 1000:
             state = "stalled - holding last pose"
+            reason = self._idle_reason(st, connected)
         elif self._held:
             state = f"streaming - holding last pose for {len(self._held)} bones"
         else:
             state = "streaming"
+        if st is not None and state.startswith("streaming"):
+            # samples are used: what the driver ignored up to now needs no explaining later
+            self._stale_at_sample = int(getattr(st, "stale", 0) or 0)
+            self._malformed_at_sample = int(getattr(st, "malformed", 0) or 0)
         held = tuple(self.skeleton.names[j] for j in sorted(self._held))
         return LiveStatus(
             connected=connected,
@@ -986,7 +1005,36 @@ class LivePipeline:
             sample_age_ms=age,
             warnings=self._warnings,
             sensor_faults=self._faults,
+            reason=reason,
         )
+
+    def _idle_reason(self, st: Any, connected: bool) -> str:
+        """Why no sample reaches the pose, from the driver's counters (LinkStats): samples it
+        ignored because their topology generation or channel count is not the topology's
+        (`stale`, with the header of the last one: `stale_generation`, `stale_channels`), or
+        frames it could not decode (`malformed`), since the last sample used."""
+        if st is None or not connected:
+            return ""
+        stale = int(getattr(st, "stale", 0) or 0) - self._stale_at_sample
+        malformed = int(getattr(st, "malformed", 0) or 0) - self._malformed_at_sample
+        topo = self._topology
+        if stale > 0:
+            gen = getattr(st, "stale_generation", None)
+            channels = getattr(st, "stale_channels", None)
+            if topo is None:
+                what = "there is no complete topology yet"
+            elif channels is not None and channels != topo.channel_count:
+                what = f"they have {channels} channels, topology #{topo.generation} has "
+                what += f"{topo.channel_count}"
+            elif gen is not None and gen != topo.generation:
+                what = f"they are for topology #{gen}, not #{topo.generation}"
+            else:
+                what = f"they do not fit topology #{topo.generation} ({topo.channel_count} "
+                what += "channels)"
+            return f"{stale} samples ignored: {what}"
+        if malformed > 0:
+            return f"{malformed} frames could not be decoded (malformed), no sample used"
+        return ""
 
     # -- convenience -------------------------------------------------------------------------
 

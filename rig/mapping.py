@@ -56,22 +56,26 @@ decimal) or by assembly name when the names are known:
     gain = 1.0                      # scalar or per axis
     limits_deg = [-10, 150]         # [lo, hi] or one pair per axis
     enabled = true                  # false: this module drives nothing
+
+Every number must be finite (TOML's nan and inf are refused): degrees within +-360, gain within
++-100 (MAX_GAIN), weights 0..1e6 and not all zero.
 """
 
 from __future__ import annotations
 
 import math
 import re
-import tomllib
 from collections.abc import Mapping as MappingABC
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 from scipy.optimize import linear_sum_assignment
 
 from rig.errors import ConfigError
+from rig.fileio import finite_float, parse_toml, read_text
 from rig.skeleton import Skeleton
 from rig.transforms import (
     quat_from_euler,
@@ -168,22 +172,12 @@ def check_overrides(overrides: MappingOverrides, skeleton: Skeleton) -> None:
 
 def load_mapping_file(path: str | Path) -> MappingOverrides:
     """Parse and validate a mapping TOML file (ConfigError naming the file, line and key)."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"mapping file {path} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"mapping file {path} cannot be read: {exc}") from None
-    return parse_mapping_text(text, str(path))
+    return parse_mapping_text(read_text(path, "mapping file"), str(path))
 
 
 def parse_mapping_text(text: str, source: str = "<mapping>") -> MappingOverrides:
     """Parse mapping TOML `text`; `source` names it in errors."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    data = parse_toml(text, source)  # also refuses nesting too deep for the parser
     unknown = sorted(set(data) - {"device", "joints"})
     if unknown:
         raise ConfigError(
@@ -193,7 +187,7 @@ def parse_mapping_text(text: str, source: str = "<mapping>") -> MappingOverrides
     device_rotation = None
     device = data.get("device", {})
     if not isinstance(device, dict):
-        raise ConfigError(f"{source}: [device] must be a table")
+        raise ConfigError(f"{source}: [device] must be a table, not {device!r}")
     for k, v in device.items():
         if k != "rotation_deg":
             raise ConfigError(f"{source}: [device] has unknown key {k!r} (known: rotation_deg)")
@@ -201,7 +195,9 @@ def parse_mapping_text(text: str, source: str = "<mapping>") -> MappingOverrides
             raise ConfigError(
                 f"{source}: device.rotation_deg must be 3 numbers (XYZ Euler degrees), got {v!r}"
             )
-        device_rotation = quat_from_euler(np.radians(np.array(v, dtype=np.float64)), "XYZ")
+        # TOML has nan and inf literals: a non-finite angle would poison every bone rotation
+        deg = [finite_float(x, f"{source}: device.rotation_deg", low=-360, high=360) for x in v]
+        device_rotation = quat_from_euler(np.radians(np.array(deg, dtype=np.float64)), "XYZ")
     joints_table = data.get("joints", {})
     if not isinstance(joints_table, dict):
         raise ConfigError(f"{source}: 'joints' must be a table of [joints.NAME] tables")
@@ -209,10 +205,17 @@ def parse_mapping_text(text: str, source: str = "<mapping>") -> MappingOverrides
     for key, table in joints_table.items():
         line = _find_table_line(text, key)
         if not isinstance(table, dict):
-            raise ConfigError(f"{source}:{line or '?'}: joints.{key} must be a table")
+            raise ConfigError(
+                f"{source}:{line or '?'}: joints.{key} must be a table, not {table!r}"
+            )
         joints.append(_parse_joint(key, table, source, text, line))
     return MappingOverrides(tuple(joints), device_rotation, source, text)
 
+
+# Bounds of the numbers in a mapping file beyond the finite check: no real armature needs more,
+# and a value past them is a typo (a gain of 1e300 would overflow the per-frame math).
+MAX_GAIN = 100.0
+MAX_WEIGHT = 1e6
 
 _JOINT_KEYS = {
     "target", "chain", "weights", "axes", "sign", "offset_deg", "gain", "limits_deg", "enabled",
@@ -220,10 +223,17 @@ _JOINT_KEYS = {
 
 
 def _parse_joint(key: str, t: dict, source: str, text: str, line: int | None) -> JointOverride:
-    def fail(k: str | None, what: str) -> ConfigError:
+    def where(k: str | None) -> str:
         ln = _find_key_line(text, line, k) if (k and line) else line
         at = f"{source}:{ln}" if ln else source
-        return ConfigError(f"{at}: joints.{key}{'.' + k if k else ''}: {what}")
+        return f"{at}: joints.{key}{'.' + k if k else ''}"
+
+    def fail(k: str | None, what: str) -> ConfigError:
+        return ConfigError(f"{where(k)}: {what}")
+
+    def finite(k: str, values: Any, low: float, high: float) -> tuple[float, ...]:
+        # TOML has nan and inf literals; they would reach the per-frame math unnoticed
+        return tuple(finite_float(x, where(k), low=low, high=high) for x in values)
 
     unknown = sorted(set(t) - _JOINT_KEYS)
     if unknown:
@@ -250,9 +260,9 @@ def _parse_joint(key: str, t: dict, source: str, text: str, line: int | None) ->
             raise fail("weights", "needs a chain (or target) in the same table")
         if not (_is_num_list(w) and len(w) == len(bones)):
             raise fail("weights", f"must be {len(bones)} numbers (one per bone), got {w!r}")
-        if any(x < 0 for x in w) or sum(w) <= 0:
-            raise fail("weights", "must be >= 0 and not all zero")
-        weights = tuple(float(x) for x in w)
+        weights = finite("weights", w, 0.0, MAX_WEIGHT)
+        if sum(weights) <= 0:
+            raise fail("weights", f"must be >= 0 and not all zero, got {w!r}")
     axes = None
     if "axes" in t:
         axes = _parse_axes(t["axes"], lambda what: fail("axes", what))
@@ -261,17 +271,23 @@ def _parse_joint(key: str, t: dict, source: str, text: str, line: int | None) ->
         raise fail("sign", f"must be 1 or -1 (or a list of them), got {t['sign']!r}")
     offset = _scalar_or_list(t, "offset_deg", fail)
     if offset is not None:
-        offset = tuple(math.radians(x) for x in offset)
+        offset = tuple(math.radians(x) for x in finite("offset_deg", offset, -360.0, 360.0))
     gain = _scalar_or_list(t, "gain", fail)
+    if gain is not None:
+        gain = finite("gain", gain, -MAX_GAIN, MAX_GAIN)
     limits = None
     if "limits_deg" in t:
         v = t["limits_deg"]
         pairs = [v] if _is_num_list(v) else v
-        if not (
+        shape_ok = (
             isinstance(pairs, list)
             and pairs
-            and all(_is_num_list(p) and len(p) == 2 and p[0] < p[1] for p in pairs)
-        ):
+            and all(_is_num_list(p) and len(p) == 2 for p in pairs)
+        )
+        # finite first: nan compares false both ways and would be reported as lo >= hi
+        if shape_ok:
+            pairs = [finite("limits_deg", p, -360.0, 360.0) for p in pairs]
+        if not (shape_ok and all(p[0] < p[1] for p in pairs)):
             raise fail(
                 "limits_deg", f"must be [lo, hi] (lo < hi, degrees) or a list of them, got {v!r}"
             )
@@ -771,20 +787,21 @@ class Mapping:
         return None
 
     def to_toml(self) -> str:
-        """This mapping as a mapping file (a starting point for hand edits)."""
-        lines = ["# Tangible Rig mapping (generated); edit and pass with --mapping", ""]
+        """This mapping as a mapping file (a starting point for hand edits). Written with
+        tomli-w, so any bone or module name (quotes, backslashes, dots) reads back."""
+        joints: dict[str, dict[str, Any]] = {}
         for m in self.joints:
-            key = m.name or module_key(m.module_id)
-            lines.append(f"[joints.{_toml_key(key)}]")
+            entry: dict[str, Any] = {}
             if len(m.bones) == 1:
-                lines.append(f'target = "{m.bones[0]}"')
+                entry["target"] = m.bones[0]
             else:
-                lines.append("chain = [" + ", ".join(f'"{b}"' for b in m.bones) + "]")
-                lines.append("weights = [" + ", ".join(f"{w:.4g}" for w in m.weights) + "]")
+                entry["chain"] = list(m.bones)
+                entry["weights"] = [float(f"{w:.4g}") for w in m.weights]
             if m.axes:
-                lines.append("axes = [" + ", ".join(f'"{a}"' for a in m.axes) + "]")
-            lines.append("")
-        return "\n".join(lines)
+                entry["axes"] = list(m.axes)
+            joints[m.name or module_key(m.module_id)] = entry
+        header = "# Tangible Rig mapping (generated); edit and pass with --mapping\n\n"
+        return header + tomli_w.dumps({"joints": joints})
 
 
 def _survivors(previous: Mapping, topology: Any) -> dict[int, int] | None:
@@ -808,10 +825,6 @@ def _survivors(previous: Mapping, topology: Any) -> dict[int, int] | None:
             return None
         out[int(m.module_id)] = i
     return out
-
-
-def _toml_key(k: str) -> str:
-    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else '"' + k.replace('"', '\\"') + '"'
 
 
 def _ro(a: np.ndarray) -> np.ndarray:

@@ -4,13 +4,20 @@ export it (`export_take`) to BVH, glTF (skinned character + clip) or CSV (per-ch
 A take (device/recording.py) holds the raw frames; this module rebuilds what the live pipeline
 saw: topologies (device.topology), samples (counts -> radians with the topology's calibration),
 then the recorded mapping, calibration and filter settings, and FK through the character.
+
+The take's rig-level metadata is read in one place, `take_settings`: every record is checked
+for its type there, so export, play (`live_settings`, `recorded_ik`, `load_take_character`)
+and info never see a wrong-typed value; an unusable optional setting is left out with a
+warning, an unusable character record is an error unless another character is given.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
+import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -30,6 +37,10 @@ from device.recording import (
 from rig.errors import FormatError, RigError
 
 EXPORT_SUFFIXES = (".bvh", ".glb", ".csv")
+
+# Warnings about a take's recorded settings go here once per opened take; with logging not
+# configured (the CLI) they print to stderr as they are, like rig.live's mapping warnings.
+_log = logging.getLogger("rig.session")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -198,6 +209,275 @@ def decode_take(
 
 
 # ---------------------------------------------------------------------------------------------
+# Recorded settings: the take's rig-level metadata, checked once when the take is first used
+
+
+@dataclass(frozen=True)
+class TakeSettings:
+    """The rig-level metadata records of a take (written by `recorded_metadata`), each checked
+    for the type it must have by `take_settings`, the one place that reads `take.metadata`.
+
+    A wrong-typed optional setting never reaches the pipeline: it is left out (the viewer's
+    default is used instead) and `warnings` says so; the samples are always kept. The
+    character record picks the skeleton, so a bad one is `character_error`, an error only when
+    the character is needed from it (no `--character`, nothing embedded).
+
+    character_path  "default" or a file path; None when not recorded (or bad)
+    overrides       the recorded mapping file (`MappingOverrides`), None for the automatic one
+    module_names    {module id: assembly name}
+    filter_enabled  the One Euro filter's recorded state; None when not recorded (the viewer
+                    starts with it on)
+    min_cutoff, beta  the recorded filter parameters (None: the filter's defaults)
+    calibration     the recorded host calibration (`Calibration`), or None
+    pins            {name: rig.live.Pin} recorded, None for `default_pins` of the character
+    ground          floor grounding
+    """
+
+    character_path: str | None = None
+    character_name: str = ""
+    character_error: str = ""
+    overrides: Any = None
+    module_names: dict[int, str] = field(default_factory=dict)
+    filter_enabled: bool | None = None
+    min_cutoff: float | None = None
+    beta: float | None = None
+    calibration: Any = None
+    pins: dict[str, Any] | None = None
+    ground: bool = True
+    warnings: tuple[str, ...] = ()
+
+
+_SETTINGS: weakref.WeakKeyDictionary[Take, TakeSettings] = weakref.WeakKeyDictionary()
+_LOGGED: weakref.WeakSet[Take] = weakref.WeakSet()
+
+
+def take_settings(take: Take, *, log: bool = True) -> TakeSettings:
+    """The checked rig-level metadata of `take` (computed once per opened take). With `log`
+    the warnings go to the "rig.session" logger once ("rig: warning: TAKE: ..." on stderr
+    from the CLI), so `rig play` and `rig export` both say what they left out."""
+    settings = _SETTINGS.get(take)
+    if settings is None:
+        settings = _check_settings(take)
+        _SETTINGS[take] = settings
+    if log and take not in _LOGGED:
+        _LOGGED.add(take)
+        for warning in settings.warnings:
+            _log.warning("rig: warning: %s", warning)
+    return settings
+
+
+def _show(value: Any) -> str:
+    """A recorded value for a message: its JSON-ish repr, cut to one short line."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _numbers(value: Any, n: int) -> bool:
+    """True for a list of `n` finite numbers."""
+    return isinstance(value, list) and len(value) == n and all(_is_number(v) for v in value)
+
+
+def _check_settings(take: Take) -> TakeSettings:
+    """Check every rig-level metadata record of `take` (see `TakeSettings`)."""
+    where = str(take.path)
+    warnings: list[str] = []
+    out: dict[str, Any] = {}
+
+    def bad(key: str, must: str, value: Any, then: str) -> None:
+        warnings.append(f"{where}: metadata key {key!r} must be {must}, not {_show(value)}; {then}")
+
+    meta = take.metadata
+    out.update(_check_character(where, meta.get("character"), warnings))
+
+    # mapping: which module drives which bone; without it the automatic mapping decides
+    automatic = "ignored: the automatic mapping is used"
+    mapping = meta.get("mapping")
+    if mapping is not None and not isinstance(mapping, dict):
+        bad("mapping", 'an object {"text", "source", "module_names"}', mapping, automatic)
+        mapping = None
+    mapping = mapping or {}
+    text, source = mapping.get("text", ""), mapping.get("source", "")
+    if not isinstance(source, str) or "\0" in source:
+        bad("mapping.source", "the mapping file's name (text)", source, "it is left out")
+        source = ""
+    if not isinstance(text, str):
+        bad("mapping.text", "the mapping file's text", text, automatic)
+    elif text.strip():
+        from rig.mapping import parse_mapping_text
+
+        try:
+            out["overrides"] = parse_mapping_text(text, source or f"{where} (recorded mapping)")
+        except RigError as exc:
+            warnings.append(
+                f"{where}: metadata key 'mapping' holds an invalid mapping file: {exc}; {automatic}"
+            )
+    names = mapping.get("module_names", {})
+    if not isinstance(names, dict):
+        bad("mapping.module_names", "an object {module id: name}", names, "names are left out")
+        names = {}
+    module_names: dict[int, str] = {}
+    for key, value in names.items():
+        try:
+            module_id = int(str(key), 0)
+        except ValueError:
+            module_id = -1
+        if not 0 <= module_id <= 0xFFFFFFFF or not isinstance(value, str):
+            bad(f"mapping.module_names.{key}", "a module name (text)", value, "it is left out")
+            continue
+        module_names[module_id] = value
+    out["module_names"] = module_names
+
+    # filters: the One Euro filter the viewer ran (on with the defaults when unrecorded)
+    filters = meta.get("filters")
+    if filters is not None and not isinstance(filters, dict):
+        bad("filters", 'an object {"enabled", "min_cutoff", "beta", "d_cutoff"}', filters,
+            "ignored: the default One Euro filter (on) is used")  # fmt: skip
+        filters = None
+    filters = filters or {}
+    if "enabled" in filters:
+        if isinstance(filters["enabled"], bool):
+            out["filter_enabled"] = filters["enabled"]
+        else:
+            bad("filters.enabled", "true or false", filters["enabled"], "ignored: the filter is on")
+    # (key, what it must be, the check): rig.filters.OneEuroFilter's own bounds
+    bounds = (
+        ("min_cutoff", "a number > 0 (Hz)", lambda v: v > 0),
+        ("beta", "a number >= 0", lambda v: v >= 0),
+        ("d_cutoff", "a number > 0 (Hz)", lambda v: v > 0),
+    )
+    for key, must, ok in bounds:
+        if key not in filters:
+            continue
+        value = filters[key]
+        if not (_is_number(value) and ok(value)):
+            bad(f"filters.{key}", must, value, "ignored: the filter's default is used")
+        elif key != "d_cutoff":  # checked only: the live pipeline always runs the default
+            out[key] = float(value)
+
+    # calibration: the host rest-pose offsets applied live
+    calibration = meta.get("calibration")
+    uncalibrated = "ignored: the angles are used without calibration offsets"
+    if calibration is not None:
+        toml = calibration.get("toml") if isinstance(calibration, dict) else None
+        if not isinstance(toml, str):
+            bad("calibration", 'an object {"toml": calibration file text}', calibration,
+                uncalibrated)  # fmt: skip
+        elif toml.strip():
+            try:
+                out["calibration"] = _parse_calibration(toml, where)
+            except RigError as exc:
+                warnings.append(f"{exc}; {uncalibrated}")
+
+    # ik: pins and grounding (the viewer's defaults when unrecorded)
+    ik = meta.get("ik")
+    if ik is not None and not isinstance(ik, dict):
+        bad("ik", 'an object {"pins", "ground"}', ik,
+            "ignored: the default pins (feet on the floor) and grounding are used")  # fmt: skip
+        ik = None
+    ik = ik or {}
+    ground = ik.get("ground", True)
+    if not isinstance(ground, bool):
+        bad("ik.ground", "true or false", ground, "ignored: grounding is on")
+        ground = True
+    out["ground"] = ground
+    pins = ik.get("pins", "default")
+    if pins != "default" and not isinstance(pins, dict):
+        bad("ik.pins", '"default" or an object {name: pin}', pins,
+            "ignored: the default pins (feet on the floor) are used")  # fmt: skip
+    elif isinstance(pins, dict):
+        out["pins"] = _check_pins(where, pins, warnings)
+    return TakeSettings(**out, warnings=tuple(warnings))
+
+
+def _check_character(where: str, recorded: Any, warnings: list[str]) -> dict[str, Any]:
+    """The character record: "default", a path, or {"path": text, "name": text}."""
+    if recorded is None:
+        return {}
+    path = recorded.get("path") if isinstance(recorded, dict) else recorded
+    name = recorded.get("name", "") if isinstance(recorded, dict) else ""
+    if not isinstance(path, str) or not path or "\0" in path:
+        return {
+            "character_error": f"{where}: metadata key 'character' must be "
+            f'{{"path": a file or "default", "name": text}}, not {_show(recorded)}'
+        }
+    if not isinstance(name, str):
+        warnings.append(
+            f"{where}: metadata key 'character.name' must be text, not {_show(name)}; "
+            "the file name is shown instead"
+        )
+        name = ""
+    return {"character_path": path, "character_name": name or Path(path).stem}
+
+
+def _check_pins(where: str, pins: dict[str, Any], warnings: list[str]) -> dict[str, Any]:
+    """The recorded pins as `rig.live.Pin`s; a pin with a wrong-typed field is left out."""
+    from rig.live import FLOOR, Pin
+
+    out: dict[str, Any] = {}
+    for name, pin in pins.items():
+        problem: tuple[str, str, Any] | None = None  # (key, what it must be, the value)
+        if not isinstance(pin, dict):
+            problem = ("", 'an object {"joint", "target", ...}', pin)
+        else:
+            joint, target = pin.get("joint"), pin.get("target")
+            chain = pin.get("chain_length", 2)
+            rotation, pole = pin.get("rotation"), pin.get("pole")
+            enabled = pin.get("enabled", True)
+            if not isinstance(joint, str) or not joint:
+                problem = (".joint", "a joint name", joint)
+            elif not (target is None or target == FLOOR or _numbers(target, 3)):
+                problem = (".target", '"floor", null or 3 numbers', target)
+            elif not isinstance(enabled, bool):
+                problem = (".enabled", "true or false", enabled)
+            elif isinstance(chain, bool) or not isinstance(chain, int) or not 1 <= chain <= 64:
+                problem = (".chain_length", "a whole number 1-64", chain)
+            elif not (rotation is None or _numbers(rotation, 4)):
+                problem = (".rotation", "null or 4 numbers (x, y, z, w)", rotation)
+            elif not (pole is None or _numbers(pole, 3)):
+                problem = (".pole", "null or 3 numbers", pole)
+        if problem is not None:
+            key, must, value = problem
+            warnings.append(
+                f"{where}: metadata key 'ik.pins.{name}{key}' must be {must}, not "
+                f"{_show(value)}; this pin is left out"
+            )
+            continue
+        out[str(name)] = Pin(
+            joint,
+            target if target is None or isinstance(target, str) else np.asarray(target, float),
+            bool(pin.get("enabled", True)),
+            None if rotation is None else np.asarray(rotation, np.float64),
+            int(chain),
+            None if pole is None else np.asarray(pole, np.float64),
+        )
+    return out
+
+
+def _parse_calibration(text: str, where: str) -> Any:
+    """A `Calibration` from the recorded calibration file text; RigError naming the take."""
+    import tempfile
+
+    from rig.calibration import Calibration
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "calibration.toml"
+        path.write_text(text, encoding="utf-8")
+        try:
+            calibration = Calibration.load(path)
+        except RigError as exc:
+            # name the take, not the temporary copy (and not a file the user could fix)
+            message = str(exc).replace(f"calibration file {path}", "").replace(str(path), "")
+            message = message.split("; fix it or delete it")[0].lstrip(": ")
+            raise RigError(f"{where}: the recorded calibration is invalid: {message}") from None
+    calibration.path = None  # the temporary copy is gone: messages say "calibration"
+    return calibration
+
+
+# ---------------------------------------------------------------------------------------------
 # Info
 
 
@@ -229,6 +509,8 @@ class SessionInfo:
     file_bytes: int
     health: dict[str, Any]
     metadata: dict[str, Any] = field(default_factory=dict)
+    # recorded settings that are unusable (wrong type): what play and export leave out
+    metadata_warnings: list[str] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -293,6 +575,10 @@ def session_info(path: str | os.PathLike[str], progress: bool = False) -> Sessio
             {"time_s": round((m.host_time_ns - decoded.start_ns) / 1e9, 6), "label": m.label}
             for m in take.markers()
         ]
+        # reported, not logged: the report is where `rig session info` says what is wrong
+        recorded = take_settings(take, log=False)
+        problems = [recorded.character_error] if recorded.character_error else []
+        problems += recorded.warnings
         return SessionInfo(
             path=str(path),
             duration_s=round(duration, 6),
@@ -322,6 +608,7 @@ def session_info(path: str | os.PathLike[str], progress: bool = False) -> Sessio
             file_bytes=recovery.file_bytes,
             health=_health(recovery, decoded_error),
             metadata={k: v for k, v in take.metadata.items() if k != "character"},
+            metadata_warnings=problems,
         )
 
 
@@ -358,6 +645,8 @@ def format_info(info: SessionInfo) -> str:
     character = info.character
     if isinstance(character, dict):
         character = character.get("name") or character.get("path")
+    if character is not None and not isinstance(character, str):
+        character = "(unreadable record, see the metadata warnings)"
     lines.append(f"character   {character or '(not recorded: exports use the default)'}")
     lines.append(f"gaps        {len(info.gaps)} ({info.lost_samples} samples lost)")
     for gap in info.gaps[:20]:
@@ -386,11 +675,14 @@ def format_info(info: SessionInfo) -> str:
     lines.append(f"markers     {len(info.markers)}")
     for marker in info.markers:
         lines.append(f"  at {marker['time_s']:10.3f} s: {marker['label']}")
+    for warning in info.metadata_warnings:
+        lines.append(f"metadata    {warning}")
     health = info.health
     if health["recovered"]:
         lines.append(
             f"health      RECOVERED: {health['recovered_bytes']} of {health['file_bytes']} bytes "
-            f"readable; {health['reason']}"
+            f"readable; {health['reason']}; play and export use what was recovered; "
+            "`rig session repair` rewrites it with a summary and indexes"
         )
     else:
         lines.append(f"health      ok ({info.file_bytes} bytes, summary and indexes intact)")
@@ -410,6 +702,8 @@ class ExportResult:
     duration_s: float
     character: str
     damage: str = ""  # why the take was only partly readable ("" when it was intact)
+    filtered: bool = False  # the One Euro filter ran (as recorded, unless asked otherwise)
+    warnings: tuple[str, ...] = ()  # recorded settings left out (`TakeSettings.warnings`)
 
 
 def parse_trim(text: str | None) -> tuple[float | None, float | None]:
@@ -525,25 +819,19 @@ def load_take_character(spec: str | None, take: Take) -> tuple[Any, str]:
 def live_settings(take: Take) -> dict[str, Any]:
     """LivePipeline keyword arguments that reproduce the recorded session: the mapping file,
     calibration, filter state and parameters, module names."""
+    recorded = take_settings(take)
     settings: dict[str, Any] = {}
-    overrides = _recorded_overrides(take)
-    if overrides is not None:
-        settings["mapping_overrides"] = overrides
-    calibration = _recorded_calibration(take)
-    if calibration is not None:
-        settings["calibration"] = calibration
-    else:
-        settings["calibration"] = False  # not the replaying user's calibration file
-    filters = take.metadata.get("filters")
-    if isinstance(filters, dict):
-        if "enabled" in filters:
-            settings["filter_enabled"] = bool(filters["enabled"])
-        for key in ("min_cutoff", "beta"):
-            if isinstance(filters.get(key), (int, float)):
-                settings[key] = float(filters[key])
-    names = _recorded_module_names(take)
-    if names:
-        settings["module_names"] = names
+    if recorded.overrides is not None:
+        settings["mapping_overrides"] = recorded.overrides
+    # not the replaying user's calibration file: the recorded one, or none
+    settings["calibration"] = recorded.calibration if recorded.calibration is not None else False
+    if recorded.filter_enabled is not None:
+        settings["filter_enabled"] = recorded.filter_enabled
+    for key in ("min_cutoff", "beta"):
+        if getattr(recorded, key) is not None:
+            settings[key] = getattr(recorded, key)
+    if recorded.module_names:
+        settings["module_names"] = dict(recorded.module_names)
     return settings
 
 
@@ -559,37 +847,83 @@ def _load_character(spec: str | None, take: Take) -> tuple[Any, str]:
                 "'default' for the built-in humanoid)"
             )
         return load_character(spec), spec
-    recorded = take.metadata.get("character")
-    path = recorded.get("path") if isinstance(recorded, dict) else recorded
+    recorded = take_settings(take)
+    path = recorded.character_path
     if path and path != "default" and Path(path).is_file():
         return load_character(path), str(path)
-    embedded = [n for n in take.attachments if n.startswith(CHARACTER_ATTACHMENT)]
+    embedded = sorted(n for n in take.attachments if n.startswith(CHARACTER_ATTACHMENT))
     if embedded:
-        import tempfile
-
-        name = embedded[0]
-        with tempfile.TemporaryDirectory() as folder:
-            copy = Path(folder) / Path(name).name
-            copy.write_bytes(take.attachments[name])
-            return load_character(copy), f"{Path(name).name} (embedded in the take)"
+        if recorded.character_error:
+            take_settings_warning(take, f"{recorded.character_error}; the embedded one is used")
+        return _load_embedded_character(take, embedded[0])
+    if recorded.character_error:
+        raise FormatError(
+            f"{recorded.character_error}; give --character FILE (or 'default') to use "
+            "another character"
+        )
     return default_character(), "default"
 
 
-def _recorded_calibration(take: Take) -> Any:
-    """The host rest-pose calibration recorded with the take (metadata "calibration":
-    {"toml": text}), or None."""
-    recorded = take.metadata.get("calibration")
-    text = recorded.get("toml") if isinstance(recorded, dict) else None
-    if not text:
-        return None
+EMBEDDED_SUFFIXES = (".glb", ".gltf", ".bvh")
+
+
+def _load_embedded_character(take: Take, name: str) -> tuple[Any, str]:
+    """The character file embedded in the take (attachment `name`).
+
+    glTF/GLB bytes go only through `rig.formats.gltf.load_gltf_bytes`, which reads no file:
+    a buffer or image URI that is not a data: URI (`../../etc/passwd`, an absolute path,
+    file://) is a FormatError, never a read relative to wherever a copy would sit. A BVH
+    (no URIs) is loaded from a temporary copy. The recorded name is shown escaped, and only
+    as one harmless path component does it name the character (no NUL, "/" or "..")."""
+    import re
+
+    base = name[len(CHARACTER_ATTACHMENT) :].rsplit("/", 1)[-1]
+    label = base.encode("unicode_escape").decode("ascii") or "(no name)"
+    where = f"{take.path}: the embedded character {label}"
+    stem, suffix = os.path.splitext(base)
+    suffix = suffix.lower()
+    if suffix not in EMBEDDED_SUFFIXES:
+        raise FormatError(
+            f"{where} is not a .glb, .gltf or .bvh file; give --character FILE (or 'default')"
+        )
+    # The stem names the character (and so the exported file's contents), so it is kept, but
+    # as one harmless path component: no NUL, control character or separator, not too long.
+    safe = (re.sub(r"[\x00-\x1f/\\]+", "_", stem)[:100] or "embedded") + suffix
+    data = take.attachments[name]
+    shown = f"{label} (embedded in the take)"
+    if suffix in (".glb", ".gltf"):
+        from rig.formats.gltf import load_gltf_bytes
+
+        return _with_hint(lambda: load_gltf_bytes(data, safe, where)), shown
     import tempfile
 
-    from rig.calibration import Calibration
+    from rig.formats import load_character
 
     with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / "calibration.toml"
-        path.write_text(str(text), encoding="utf-8")
-        return Calibration.load(path)
+        copy = Path(folder) / safe
+        copy.write_bytes(data)
+        character = _with_hint(lambda: load_character(copy), copy, where)
+    return character, shown
+
+
+def _with_hint(load: Callable[[], Any], copy: Path | None = None, where: str = "") -> Any:
+    """Run `load`; an error names the take's embedded character (not a temporary `copy`) and
+    says how to export anyway."""
+    try:
+        return load()
+    except RigError as exc:
+        message = str(exc)
+        if copy is not None:
+            message = message.replace(f"{copy}: ", "").replace(str(copy), "the file")
+            message = message if message.startswith(where) else f"{where}: {message}"
+        raise FormatError(
+            f"{message}; give --character FILE (or 'default') to use another character"
+        ) from None
+
+
+def take_settings_warning(take: Take, message: str) -> None:
+    """One more warning about a take's recorded settings, logged like `take_settings`'."""
+    _log.warning("rig: warning: %s", message)
 
 
 def recorded_ik(take: Take, skeleton: Any) -> tuple[dict[str, Any] | None, bool]:
@@ -598,33 +932,12 @@ def recorded_ik(take: Take, skeleton: Any) -> tuple[dict[str, Any] | None, bool]
     bool}) as `LivePipeline` arguments (pins, ground). A take recorded without them gets what
     the viewer does by default: `default_pins(skeleton)` (pins None) with grounding. Pins
     whose joint the skeleton lacks (another character) are left out."""
-    from rig.live import Pin
-
-    recorded = take.metadata.get("ik")
-    if not isinstance(recorded, dict):
-        return None, True
-    ground = bool(recorded.get("ground", True))
-    pins = recorded.get("pins", "default")
-    if not isinstance(pins, dict):
-        return None, ground
+    recorded = take_settings(take)
+    if recorded.pins is None:
+        return None, recorded.ground
     names = set(skeleton.names)
-    out: dict[str, Any] = {}
-    for name, pin in pins.items():
-        if not isinstance(pin, dict) or pin.get("joint") not in names:
-            continue
-        target = pin.get("target")
-        if isinstance(target, list):
-            target = np.asarray(target, np.float64)
-        rotation, pole = pin.get("rotation"), pin.get("pole")
-        out[str(name)] = Pin(
-            str(pin["joint"]),
-            target,
-            bool(pin.get("enabled", True)),
-            None if rotation is None else np.asarray(rotation, np.float64),
-            int(pin.get("chain_length", 2)),
-            None if pole is None else np.asarray(pole, np.float64),
-        )
-    return out, ground
+    pins = {name: pin for name, pin in recorded.pins.items() if pin.joint in names}
+    return pins, recorded.ground
 
 
 class _TakeDriver:
@@ -697,22 +1010,27 @@ def take_poses(
     frame_ns: np.ndarray,
     keys: list[tuple[int, int]],
     *,
-    use_filter: bool = False,
+    use_filter: bool | None = None,
     pins: bool = True,
     progress: Callable[[float], None] | None = None,
 ) -> TakePoses:
     """Run a `rig.live.LivePipeline` over the take's samples and keep its pose at each frame
     time `frame_ns` (T,) host ns: the recorded mapping, calibration, filter settings, IK pins
-    and grounding, as the viewer showed them live. When filtering, every sample goes through
-    the pipeline's sample listener (as from the driver's reader thread), so the One Euro
-    filter runs at the device's rate; without the filter only the newest sample at or before
-    each frame is delivered. `pins=False`: no pins, no grounding. `decoded` holds the raw
-    angles (the pipeline applies the calibration itself); `keys` are the channel columns of
-    `TakePoses.angles` (see `take_channels`)."""
+    and grounding, as the viewer showed them live. `use_filter`: None the One Euro filter as
+    recorded (on, with the recorded parameters, unless the take was recorded with it off; on
+    when not recorded, as the viewer starts), True on with the recorded parameters, False
+    off. When filtering, every sample goes through the pipeline's sample listener (as from
+    the driver's reader thread), so the filter runs at the device's rate as it did live;
+    without the filter only the newest sample at or before each frame is delivered.
+    `pins=False`: no pins, no grounding. `decoded` holds the raw angles (the pipeline applies
+    the calibration itself); `keys` are the channel columns of `TakePoses.angles` (see
+    `take_channels`)."""
     from rig.live import LivePipeline
 
     settings = live_settings(take)
-    settings["filter_enabled"] = bool(use_filter and settings.get("filter_enabled", True))
+    if use_filter is None:
+        use_filter = settings.get("filter_enabled", True)  # what the viewer showed
+    settings["filter_enabled"] = use_filter = bool(use_filter)
     pin_set, ground = recorded_ik(take, character.skeleton) if pins else ({}, False)
     driver = _TakeDriver()
     pipeline = LivePipeline(
@@ -762,14 +1080,16 @@ def export_take(
     character: str | None = None,
     fps: float = 30.0,
     trim: tuple[float | None, float | None] = (None, None),
-    use_filter: bool = False,
+    use_filter: bool | None = None,
     pins: bool = True,
     progress: bool = True,
 ) -> ExportResult:
     """Export a take to BVH, glTF/GLB or CSV (chosen by the output's suffix): the pose the
-    live pipeline showed (`take_poses`: the recorded mapping, calibration, IK pins and
-    grounding; the recorded One Euro filter with `use_filter`; `pins=False` leaves pins and
-    grounding out). CSV holds the channel angles after calibration (and the filter)."""
+    live pipeline showed (`take_poses`: the recorded mapping, calibration, One Euro filter,
+    IK pins and grounding; `use_filter=False` exports the unfiltered angles, True forces the
+    filter on; `pins=False` leaves pins and grounding out). CSV holds the channel angles
+    after calibration and the filter. Recorded settings of the wrong type are left out with
+    a warning (`ExportResult.warnings`, also logged); the samples are always exported."""
     out = Path(output)
     suffix = out.suffix.lower()
     if suffix not in EXPORT_SUFFIXES:
@@ -794,6 +1114,10 @@ def export_take(
             raise RigError(
                 f"--trim: the take is {take.duration_s:.3f} s long; nothing left to export"
             )
+        # The character first: a bad character record or embedded file is an error before
+        # the long decode, not after it.
+        recorded = take_settings(take)
+        char, char_name = _load_character(character, take)
         bar.update(description="decoding")  # the long part: 80 % of the bar
         decoded = decode_take(
             take, start_ns, end_ns + 1, progress=lambda f: bar.update(completed=80 * f)
@@ -804,8 +1128,9 @@ def export_take(
         frame_ns = frame_times_ns(start_ns, end_ns, fps)
         count = len(frame_ns)
         times_s = (frame_ns - start_ns) / 1e9
+        if use_filter is None:
+            use_filter = recorded.filter_enabled is not False  # as the viewer showed it
         keys, names = take_channels(decoded, _recorded_module_names(take))
-        char, char_name = _load_character(character, take)
         poses = take_poses(
             char, take, decoded, frame_ns, keys, use_filter=use_filter, pins=pins,
             progress=lambda f: bar.update(completed=80 + 12 * f),
@@ -815,8 +1140,9 @@ def export_take(
             _write_csv(out, times_s, names, poses.angles)
             bar.update(completed=100)
             return ExportResult(
-                out, "csv", count, fps, float(times_s[-1]), "", _damage(take.recovery)
-            )
+                out, "csv", count, fps, float(times_s[-1]), "", _damage(take.recovery),
+                use_filter, recorded.warnings,
+            )  # fmt: skip
         skeleton = char.skeleton
         translations = np.broadcast_to(
             skeleton.rest_translations, (count, skeleton.num_joints, 3)
@@ -839,8 +1165,9 @@ def export_take(
             kind = "gltf"
         bar.update(completed=100)
         return ExportResult(
-            out, kind, count, fps, float(times_s[-1]), char_name, _damage(take.recovery)
-        )
+            out, kind, count, fps, float(times_s[-1]), char_name, _damage(take.recovery),
+            use_filter, recorded.warnings,
+        )  # fmt: skip
 
 
 def _damage(recovery: Recovery) -> str:
@@ -865,26 +1192,9 @@ def _write_csv(path: Path, times_s: np.ndarray, names: list[str], angles: np.nda
         raise RigError(f"{path}: cannot write the CSV file: {exc}") from exc
 
 
-def _recorded_overrides(take: Take) -> Any:
-    """The mapping file recorded with the take (metadata "mapping": {"text", "source"})."""
-    from rig.mapping import parse_mapping_text
-
-    recorded = take.metadata.get("mapping")
-    if isinstance(recorded, dict) and recorded.get("text"):
-        return parse_mapping_text(str(recorded["text"]), str(recorded.get("source", "<take>")))
-    return None
-
-
 def _recorded_module_names(take: Take) -> dict[int, str]:
-    recorded = take.metadata.get("mapping")
-    names = recorded.get("module_names") if isinstance(recorded, dict) else None
-    out: dict[int, str] = {}
-    for key, value in (names or {}).items():
-        try:
-            out[int(str(key), 0)] = str(value)
-        except ValueError:
-            continue
-    return out
+    """{module id: name} recorded with the mapping (checked by `take_settings`)."""
+    return dict(take_settings(take).module_names)
 
 
 def take_path_factory(folder: str | os.PathLike[str] = ".", prefix: str = "take"):
@@ -962,6 +1272,7 @@ def live_recorder(
 def describe_export(result: ExportResult) -> str:
     what = {"bvh": "BVH motion", "gltf": "glTF character + clip", "csv": "CSV angles"}[result.kind]
     extra = f", character {result.character}" if result.character else ""
+    extra += ", One Euro filter as recorded" if result.filtered else ", unfiltered"
     return (
         f"wrote {result.path} ({what}: {result.frames} frames at {result.fps:g} fps, "
         f"{result.duration_s:.3f} s{extra})"
@@ -1154,6 +1465,7 @@ __all__ = [
     "Gap",
     "SessionInfo",
     "TakeSegment",
+    "TakeSettings",
     "channel_names",
     "decode_take",
     "describe_export",
@@ -1167,4 +1479,5 @@ __all__ = [
     "session_info",
     "take_channels",
     "take_poses",
+    "take_settings",
 ]

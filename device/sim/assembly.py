@@ -13,13 +13,27 @@ separately for MicroPython):
             "children": [NODE, ...]}
 
 `zero_counts`/`polarity` are the factory mounting of each sensor: the simulated magnets read
-`zero_counts + polarity * angle * 2^bits / 2pi` counts.
+`zero_counts + polarity * angle * 2^bits / 2pi` counts. `offset_mm` travels as a signed 16-bit
+number (PROTOCOL.md), so each value must round into -32768..32767; every number must be finite
+(Python's json reads NaN and Infinity, the firmware's does not) and integers must be integers.
+
+Motion files of the simulator (`check_motion`) are checked here too, against the assembly:
+
+    {"modules": {"<id or name>": [[t_seconds, [radians per axis]], ...]}}
+
+times finite, 0..1e6 s and not decreasing; angles finite within +-1000 rad; at most as many
+angles as the module has axes (fewer: the others stay at 0). A key naming no module of the
+assembly is not an error, since a module that is unplugged now may be plugged in later and
+then follows its keyframes: it is reported as a warning on stderr (logger "device.sim") naming
+the module and the known ones. Ids may be given in decimal or hex ("0x65"); they are passed to
+the firmware in decimal, the form it matches.
 """
 
 from __future__ import annotations
 
 import copy
 import json
+import logging
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -28,7 +42,17 @@ from typing import Any
 
 from device.errors import DeviceError
 
-__all__ = ["Assembly", "AssemblyError", "AssemblyModule", "KINDS", "load_assembly"]
+__all__ = [
+    "Assembly",
+    "AssemblyError",
+    "AssemblyModule",
+    "KINDS",
+    "check_motion",
+    "load_assembly",
+    "read_json_file",
+]
+
+_log = logging.getLogger("device.sim")
 
 KINDS: dict[str, int] = {
     "HUB": 0,
@@ -62,6 +86,10 @@ _KIND_PORTS: dict[int, tuple[int, int]] = {
     7: (1, 1),
 }
 _AXIS_NAMES = {"X": 0, "Y": 1, "Z": 2}
+OFFSET_MM_RANGE = (-32768, 32767)  # i16 on the wire (PROTOCOL.md, TOPOLOGY ports)
+MAX_MODULES = 64
+MAX_MOTION_ANGLE_RAD = 1000.0  # about 160 turns: the sensor reads modulo one turn anyway
+MAX_MOTION_TIME_S = 1e6
 
 
 class AssemblyError(DeviceError):
@@ -137,11 +165,20 @@ def _walk(
         yield from _walk(child, node)
 
 
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_finite(v: Any) -> bool:
+    """A JSON number (not a bool) that is finite: Python's json reads NaN, Infinity and 1e999."""
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
 def _kind(node: dict[str, Any], where: str) -> int:
     k = node.get("kind")
     if isinstance(k, str) and k in KINDS:
         return KINDS[k]
-    if isinstance(k, int) and not isinstance(k, bool) and 0 <= k <= 7:
+    if _is_int(k) and 0 <= k <= 7:
         return k
     raise AssemblyError(
         f"{where}: module {node.get('id')!r}: unknown kind {k!r} (use one of {', '.join(KINDS)})"
@@ -158,14 +195,16 @@ def _axes(node: dict[str, Any], kind: int, where: str) -> tuple[tuple[int, int, 
         raise AssemblyError(f"{where}: module {mid}: a {KIND_NAMES[kind]} needs {len(need)} axes")
     out = []
     for a in spec:
-        try:
-            axis = a.get("axis", "Y")
-            axis = _AXIS_NAMES[axis] if isinstance(axis, str) else int(axis)
-            bits = int(a.get("bits", 14))
-            zero = int(a.get("zero_counts", 0))
-            pol = int(a.get("polarity", 1))
-        except (AttributeError, KeyError, TypeError, ValueError):
-            raise AssemblyError(f"{where}: module {mid}: malformed axis {a!r}") from None
+        if not isinstance(a, dict):
+            raise AssemblyError(f"{where}: module {mid}: malformed axis {a!r} (an object)")
+        axis = a.get("axis", "Y")
+        axis = _AXIS_NAMES.get(axis, -1) if isinstance(axis, str) else axis
+        bits, zero, pol = a.get("bits", 14), a.get("zero_counts", 0), a.get("polarity", 1)
+        for key, v in (("axis", axis), ("bits", bits), ("zero_counts", zero), ("polarity", pol)):
+            if not _is_int(v):
+                raise AssemblyError(
+                    f"{where}: module {mid}: axis {key} must be an integer, not {a.get(key)!r}"
+                )
         if axis not in (0, 1, 2) or not 10 <= bits <= 16 or pol not in (1, -1):
             raise AssemblyError(
                 f"{where}: module {mid}: axis {a!r} needs axis X/Y/Z, bits 10..16, polarity +1/-1"
@@ -182,17 +221,35 @@ def _ports(node: dict[str, Any], kind: int, where: str) -> int:
     ports = node.get("ports", [])
     mid = node.get("id")
     if not isinstance(ports, list):
-        raise AssemblyError(f"{where}: module {mid}: 'ports' must be a list")
-    for p in ports:
-        try:
-            q = [float(v) for v in p.get("rotation", [0, 0, 0, 1])]
-            off = [float(v) for v in p.get("offset_mm", [0, 0, 0])]
-        except (AttributeError, TypeError, ValueError):
-            raise AssemblyError(f"{where}: module {mid}: malformed port {p!r}") from None
-        if len(q) != 4 or math.sqrt(sum(v * v for v in q)) < 1e-6 or len(off) != 3:
+        raise AssemblyError(f"{where}: module {mid}: 'ports' must be a list, not {ports!r}")
+    for i, p in enumerate(ports):
+        if not isinstance(p, dict):
+            raise AssemblyError(f"{where}: module {mid}: malformed port {p!r} (an object)")
+        q = p.get("rotation", [0, 0, 0, 1])
+        off = p.get("offset_mm", [0, 0, 0])
+        if not (isinstance(q, list) and len(q) == 4 and all(_is_finite(v) for v in q)):
             raise AssemblyError(
-                f"{where}: module {mid}: a port needs rotation [x, y, z, w] and offset_mm [x, y, z]"
+                f"{where}: module {mid}: ports[{i}].rotation must be 4 finite numbers "
+                f"[x, y, z, w], not {q!r}"
             )
+        norm = math.sqrt(sum(float(v) * float(v) for v in q))
+        if not (1e-6 <= norm < math.inf):
+            raise AssemblyError(
+                f"{where}: module {mid}: ports[{i}].rotation {q!r} is not a usable quaternion"
+            )
+        if not (isinstance(off, list) and len(off) == 3 and all(_is_finite(v) for v in off)):
+            raise AssemblyError(
+                f"{where}: module {mid}: ports[{i}].offset_mm must be 3 finite numbers "
+                f"[x, y, z], not {off!r}"
+            )
+        lo, hi = OFFSET_MM_RANGE
+        for v in off:
+            # the firmware rounds to whole millimetres and packs an i16: beyond, it would wrap
+            if not lo <= round(v) <= hi:
+                raise AssemblyError(
+                    f"{where}: module {mid}: ports[{i}].offset_mm value {v!r} is outside "
+                    f"{lo}..{hi} mm (a signed 16-bit number on the wire)"
+                )
     lo, hi = _KIND_PORTS[kind]
     if not lo <= len(ports) <= hi:
         raise AssemblyError(
@@ -212,35 +269,44 @@ def _collect(
 ) -> None:
     if not isinstance(node, dict):
         raise AssemblyError(f"{where}: a module entry must be an object, not {node!r}")
-    try:
-        mid = int(node["id"])
-    except (KeyError, TypeError, ValueError):
+    if len(out) >= MAX_MODULES:
+        # checked while walking, not after: a chain of thousands of modules would otherwise
+        # end in a RecursionError
+        raise AssemblyError(f"{where}: more than {MAX_MODULES} modules")
+    mid = node.get("id")
+    if not _is_int(mid):
         raise AssemblyError(
-            f"{where}: module entry {node.get('name')!r} needs a numeric 'id'"
-        ) from None
+            f"{where}: module entry {node.get('name')!r} needs an integer 'id', not {mid!r}"
+        )
     if not 0 < mid < 0xFFFFFFFF:
         raise AssemblyError(f"{where}: module id {mid} must be in 1..0xFFFFFFFE")
     if mid in seen:
         raise AssemblyError(f"{where}: module id {mid} appears twice")
     seen.add(mid)
+    name = node.get("name", "")
+    if not isinstance(name, str):
+        raise AssemblyError(f"{where}: module {mid}: 'name' must be a string, not {name!r}")
     kind = _kind(node, where)
     if (depth == 0) != (kind == 0):
         raise AssemblyError(f"{where}: module {mid}: the root, and only the root, is a HUB")
     axes = _axes(node, kind, where)
     nports = _ports(node, kind, where)
-    out.append(
-        AssemblyModule(
-            mid, str(node.get("name", "")), kind, parent_id, parent_port, axes, nports, depth
-        )
-    )
+    out.append(AssemblyModule(mid, name, kind, parent_id, parent_port, axes, nports, depth))
     children = node.get("children", [])
     if not isinstance(children, list):
-        raise AssemblyError(f"{where}: module {mid}: 'children' must be a list")
+        raise AssemblyError(f"{where}: module {mid}: 'children' must be a list, not {children!r}")
     used: set[int] = set()
-    for child in sorted(children, key=lambda c: c.get("port", -1) if isinstance(c, dict) else -1):
-        port = child.get("port") if isinstance(child, dict) else None
-        if not isinstance(port, int) or not 0 <= port < nports:
-            raise AssemblyError(f"{where}: module {mid} has no port {port!r} (it has {nports})")
+
+    def port_of(c: Any) -> Any:
+        p = c.get("port") if isinstance(c, dict) else None
+        return p if _is_int(p) else None
+
+    # sort key: a missing or non-integer port sorts first and is reported below
+    for child in sorted(children, key=lambda c: -1 if port_of(c) is None else port_of(c)):
+        port = port_of(child)
+        if port is None or not 0 <= port < nports:
+            shown = child.get("port") if isinstance(child, dict) else None
+            raise AssemblyError(f"{where}: module {mid} has no port {shown!r} (it has {nports})")
         if port in used:
             raise AssemblyError(f"{where}: module {mid}: two children on port {port}")
         used.add(port)
@@ -252,10 +318,14 @@ def assembly_from_root(
 ) -> Assembly:
     """Validate a JSON tree and build an Assembly (raises AssemblyError naming `where`)."""
     modules: list[AssemblyModule] = []
-    _collect(root, 0, 0xFF, 0, set(), modules, where)
-    if len(modules) > 64 or sum(len(m.axes) for m in modules) > 128:
-        raise AssemblyError(f"{where}: at most 64 modules and 128 channels")
-    return Assembly(name, copy.deepcopy(root), tuple(modules))
+    try:
+        _collect(root, 0, 0xFF, 0, set(), modules, where)
+        if sum(len(m.axes) for m in modules) > 128:
+            raise AssemblyError(f"{where}: at most {MAX_MODULES} modules and 128 channels")
+        return Assembly(name, copy.deepcopy(root), tuple(modules))
+    except RecursionError:
+        # deep nesting under a key we do not read still goes through deepcopy
+        raise AssemblyError(f"{where}: nested too deeply to read") from None
 
 
 def check_subtree(
@@ -267,6 +337,26 @@ def check_subtree(
     node.setdefault("port", 0)
     _collect(node, 0, 0, 1, set(taken_ids), modules, where)
     return modules
+
+
+def _refuse_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def read_json_file(path: Path, what: str, error: type[DeviceError] = AssemblyError) -> Any:
+    """The parsed JSON of `path`; `error` naming the file if it cannot be read or parsed.
+
+    NaN/Infinity literals are refused (Python's json accepts them, the firmware's does not)
+    and deep nesting gives the error instead of a RecursionError."""
+    try:
+        text = path.read_text(encoding="utf-8")
+        return json.loads(text, parse_constant=_refuse_constant)
+    except FileNotFoundError:
+        raise error(f"{path}: {what} not found") from None
+    except RecursionError:
+        raise error(f"{path}: not a readable JSON {what} (nested too deeply)") from None
+    except (OSError, ValueError) as exc:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
+        raise error(f"{path}: not a readable JSON {what} ({exc})") from None
 
 
 def load_assembly(spec: str | Path | dict[str, Any] = "humanoid") -> Assembly:
@@ -287,12 +377,102 @@ def load_assembly(spec: str | Path | dict[str, Any] = "humanoid") -> Assembly:
                     f"no assembly named {spec!r}: use one of {', '.join(names)} or a JSON file path"
                 )
         where = str(path)
-        try:
-            doc = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise AssemblyError(f"{path}: assembly file not found") from None
-        except (OSError, ValueError) as exc:
-            raise AssemblyError(f"{path}: not a readable JSON assembly file ({exc})") from None
+        doc = read_json_file(path, "assembly file")
     if not isinstance(doc, dict) or not isinstance(doc.get("root"), dict):
         raise AssemblyError(f'{where}: an assembly file is {{"name": ..., "root": {{...}}}}')
-    return assembly_from_root(doc["root"], str(doc.get("name", "assembly")), where)
+    name = doc.get("name", "assembly")
+    if not isinstance(name, str):
+        raise AssemblyError(f"{where}: 'name' must be a string, not {name!r}")
+    return assembly_from_root(doc["root"], name, where)
+
+
+def _number_key(key: Any) -> int | None:
+    """The module id a motion key spells as a number ("101", "0x65"), else None."""
+    text = str(key).strip()
+    for base in (0, 10):  # base 0 reads 0x.., but refuses "0101"
+        try:
+            return int(text, base)
+        except ValueError:
+            continue
+    return None
+
+
+def check_motion(
+    doc: Any,
+    assembly: Assembly,
+    where: str = "motion",
+    error: type[DeviceError] = AssemblyError,
+) -> dict[str, Any]:
+    """Validate a keyframe motion against `assembly` (format in the module docstring) and
+    return it as the firmware reads it: {"modules": {decimal id or name: [[t, [angles]]]}}.
+
+    `error` naming `where`, the module and the key for a malformed or out-of-range value; a
+    warning (logger "device.sim", so on stderr) for a key naming no module of the assembly."""
+    mods = doc.get("modules") if isinstance(doc, dict) else None
+    if not isinstance(mods, dict):
+        raise error(f'{where}: a motion is {{"modules": {{id or name: [[t, [angles]], ...]}}}}')
+    by_id = {m.module_id: m for m in assembly.modules}
+    by_name = {m.name: m for m in assembly.modules if m.name}
+    out: dict[str, list[list[Any]]] = {}
+    given: dict[int, str] = {}  # module id -> the key that named it (to refuse two)
+    for key, frames in mods.items():
+        at = f"{where}: modules.{key}"
+        mid = _number_key(key)
+        module = by_id.get(mid) if mid is not None else None
+        module = module or by_name.get(str(key))
+        # the firmware matches str(module_id) or the name: an id in hex would never match
+        fw_key = (
+            str(mid)
+            if mid is not None and (module is None or module.module_id == mid)
+            else str(key)
+        )
+        if module is None:
+            known = ", ".join(
+                f"{m.name or '?'} ({m.module_id})" for m in assembly.modules if m.axes
+            )
+            _log.warning(
+                "warning: %s: no module %r in assembly %r; its keyframes apply only if such a "
+                "module is plugged in (known joint modules: %s)",
+                where,
+                str(key),
+                assembly.name,
+                known,
+            )
+        elif module.module_id in given:
+            raise error(
+                f"{at}: module {module.module_id} ({module.name}) is already given as "
+                f"{given[module.module_id]!r}"
+            )
+        else:
+            given[module.module_id] = str(key)
+        if not isinstance(frames, list) or not frames:
+            raise error(f"{at}: needs a non-empty list of [t_seconds, [angles]] keyframes")
+        parsed: list[list[Any]] = []
+        prev = 0.0
+        for i, fr in enumerate(frames):
+            if not (isinstance(fr, list) and len(fr) == 2 and isinstance(fr[1], list)):
+                raise error(f"{at}[{i}]: a keyframe is [t_seconds, [radians per axis]], not {fr!r}")
+            t, angles = fr
+            if not (_is_finite(t) and 0 <= t <= MAX_MOTION_TIME_S):
+                raise error(
+                    f"{at}[{i}]: time {t!r} must be a finite number of seconds in "
+                    f"0..{MAX_MOTION_TIME_S:g}"
+                )
+            if t < prev:
+                raise error(f"{at}[{i}]: time {t!r} is before the previous keyframe's {prev!r}")
+            prev = t
+            for a in angles:
+                if not (_is_finite(a) and abs(a) <= MAX_MOTION_ANGLE_RAD):
+                    raise error(
+                        f"{at}[{i}]: angle {a!r} must be a finite number of radians within "
+                        f"+-{MAX_MOTION_ANGLE_RAD:g}"
+                    )
+            if module is not None and len(angles) > len(module.axes):
+                raise error(
+                    f"{at}[{i}]: {len(angles)} angles, but module {module.module_id} "
+                    f"({module.name or module.kind_name}) has {len(module.axes)} "
+                    + ("axis" if len(module.axes) == 1 else "axes")
+                )
+            parsed.append([float(t), [float(a) for a in angles]])
+        out[fw_key] = parsed
+    return {"modules": out}

@@ -4,6 +4,10 @@ One JSON file per serial number in `platformdirs.user_runtime_dir("tangible-rig"
 `{"serial": str, "port": str | None, "usb": "cdc" | "hid", "pid": int}`. `pid` is the process
 that owns the simulation's pseudo-terminals; entries whose process is dead are dropped when
 listed. Stdlib only apart from platformdirs (with a temp-dir fallback).
+
+The folders are 0700 and the files 0600 whatever the umask: without XDG_RUNTIME_DIR the
+registry lives in the shared temp folder, where another user could otherwise plant entries,
+and platformdirs refuses a runtime folder others may write to.
 """
 
 from __future__ import annotations
@@ -11,15 +15,21 @@ from __future__ import annotations
 import json
 import os
 import re
+import stat
 import tempfile
 from pathlib import Path
 from typing import Any
 
+from device.errors import DeviceError
+
 __all__ = ["list_registered", "lookup", "register", "registry_dir", "unregister"]
 
+APP = "tangible-rig"
 
-def registry_dir() -> Path:
-    """The folder holding one JSON file per running simulation (created on demand)."""
+
+def _runtime_base() -> Path | None:
+    """platformdirs' runtime folder for the app (its parent exists or is ours to create), or
+    None when platformdirs is missing or rejects the runtime folder (e.g. world-writable)."""
     try:
         import warnings
 
@@ -27,15 +37,57 @@ def registry_dir() -> Path:
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # XDG_RUNTIME_DIR unset: platformdirs picks /tmp
-            base = Path(user_runtime_dir("tangible-rig"))
-    except ImportError:
-        base = Path(tempfile.gettempdir()) / f"tangible-rig-{os.getuid()}"
+            return Path(user_runtime_dir(APP))
+    except (ImportError, OSError):
+        return None
+
+
+def _private_dir(path: Path, own_from: Path) -> None:
+    """Make `path` a folder only this user can use (0700), whatever the umask.
+
+    Missing folders are created 0700 one by one (mkdir's `parents` would make the parents with
+    the umask's mode); existing folders from `own_from` down to `path` (the app's own, e.g.
+    made by an older version under umask 000) are repaired to 0700 if they are ours. A folder
+    owned by another user, or a symlink, is refused with a DeviceError.
+    path: the folder; own_from: `path` or one of its parents, the top of the app's folders."""
+    missing = []
+    p = path
+    while not os.path.lexists(p):
+        missing.append(p)
+        if p.parent == p:
+            break
+        p = p.parent
+    for d in reversed(missing):
+        try:
+            os.mkdir(d, 0o700)
+        except FileExistsError:  # another process made it meanwhile: checked below
+            continue
+        os.chmod(d, 0o700)  # a umask like 0277 would leave it 0500, unusable
+    checked = [path, *path.parents]
+    for d in checked[: checked.index(own_from) + 1] if own_from in checked else [path]:
+        st = os.lstat(d)
+        if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid():
+            raise DeviceError(
+                f"the simulation registry folder {d} is not a folder of this user: remove it, or "
+                "set XDG_RUNTIME_DIR to a private folder"
+            )
+        if stat.S_IMODE(st.st_mode) != 0o700:
+            os.chmod(d, 0o700)
+
+
+def registry_dir() -> Path:
+    """The folder holding one JSON file per running simulation (created on demand, 0700)."""
+    base = _runtime_base()
+    if base is not None:
+        path = base / "sims"
+        try:
+            _private_dir(path, own_from=base)
+            return path
+        except (OSError, DeviceError):
+            pass  # e.g. /run/user/UID missing and not ours to create: the temp-dir fallback
+    base = Path(tempfile.gettempdir()) / f"{APP}-{os.getuid()}"
     path = base / "sims"
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError:
-        path = Path(tempfile.gettempdir()) / f"tangible-rig-{os.getuid()}" / "sims"
-        path.mkdir(parents=True, exist_ok=True)
+    _private_dir(path, own_from=base)
     return path
 
 
@@ -58,7 +110,15 @@ def register(serial: str, port: str | None, usb: str, pid: int) -> None:
     """Record (or replace) the simulation with this serial number."""
     path = _file(serial)
     tmp = path.with_suffix(f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps({"serial": serial, "port": port, "usb": usb, "pid": pid}))
+    data = json.dumps({"serial": serial, "port": port, "usb": usb, "pid": pid}).encode()
+    # 0600 whatever the umask (O_CREAT's mode is masked by it, hence the fchmod); O_NOFOLLOW:
+    # never write through a link planted in place of the temp name.
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
+    try:
+        os.fchmod(fd, 0o600)
+        os.write(fd, data)
+    finally:
+        os.close(fd)
     os.replace(tmp, path)
 
 

@@ -24,6 +24,7 @@ KIND_PORTS = {
     7: (1, 1),
 }
 AXIS_NAMES = {"X": 0, "Y": 1, "Z": 2}
+OFFSET_MM_MIN, OFFSET_MM_MAX = -32768, 32767  # an i16 on the wire: beyond, the value would wrap
 
 
 class AssemblyError(ValueError):
@@ -38,6 +39,9 @@ def load(path):
         raise AssemblyError("assembly file %s cannot be read" % path)
     except ValueError:
         raise AssemblyError("assembly file %s is not valid JSON" % path)
+    except (MemoryError, RuntimeError):
+        # deep nesting: MicroPython's json runs out of heap or recursion depth
+        raise AssemblyError("assembly file %s is nested too deeply to read" % path)
     if not isinstance(doc, dict) or not isinstance(doc.get("root"), dict):
         raise AssemblyError('assembly file %s needs {"root": {...}}' % path)
     root = doc["root"]
@@ -74,7 +78,7 @@ def axes_of(node):
             bits = int(a.get("bits", 14))
             zero = int(a.get("zero_counts", 0))
             pol = int(a.get("polarity", 1))
-        except (AttributeError, KeyError, TypeError, ValueError):
+        except (AttributeError, KeyError, TypeError, ValueError, OverflowError):
             raise AssemblyError("module %r: malformed axis %r" % (node.get("id"), a))
         if axis not in (0, 1, 2) or not 10 <= bits <= 16 or pol not in (1, -1):
             raise AssemblyError("module %r: bad axis %r" % (node.get("id"), a))
@@ -90,11 +94,24 @@ def ports_of(node):
     for p in node.get("ports", []):
         try:
             q = [float(v) for v in p.get("rotation", [0, 0, 0, 1])]
-            off = [int(round(float(v))) for v in p.get("offset_mm", [0, 0, 0])]
+            off = [float(v) for v in p.get("offset_mm", [0, 0, 0])]
         except (AttributeError, TypeError, ValueError):
             raise AssemblyError("module %r: malformed port %r" % (node.get("id"), p))
+        # 1e999 reads as inf: int(round(inf)) would raise OverflowError, which nothing catches
+        for v in q + off:
+            if not math.isfinite(v):
+                raise AssemblyError(
+                    "module %r: port %r has a non-finite number" % (node.get("id"), p)
+                )
+        off = [int(round(v)) for v in off]
+        for v in off:
+            if not OFFSET_MM_MIN <= v <= OFFSET_MM_MAX:
+                raise AssemblyError(
+                    "module %r: port offset_mm %d is outside %d..%d"
+                    % (node.get("id"), v, OFFSET_MM_MIN, OFFSET_MM_MAX)
+                )
         n = math.sqrt(sum(v * v for v in q)) if len(q) == 4 else 0.0
-        if n < 1e-6 or len(off) != 3:
+        if not 1e-6 <= n < math.inf or len(off) != 3:
             raise AssemblyError("module %r: port rotation must be a quaternion" % node.get("id"))
         out.append(([int(round(v / n * 16384)) for v in q], off))
     return out
@@ -105,7 +122,7 @@ def check_tree(node, is_root, seen):
         raise AssemblyError("module entry %r is not an object" % (node,))
     try:
         mid = int(node.get("id"))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an id of 1e999
         raise AssemblyError("module entry without a numeric id: %r" % (node.get("name"),))
     if mid <= 0 or mid >= 0xFFFFFFFF:
         raise AssemblyError("module id %d must be in 1..0xFFFFFFFE" % mid)

@@ -318,8 +318,10 @@ class Board:
                 raise SystemExit(0)
             else:
                 raise ValueError("unknown control command %r" % (op,))
-        except (ValueError, KeyError, TypeError) as exc:
-            reply = {"ok": False, "error": str(exc)}
+        except (ValueError, KeyError, TypeError, ArithmeticError, MemoryError, RuntimeError) as exc:
+            # a bad command is answered, never fatal: int(inf) is an OverflowError, a deeply
+            # nested line a MemoryError or RuntimeError (recursion) in MicroPython's json
+            reply = {"ok": False, "error": str(exc) or type(exc).__name__}
         self._reply(reply)
 
     def _reply(self, obj):

@@ -78,7 +78,8 @@ def main():
         usb = P.TRANSPORT_HID if opts["usb"] == "hid" else P.TRANSPORT_CDC
         board = hal.Board(root, world, flash_dir, opts["link"], usb, opts["serial"])
         world.set_motion(opts["motion"])
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, ArithmeticError, MemoryError, RuntimeError) as exc:
+        # bad input (int(1e999) is an OverflowError): one line on stderr, where the host looks
         sys.stderr.write("sim firmware: %s\n" % exc)
         sys.exit(2)
     hub = Hub(board.hub_hal)
@@ -95,6 +96,12 @@ def main():
         sys.exit(0)
     except KeyboardInterrupt:
         sys.exit(0)
+    except Exception as exc:  # noqa: BLE001  a firmware bug: say what it was, where the host looks
+        # MicroPython's unix port prints an uncaught traceback on stdout, which the host reads
+        # as control replies only; the host shows stderr (firmware_log) when the firmware dies.
+        sys.stderr.write("sim firmware crashed: ")
+        sys.print_exception(exc, sys.stderr)
+        sys.exit(1)
 
 
 main()

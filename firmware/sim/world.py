@@ -12,6 +12,11 @@ import random
 import time
 
 TWO_PI = 2.0 * math.pi
+# The same bounds as the host's check (device/sim/assembly.py), kept here so the firmware never
+# turns an absurd angle into counts: 1e308 rad overflows int() and would kill the simulator.
+MAX_ANGLE_RAD = 1000.0
+MAX_TIME_S = 1e6
+MAX_NOISE_COUNTS = 65536.0
 
 
 class MotionError(ValueError):
@@ -91,9 +96,11 @@ class World:
         self._apply_motion_to(chans)
 
     def set_noise(self, std_counts):
-        if std_counts < 0:
-            raise MotionError("noise must be >= 0 counts")
-        self.noise = float(std_counts)
+        std_counts = float(std_counts)
+        # "not <=" also refuses nan, which compares false both ways
+        if not 0 <= std_counts <= MAX_NOISE_COUNTS:
+            raise MotionError("noise must be 0..%d counts, not %r" % (MAX_NOISE_COUNTS, std_counts))
+        self.noise = std_counts
 
     def set_fault(self, module_id, axis_index, on):
         chans = self.channels.get(module_id)
@@ -118,11 +125,17 @@ class World:
                 )
             except ValueError:
                 raise MotionError("motion file %s is not valid JSON" % motion)
+            except (MemoryError, RuntimeError):
+                raise MotionError("motion file %s is nested too deeply to read" % motion)
         if isinstance(motion, dict):
             self._keys = self._parse_keys(motion)
             self.motion = "keys"
-        else:
+        elif motion in ("idle", "wave", "static"):
             self.motion = motion
+        else:
+            # a control command may carry any JSON value: a list here would be kept as the
+            # motion and silently mean "idle"
+            raise MotionError("motion must be idle, wave, static, a file or a keyframe object")
         for chans in self.channels.values():
             self._apply_motion_to(chans)
 
@@ -146,6 +159,17 @@ class World:
                     raise MotionError(
                         "motion: module %s: keyframe %r is not [t, [angles]]" % (key, fr)
                     )
+                if not 0 <= t <= MAX_TIME_S:  # also refuses nan
+                    raise MotionError(
+                        "motion: module %s: keyframe time %r is not in 0..%d s"
+                        % (key, t, MAX_TIME_S)
+                    )
+                for a in angles:
+                    if not -MAX_ANGLE_RAD <= a <= MAX_ANGLE_RAD:
+                        raise MotionError(
+                            "motion: module %s: angle %r is not a finite number of radians within"
+                            " +-%d" % (key, a, MAX_ANGLE_RAD)
+                        )
                 if t < prev:
                     raise MotionError("motion: module %s: keyframe times must not decrease" % key)
                 prev = t

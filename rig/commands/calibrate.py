@@ -55,6 +55,8 @@ def run(args: argparse.Namespace) -> int:
     from rig.formats import load_character
 
     character = load_character(args.character)
+    # read the stored file first: a broken one is reported before the user holds the pose
+    stored = Calibration.load(args.output) if args.output else Calibration.load()
     driver, sim = open_device("mock" if args.mock else args.port, motion=args.motion)
     try:
         topology = driver.topology
@@ -84,7 +86,6 @@ def run(args: argparse.Namespace) -> int:
         timeout = max(3.0, args.samples / 50.0)
         topology, mean = capture_angles(driver, samples=args.samples, timeout_s=timeout)
         new = Calibration.from_angles(topology, mean, character=character.name)
-        stored = Calibration.load(args.output) if args.output else Calibration.load()
         merged = stored.merged(new)
         path = merged.save(args.output) if args.output else merged.save()
         names = sim_module_names(sim)

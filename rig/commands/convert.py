@@ -29,6 +29,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=1.0,
         help="multiply BVH input lengths (e.g. 0.056444 for CMU units -> metres)",
     )
+    parser.add_argument(
+        "--no-ground",
+        action="store_true",
+        help="with --character: keep the source's root height (by default each frame stands "
+        "the character's lowest sole on the floor, as the live foot pins do; jumps stay jumps)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -38,13 +44,17 @@ def run(args: argparse.Namespace) -> int:
     from rig.errors import FormatError
     from rig.formats import load_character, save_bvh, save_gltf
     from rig.formats.bvh import load_bvh
-    from rig.formats.posing import motion_on_skeleton, pick_animation
+    from rig.formats.posing import foot_contacts, motion_on_skeleton, pick_animation
 
     src = Path(args.input)
     out = Path(args.output)
     suffix = out.suffix.lower()
     if suffix not in (".bvh", ".glb"):
         raise FormatError(f"{out}: cannot write {out.suffix or 'that'}; use .bvh or .glb")
+    if args.no_ground and not args.character:
+        raise FormatError(
+            "--no-ground goes with --character (only a retargeted motion is grounded)"
+        )
     if args.fps is not None and args.fps <= 0:
         raise FormatError(f"--fps must be positive, got {args.fps}")
     if src.suffix.lower() == ".bvh":
@@ -61,7 +71,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.character:
         target = load_character(args.character)
-        anim = motion_on_skeleton(motion_skeleton, clip, target.skeleton, fps)
+        ground = not args.no_ground
+        anim = motion_on_skeleton(
+            motion_skeleton, clip, target.skeleton, fps, ground=ground,
+            contacts=foot_contacts(target) if ground else None,
+        )  # fmt: skip
     elif src.suffix.lower() == ".bvh":
         target = Character(src.stem, motion_skeleton, [], [])
         anim = clip

@@ -23,10 +23,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
     parser.add_argument("--trim", metavar="A:B", help="export only seconds A to B of the take")
-    parser.add_argument(
+    # The default is what `rig view` and `rig play` showed: the filter as recorded.
+    filtering = parser.add_mutually_exclusive_group()
+    filtering.add_argument(
         "--filter",
-        action="store_true",
-        help="apply the One Euro filter with the settings recorded in the take",
+        dest="use_filter",
+        action="store_const",
+        const=None,
+        default=None,
+        help="(the default) the One Euro filter as recorded with the take, as `rig view` and "
+        "`rig play` show it: on with the recorded settings, off if the take was recorded "
+        "with it off",
+    )
+    filtering.add_argument(
+        "--no-filter",
+        dest="use_filter",
+        action="store_false",
+        help="export the unfiltered angles (after calibration) instead",
     )
     parser.add_argument(
         "--no-pins",
@@ -46,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         character=args.character,
         fps=args.fps,
         trim=parse_trim(args.trim),
-        use_filter=args.filter,
+        use_filter=args.use_filter,
         pins=not args.no_pins,
         progress=not args.no_progress,
     )

@@ -64,7 +64,9 @@ def _modules_json(driver: Any) -> list[dict[str, Any]]:
 
 
 def _event_text(event: Any) -> str:
-    from device.driver import Connected, Disconnected, Reconnected, TopologyChanged
+    import logging
+
+    from device.driver import Connected, DeviceLog, Disconnected, Reconnected, TopologyChanged
 
     if isinstance(event, Connected):
         return f"connected to {event.info.path} ({event.topology.channel_count} channels)"
@@ -77,6 +79,8 @@ def _event_text(event: Any) -> str:
         return f"disconnected: {event.reason}"
     if isinstance(event, Reconnected):
         return f"reconnected after {event.gap_s:.2f} s, {event.lost_samples} samples lost"
+    if isinstance(event, DeviceLog):
+        return f"device {logging.getLevelName(event.level).lower()}: {event.text}"
     return type(event).__name__
 
 
@@ -112,7 +116,9 @@ def _table(driver: Any, source: str) -> Any:
         ("connected" if stats.connected else "DISCONNECTED", "green" if stats.connected else "red"),
         f"\nrate {stats.rate_hz:.0f} Hz   frames {stats.frames}   dropped {stats.dropped}   "
         f"crc errors {stats.crc_errors}   malformed {stats.malformed}   stale {stats.stale}   "
-        f"reconnects {stats.reconnects}   latency p50/p99 {lat}",
+        f"reconnects {stats.reconnects}   resyncs {stats.resyncs}   latency p50/p99 {lat}"
+        + (f" ({stats.latency_rejected} impossible left out)" if stats.latency_rejected else "")
+        + (f"\ndevice log lines suppressed {stats.log_suppressed}" if stats.log_suppressed else ""),
     )
     table = Table(expand=False)
     for col in ("#", "id", "kind", "parent / port", "angles (deg)", "faults"):
@@ -130,6 +136,13 @@ def _table(driver: Any, source: str) -> Any:
             Text(faults, style="red" if "F" in faults else ""),
         )
     return Group(head, table)
+
+
+def _check_driver(driver: Any) -> None:
+    """Raise the error that made the driver's reader give up (a device refused mid-stream, a
+    port that vanished for good): monitoring a dead link would only print zeros."""
+    if driver.error is not None:
+        raise driver.error
 
 
 def run(args: argparse.Namespace) -> int:
@@ -155,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
             next_print = start + 1.0
             last_print = start
             while end is None or time.monotonic() < end:
+                _check_driver(driver)
                 now = time.monotonic()
                 if now >= next_print:
                     _print_json(driver, source, now - start)
@@ -169,6 +183,7 @@ def run(args: argparse.Namespace) -> int:
 
             with Live(_table(driver, source), refresh_per_second=8, transient=False) as live:
                 while end is None or time.monotonic() < end:
+                    _check_driver(driver)
                     for text in _drain_events(driver):
                         live.console.print(text)
                     live.update(_table(driver, source))

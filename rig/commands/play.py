@@ -3,7 +3,8 @@ live armature.
 
     rig play take.mcap                       Space pause, Left/Right step, Home restart, [ ] speed
     rig play take.mcap --speed 0.5 --loop
-    rig play take.mcap --offscreen --frames 120 --video take.mp4
+    rig play take.mcap --offscreen --frames 120 --video take.mp4   frame-exact: frame k shows
+                                                                 take time start + k / fps
 """
 
 from __future__ import annotations
@@ -25,7 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="character file (default: the one recorded with the take, else the humanoid)",
     )
     parser.add_argument("--mapping", type=Path, help="mapping file (default: the recorded one)")
-    parser.add_argument("--paused", action="store_true", help="start paused at the beginning")
+    parser.add_argument(
+        "--paused", action="store_true", help="start paused (showing the pose at --start)"
+    )
     parser.add_argument("--start", type=float, default=0.0, metavar="S", help="start at S seconds")
     look = parser.add_argument_group("view")
     look.add_argument("--skinning", choices=("lbs", "dqs"), default="lbs")
@@ -37,9 +40,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     run_group.add_argument("--offscreen", action="store_true", help="render with EGL, no window")
     run_group.add_argument("--frames", type=int, help="stop after N frames")
     run_group.add_argument("--exit-after", type=float, metavar="S", help="stop after S seconds")
-    run_group.add_argument("--fps", type=float, help="offscreen frame rate (default 60)")
+    run_group.add_argument(
+        "--fps",
+        type=float,
+        help="frame rate (default 60); offscreen, frame k shows the take at --start + k * "
+        "speed / fps, whatever the machine's load (frame-exact)",
+    )
     run_group.add_argument("--video", type=Path, help="offscreen: write the frames to an MP4")
-    run_group.add_argument("--snapshot", type=Path, help="write the last frame as a PNG")
+    run_group.add_argument(
+        "--snapshot",
+        type=Path,
+        help="write a PNG at the end (offscreen: at the position printed, --start + frames / fps)",
+    )
     run_group.add_argument("--stats", type=Path, help="write frame statistics (JSON)")
     run_group.add_argument("--keys", type=parse_keys, default=[], metavar="FRAME:KEY,...",
                            help="press keys at frames, e.g. '10:space,20:right'")  # fmt: skip
@@ -57,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
         raise RigError(f"--frames must be at least 1, not {args.frames}")
     if args.video is not None and not args.offscreen:
         raise RigError("--video works with --offscreen only")
+    if args.fps is not None and args.fps < 0:
+        raise RigError(f"--fps must be 0 or more, not {args.fps:g}")
     from device.driver import Driver
     from device.recording import ReplayTransport
     from rig.live import LivePipeline
@@ -77,28 +91,43 @@ def run(args: argparse.Namespace) -> int:
     settings["pins"], settings["ground"] = recorded_ik(transport.take, character.skeleton)
     if args.mapping is not None:
         settings["mapping_overrides"] = args.mapping
+    if not 0.0 <= args.start <= transport.duration_s:
+        raise RigError(
+            f"--start {args.start:g} is outside the take (0 .. {transport.duration_s:.3f} s)"
+        )
     if args.start:
         transport.seek(args.start)
     # Paused until the viewer draws its first frame (loading the character and compiling
-    # shaders takes a while; the take should not run meanwhile).
+    # shaders takes a while; the take should not run meanwhile). Offscreen the replay stays
+    # paused: the playback controller steps it frame by frame (frame-exact, see
+    # rig.view.sources.ReplayPlayback); in a window it plays on the wall clock.
     transport.pause()
-    # A factory returning the same transport: a reconnect of the driver resumes the replay.
-    driver = Driver(lambda: transport, rate_hz=1000)
+    from rig.view.sources import ReplayPlayback
+
+    playback = ReplayPlayback(
+        transport, frame_exact=args.offscreen, fps=args.fps or 60.0, paused=args.paused
+    )
+    # The same transport on every (re)connect: a reconnect of the driver resumes the replay.
+    driver = Driver(playback.transport_factory, rate_hz=1000)
     driver.start()
     try:
-        pipeline = LivePipeline(character, driver, **settings)
+        # Offscreen, the link statistics are read at take times, not by a thread on the wall
+        # clock, so that the HUD of a frame-exact video is the same in every run.
+        pipeline = LivePipeline(character, driver, poll_stats=not args.offscreen, **settings)
         options = view_options(args, f"Tangible Rig - {Path(args.take).name}", "play")
 
         def on_frame(i: int, viewer) -> None:
-            if i == 1 and not args.paused:  # after the first (slow) frame
-                transport.resume()
+            if i == 0:
+                playback.prime()  # the pose at --start on the first frame, paused or not
+            elif i == 1 and not args.paused and not playback.frame_exact:
+                transport.resume()  # after the first (slow) frame
 
         stats = run_viewer(
             character,
             pipeline,
             options,
             offscreen=args.offscreen,
-            playback=transport,
+            playback=playback,
             on_frame=on_frame,
         )
     finally:
@@ -107,8 +136,8 @@ def run(args: argparse.Namespace) -> int:
         transport.take.close()
     if args.offscreen and args.stats is None:
         print(
-            f"rig play: {stats.get('frames', 0)} frames, position {transport.position_s:.3f} s "
-            f"of {transport.duration_s:.3f} s",
+            f"rig play: {stats.get('frames', 0)} frames, position {playback.position_s:.3f} s "
+            f"of {playback.duration_s:.3f} s",
             file=sys.stderr,
         )
     return 0

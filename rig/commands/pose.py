@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     from rig.errors import FormatError
     from rig.formats import load_character, load_motion, save_mesh
     from rig.formats.mesh import SAVE_SUFFIXES
-    from rig.formats.posing import motion_on_skeleton, pick_animation, posed_mesh
+    from rig.formats.posing import foot_contacts, motion_on_skeleton, pick_animation, posed_mesh
 
     out = Path(args.output)
     if out.suffix.lower() not in SAVE_SUFFIXES:
@@ -46,7 +46,10 @@ def run(args: argparse.Namespace) -> int:
     elif args.motion:
         motion = load_motion(args.motion)
         clip = pick_animation(motion.animations, args.animation, str(args.motion))
-        anim = motion_on_skeleton(motion.skeleton, clip, sk, motion.fps or 30.0)
+        # retargeted with the soles on the floor, as `rig convert --character` does
+        anim = motion_on_skeleton(
+            motion.skeleton, clip, sk, motion.fps or 30.0, contacts=foot_contacts(character)
+        )
         tr, rot, sc = anim.sample(sk, args.time)
         what = f"{args.motion} ({clip.name}) at {args.time:g} s"
     elif character.animations:

@@ -7,6 +7,8 @@ rig record --mock -o take.mcap --duration 10 --marker-key
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
+from typing import Any
 
 HELP = "record an armature session (raw frames, topology, markers) to an .mcap take"
 
@@ -40,11 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import signal
     import sys
-    import threading
-    import time
-    from pathlib import Path
 
     from rig.errors import RigError
 
@@ -63,22 +61,52 @@ def run(args: argparse.Namespace) -> int:
         raise RigError(f"--character {args.character}: no such file")
 
     from device.driver import Driver
+
+    sim = None
+    try:
+        if args.mock:
+            from device.sim import SimulatedArmature
+
+            sim = SimulatedArmature(assembly="humanoid", motion=args.motion)
+            sim.start()  # cleans up after itself if the boot fails or is interrupted
+            driver = Driver(sim.port, rate_hz=args.rate)
+            names = {m.module_id: m.name for m in sim.assembly.modules}
+        else:
+            driver = Driver(args.port, rate_hz=args.rate)
+            names = {}
+        path, stats = _record(args, output, driver, names)
+    finally:
+        # Also when the set-up fails, or SIGTERM (rig.cli) or Ctrl-C come before the recording
+        # runs: power the simulator off and remove its temp folder.
+        if sim is not None:
+            from rig.live import close_device
+
+            close_device(None, sim)
+    if path is not None:
+        dropped = f", {stats.frames_dropped} dropped" if stats.frames_dropped else ""
+        print(
+            ("\n" if sys.stderr.isatty() else "")
+            + f"wrote {path}: {stats.frames_written} frames, {stats.markers} markers{dropped}, "
+            f"{path.stat().st_size / 1e6:.2f} MB",
+            file=sys.stderr,
+        )
+    return 0
+
+
+def _record(
+    args: argparse.Namespace, output: Path, driver: Any, names: dict[int, str]
+) -> tuple[Path | None, Any]:
+    """Record `driver` (not started yet) to `output` until --duration, Ctrl-C or SIGTERM (which
+    here stops the take cleanly: exit 0, the take complete). Returns (the take's path or None
+    if nothing was recorded, the recorder's stats)."""
+    import signal
+    import sys
+    import threading
+    import time
+
     from device.recording import SessionRecorder
     from rig.session import recorded_attachments, recorded_metadata
 
-    sim = None
-    if args.mock:
-        from device.sim import SimulatedArmature
-
-        sim = SimulatedArmature(assembly="humanoid", motion=args.motion)
-        start = getattr(sim, "start", None)
-        if callable(start):
-            start()
-        driver = Driver(sim.port, rate_hz=args.rate)
-        names = {m.module_id: m.name for m in sim.assembly.modules}
-    else:
-        driver = Driver(args.port, rate_hz=args.rate)
-        names = {}
     metadata = recorded_metadata(
         character=args.character,
         mapping=args.mapping,
@@ -139,20 +167,7 @@ def run(args: argparse.Namespace) -> int:
         if started:
             driver.stop()
         path = recorder.stop() if recorder.recording else None
-        if sim is not None:
-            from rig.live import close_device
-
-            close_device(None, sim)
-    if path is not None:
-        stats = recorder.stats
-        dropped = f", {stats.frames_dropped} dropped" if stats.frames_dropped else ""
-        print(
-            ("\n" if sys.stderr.isatty() else "")
-            + f"wrote {path}: {stats.frames_written} frames, {stats.markers} markers{dropped}, "
-            f"{path.stat().st_size / 1e6:.2f} MB",
-            file=sys.stderr,
-        )
-    return 0
+    return path, recorder.stats
 
 
 def _read_markers(recorder, stop) -> None:

@@ -3,7 +3,7 @@
 The first line on stdout is the pty path the host opens (so a script can read it); then human
 text. While it runs, commands on stdin (a terminal or a pipe): `unplug`, `replug`,
 `detach ID`, `attach PARENT PORT ID` (re-attach a subtree detached earlier), `stall SECONDS`,
-`noise COUNTS`, `motion NAME|FILE`, `status`, `quit`. Ctrl-C stops cleanly.
+`noise COUNTS`, `motion NAME|FILE`, `status`, `quit`. Ctrl-C and SIGTERM stop cleanly.
 """
 
 from __future__ import annotations
@@ -114,10 +114,10 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         noise_counts=args.noise,
     )
-    if args.bit_errors:
-        sim.set_link_faults(bit_error_rate=args.bit_errors)
-    sim.start()
     try:
+        if args.bit_errors:
+            sim.set_link_faults(bit_error_rate=args.bit_errors)
+        sim.start()
         _print(sim.port or "")
         a = sim.assembly
         _print(
@@ -150,9 +150,9 @@ def run(args: argparse.Namespace) -> int:
                 continue
             if not _handle(sim, line, detached):
                 break
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (rig.cli raises Terminated): stop cleanly
         pass
     finally:
-        sim.stop()
+        sim.stop()  # firmware off, registry entry and temp folder removed
     _print("stopped")
     return 0

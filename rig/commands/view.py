@@ -136,6 +136,10 @@ def run(args: argparse.Namespace) -> int:
         raise RigError("give either --mock or --port, not both")
     if args.mock_events and not args.mock:
         raise RigError("--mock-events needs --mock")
+    if args.mapping is not None and not (args.mock or args.port):
+        raise RigError(
+            f"--mapping {args.mapping}: a mapping file maps a device; add --mock or --port PORT"
+        )
 
     from rig.view.app import run_viewer
     from rig.view.cli_args import view_options
@@ -172,7 +176,9 @@ def run(args: argparse.Namespace) -> int:
         for fn in reversed(cleanup):
             fn()
     if args.stats is None and args.offscreen:
-        print(f"rig view: {stats['frames']} frames, {stats['fps']:.1f} fps", file=sys.stderr)
+        fps = stats.get("fps")  # None: fewer than two frames, no rate to tell
+        rate = "fps n/a" if fps is None else f"{fps:.1f} fps"
+        print(f"rig view: {stats['frames']} frames, {rate}", file=sys.stderr)
     return 0
 
 

@@ -4,6 +4,7 @@
     load_motion(path) -> Motion                          .bvh .glb .gltf
     default_character() -> Character                     the packaged MakeHuman-based humanoid
     load_bvh / save_bvh, load_gltf / save_gltf, save_mesh, retarget, load_skeleton_file
+    load_gltf_bytes(data, name)                          a .glb/.gltf held in memory (data URIs only)
 
 Every loader raises `FormatError` (a `RigError`) naming the file on malformed input.
 """
@@ -18,7 +19,7 @@ from rig.character import Character
 from rig.errors import FormatError
 from rig.formats.bvh import load_bvh, save_bvh
 from rig.formats.default import default_character
-from rig.formats.gltf import load_gltf, save_gltf
+from rig.formats.gltf import load_gltf, load_gltf_bytes, save_gltf
 from rig.formats.mesh import MESH_SUFFIXES, load_mesh_character, save_mesh
 from rig.formats.retarget import match_joints, retarget
 from rig.formats.skeleton_file import load_skeleton_file
@@ -32,6 +33,7 @@ __all__ = [
     "load_bvh",
     "load_character",
     "load_gltf",
+    "load_gltf_bytes",
     "load_motion",
     "load_skeleton_file",
     "match_joints",

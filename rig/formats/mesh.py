@@ -208,6 +208,18 @@ def save_mesh(
             f"{path}: cannot write {suffix or 'a file without extension'}; "
             f"use one of {', '.join(SAVE_SUFFIXES)}"
         )
+    # A NaN or infinite vertex (from a broken pose or file) would make a file every reader
+    # takes apart silently; refuse it here, before anything is written.
+    for what, values in (("vertex positions", positions), ("vertex normals", normals)):
+        if values is None:
+            continue
+        finite = np.isfinite(np.asarray(values, dtype=np.float64)).all(axis=-1)
+        if not finite.all():
+            bad = int(np.flatnonzero(~finite)[0])
+            raise FormatError(
+                f"{path}: not written: {what} are not finite (vertex {bad} is "
+                f"{np.asarray(values)[bad].tolist()})"
+            )
     mesh = trimesh.Trimesh(
         vertices=np.asarray(positions, dtype=np.float64),
         faces=np.asarray(faces, dtype=np.int64),

@@ -1,6 +1,7 @@
 """Shared by `rig pose` and `rig convert`: motion onto a character, and a posed, skinned mesh.
 
-motion_on_skeleton(motion, skeleton, key, fps) -> Animation   (retargeted when needed)
+motion_on_skeleton(motion, skeleton, key, fps) -> Animation   (retargeted and grounded when needed)
+foot_contacts(character) -> FootContacts                      (the soles, for grounding)
 posed_mesh(character, local pose, skinning) -> (positions (V, 3), normals (V, 3), faces (F, 3))
 """
 
@@ -38,15 +39,56 @@ def same_skeleton(a: Skeleton, b: Skeleton) -> bool:
 
 
 def motion_on_skeleton(
-    source: Skeleton, animation: Animation, target: Skeleton, fps: float
+    source: Skeleton,
+    animation: Animation,
+    target: Skeleton,
+    fps: float,
+    ground: bool = True,
+    contacts=None,
 ) -> Animation:
     """`animation` of `source` as a clip of `target`: itself when the skeletons are the same,
-    otherwise retargeted by joint names (rig.formats.retarget) at `fps`."""
+    otherwise retargeted by joint names (rig.formats.retarget) at `fps`, with the feet stood
+    on the floor each frame (ground; at `contacts`, e.g. `foot_contacts(character)`, else the
+    foot joints) as the live floor pins do. A clip of the character itself is left alone."""
     if same_skeleton(source, target):
         return animation
     from rig.formats.retarget import retarget
 
-    return retarget(source, animation, target, fps=fps)
+    return retarget(source, animation, target, fps=fps, ground=ground, contacts=contacts)
+
+
+def foot_contacts(character: Character, band: float = 0.015):
+    """The soles of `character`'s feet as rig.formats.retarget.FootContacts: the vertices
+    mostly weighted to a foot or toe joint that lie within `band` x the mesh height of that
+    joint's lowest vertex, in the joint's frame, each with the rest pose's sole height as its
+    floor height. The foot and toe joints themselves for a character without a mesh there."""
+    from rig.formats.retarget import FootContacts, find_joints, joint_contacts
+
+    sk = character.skeleton
+    feet = sorted(set(find_joints(sk).values()))
+    meshes = [m for m in character.meshes if m.num_vertices]
+    if not feet or not meshes:
+        return joint_contacts(sk)
+    rest = forward_kinematics(sk, sk.rest_rotations)
+    height = max(float(np.ptp(m.positions[:, 1])) for m in meshes)
+    joints, points = [], []
+    for mesh in meshes:
+        dominant = mesh.joints[np.arange(mesh.num_vertices), np.argmax(mesh.weights, axis=1)]
+        for j in feet:
+            p = mesh.positions[dominant == j].astype(np.float64)
+            if not len(p):
+                continue
+            p = p[p[:, 1] <= p[:, 1].min() + band * height]
+            local = p @ sk.inverse_bind[j, :3, :3].T + sk.inverse_bind[j, :3, 3]  # bind -> joint
+            joints.append(np.full(len(local), j, dtype=np.intp))
+            points.append(local)
+    if not joints:
+        return joint_contacts(sk)
+    joint_idx = np.concatenate(joints)
+    local = np.concatenate(points)
+    rest_y = np.einsum("kj,kj->k", rest[joint_idx, 1, :3], local) + rest[joint_idx, 1, 3]
+    floor = np.full(len(local), float(rest_y.min()))  # all soles stand on the rest floor
+    return FootContacts(joint_idx, local, floor)
 
 
 def posed_mesh(

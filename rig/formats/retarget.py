@@ -14,9 +14,21 @@ where C_j turns the target's rest bone direction onto the source's rest bone dir
 the source's rest pose, e.g. a T-pose, the target takes that pose too). Unmatched target joints
 keep their rest local rotation. The root translation is the source's scaled by the ratio of
 leg lengths (or of skeleton heights when there are no legs).
+
+Grounding (`ground=True`; `rig convert` and `rig pose` use it): proportions differ (CMU's
+pelvis sits 10 cm above its hip joints, ours 2 cm) and mocap floors drift, so the scaled root
+height leaves the feet 5 to 10 cm above the floor. As the live floor pins do, each frame the
+character is moved down or up so that its lowest foot point stands on the floor: the lowest
+of `FootContacts` (the soles of the character's mesh, else its foot and toe joints at their
+rest heights). Unlike a puppet, mocap can jump: where the source's own feet are all clearly
+off its floor (more than AIRBORNE_M, scaled, above the 5th percentile of their height over the
+clip; a walk's foot joints reach 8 cm and a run's flight about 10), the character's lowest
+point is kept that high, fully from 2 x AIRBORNE_M on, so a jump stays a jump.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -116,6 +128,53 @@ def match_joints(source: Skeleton, target: Skeleton) -> dict[int, int]:
     return mapping
 
 
+AIRBORNE_M = 0.15
+FOOT_KEYS = ("l_foot", "r_foot", "l_toe", "r_toe")
+
+
+@dataclass(frozen=True)
+class FootContacts:
+    """Points that touch the floor when the character stands: joints (K,) joint indices,
+    points (K, 3) in those joints' frames, floor_heights (K,) the model-space height each has
+    when it is on the floor (the rest pose's sole height, or a joint's own rest height)."""
+
+    joints: np.ndarray
+    points: np.ndarray
+    floor_heights: np.ndarray
+
+    def clearance(self, world: np.ndarray) -> np.ndarray:
+        """(T,) metres the lowest contact is above its floor height, for joint_world
+        (T, J, 4, 4)."""
+        m = world[:, self.joints]  # (T, K, 4, 4)
+        y = np.einsum("tkj,kj->tk", m[:, :, 1, :3], self.points) + m[:, :, 1, 3]
+        return (y - self.floor_heights).min(axis=1)
+
+
+def find_joints(skeleton: Skeleton, keys: tuple[str, ...] = FOOT_KEYS) -> dict[str, int]:
+    """{canonical name: joint index} of the joints of `skeleton` the alias table names."""
+    pool: dict[str, int] = {}
+    for i, n in enumerate(skeleton.names):
+        pool.setdefault(_plain(n), i)
+    out = {}
+    for key in keys:
+        for candidate in ALIASES.get(key, [key]):
+            i = pool.get(candidate.lower())
+            if i is not None:
+                out[key] = i
+                break
+    return out
+
+
+def joint_contacts(skeleton: Skeleton) -> FootContacts | None:
+    """The foot and toe joints as contacts at their rest heights (no mesh to find soles in);
+    None if the skeleton has none the alias table knows."""
+    joints = np.array(sorted(set(find_joints(skeleton).values())), dtype=np.intp)
+    if not joints.size:
+        return None
+    rest = forward_kinematics(skeleton, skeleton.rest_rotations)
+    return FootContacts(joints, np.zeros((len(joints), 3)), rest[joints, 1, 3].copy())
+
+
 def _rotations(world: np.ndarray) -> np.ndarray:
     m = world[..., :3, :3]
     m = m / np.linalg.norm(m, axis=-2, keepdims=True)
@@ -137,9 +196,12 @@ def retarget(
     fps: float = 30.0,
     mapping: dict[int, int] | None = None,
     name: str | None = None,
+    ground: bool = False,
+    contacts: FootContacts | None = None,
 ) -> Animation:
     """`animation` of `source` as a clip for `target`, sampled at `fps` (see module docstring).
-    RigError when fewer than two joints match."""
+    ground: stand the feet on the floor each frame, at `contacts` (default: the foot and toe
+    joints, `joint_contacts(target)`). RigError when fewer than two joints match."""
     mapping = match_joints(source, target) if mapping is None else dict(mapping)
     if len(mapping) < 2:
         raise RigError(
@@ -211,6 +273,17 @@ def retarget(
         parent_world = t_rest[p]
         pos = (pos - parent_world[:3, 3]) @ np.linalg.inv(parent_world[:3, :3]).T
     translations[:, top] = pos
+    if ground:
+        contacts = contacts if contacts is not None else joint_contacts(target)
+        if contacts is not None:
+            world = forward_kinematics(target, local_q, translations, target.rest_scales)
+            lift = contacts.clearance(world) - _airborne(source, s_world, mapping, target, scale)
+            # move the top matched joint down by `lift` in model space
+            down = np.zeros((n, 3))
+            down[:, 1] = -lift
+            if p >= 0:
+                down = down @ np.linalg.inv(t_rest[p][:3, :3]).T
+            translations[:, top] += down
     return Animation.from_frames(
         name or animation.name,
         fps,
@@ -219,6 +292,25 @@ def retarget(
         joints=list(target.names),
         translation_joints=[top],
     )
+
+
+def _airborne(
+    source: Skeleton, s_world: np.ndarray, mapping: dict[int, int], target: Skeleton, scale: float
+) -> np.ndarray:
+    """(T,) metres (target scale) the character's lowest point keeps above the floor: the
+    height of the source's lowest foot joint above its floor (the 5th percentile of that
+    height over the clip) where it is more than AIRBORNE_M, ramping to all of it at twice
+    that; 0 in stance (see the module doc). Zeros when the source's feet are not matched."""
+    feet = find_joints(target)
+    joints = sorted({mapping[j] for j in feet.values() if j in mapping})
+    n = s_world.shape[0]
+    if not joints or n < 2:
+        return np.zeros(n)
+    rest = forward_kinematics(source, source.rest_rotations)[joints, 1, 3]
+    # each joint's height above where it is when the foot stands flat (as at rest)
+    y = (s_world[:, joints, 1, 3] - (rest - rest.min())).min(axis=1)
+    height = np.maximum(0.0, (y - np.percentile(y, 25)) * scale)
+    return height * np.clip(height / AIRBORNE_M - 1.0, 0.0, 1.0)
 
 
 def _descendants_matched(sk: Skeleton, j: int, mapping: dict[int, int]) -> list[int]:

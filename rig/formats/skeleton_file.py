@@ -29,29 +29,33 @@ The rest pose has identity rotations (see `Skeleton.from_world_positions`).
 
 from __future__ import annotations
 
-import json
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from rig.errors import ConfigError, RigError
+from rig.fileio import finite_float, parse_json, parse_toml, read_text
 from rig.skeleton import Skeleton
 
 _UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "dm": 0.1}
 
 
+# Sanity bounds beyond the finite check: a joint a kilometre away or a limit of more than a
+# turn is a typo, and would give a skeleton no view or IK step can use.
+MAX_COORDINATE = 1000.0  # metres, after units and scale
+MAX_SCALE = 1e6
+MAX_LIMIT_DEG = 360.0
+_JOINT_KEYS = ("name", "parent", "position", "limits_deg")
+
+
 def load_skeleton_file(path: str | Path) -> Skeleton:
     """A `Skeleton` from a .json or .toml joint file; ConfigError naming the file and joint."""
     path = Path(path)
-    text = path.read_text(encoding="utf-8")
-    try:
-        if path.suffix.lower() == ".toml":
-            data = tomllib.loads(text)
-        else:
-            data = json.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"{path}: not valid {path.suffix[1:].upper() or 'JSON'}: {exc}") from None
+    text = read_text(path, "skeleton file")
+    if path.suffix.lower() == ".toml":
+        data = parse_toml(text, str(path))
+    else:
+        data = parse_json(text, str(path))  # refuses NaN/Infinity, catches deep nesting
     return skeleton_from_dict(data, str(path))
 
 
@@ -59,15 +63,13 @@ def skeleton_from_dict(data: object, source: str = "skeleton") -> Skeleton:
     """The same as `load_skeleton_file` for already parsed data."""
     if not isinstance(data, dict) or not isinstance(data.get("joints"), list) or not data["joints"]:
         raise ConfigError(f"{source}: expected a non-empty 'joints' list")
-    factor = 1.0
     units = data.get("units", "m")
-    if units not in _UNITS:
-        raise ConfigError(f"{source}: units {units!r} is not one of {', '.join(_UNITS)}")
-    factor *= _UNITS[units]
-    scale = data.get("scale", 1.0)
-    if not isinstance(scale, (int, float)) or scale <= 0:
+    if not isinstance(units, str) or units not in _UNITS:
+        raise ConfigError(f"{source}: units = {units!r} is not one of {', '.join(_UNITS)}")
+    scale = finite_float(data.get("scale", 1.0), f"{source}: scale", low=0.0, high=MAX_SCALE)
+    if scale <= 0:
         raise ConfigError(f"{source}: scale must be a positive number, got {scale!r}")
-    factor *= float(scale)
+    factor = _UNITS[units] * scale
 
     names: list[str] = []
     parent_names: list[str | None] = []
@@ -79,38 +81,47 @@ def skeleton_from_dict(data: object, source: str = "skeleton") -> Skeleton:
             raise ConfigError(f"{where}: expected a table/object with name and position")
         name = joint.get("name")
         if not isinstance(name, str) or not name:
-            raise ConfigError(f"{where}: 'name' must be a non-empty string")
+            raise ConfigError(f"{where}: 'name' must be a non-empty string, got {name!r}")
         where = f"{source}: joint {name!r}"
         if name in names:
             raise ConfigError(f"{where}: listed twice")
+        unknown = sorted(set(joint) - set(_JOINT_KEYS))
+        if unknown:
+            raise ConfigError(
+                f"{where}: unknown key {unknown[0]!r} (known: {', '.join(_JOINT_KEYS)})"
+            )
         pos = joint.get("position")
-        if (
-            not isinstance(pos, list)
-            or len(pos) != 3
-            or not all(isinstance(v, (int, float)) and np.isfinite(v) for v in pos)
-        ):
-            raise ConfigError(f"{where}: 'position' must be three numbers (x, y, z)")
+        if not isinstance(pos, list) or len(pos) != 3:
+            raise ConfigError(f"{where}: 'position' must be three numbers (x, y, z), got {pos!r}")
+        xyz = [finite_float(v, f"{where}: position") * factor for v in pos]
+        for v in xyz:
+            if abs(v) > MAX_COORDINATE:
+                raise ConfigError(
+                    f"{where}: position {pos!r} is {abs(v):g} m from the origin after units and "
+                    f"scale; at most {MAX_COORDINATE:g} m (check units/scale)"
+                )
         parent = joint.get("parent")
         if parent is not None and not isinstance(parent, str):
-            raise ConfigError(f"{where}: 'parent' must be a joint name")
+            raise ConfigError(f"{where}: 'parent' must be a joint name, got {parent!r}")
         lim = np.full((3, 2), np.nan)
         raw = joint.get("limits_deg", {})
         if not isinstance(raw, dict):
-            raise ConfigError(f"{where}: 'limits_deg' must map x/y/z to [min, max] degrees")
+            raise ConfigError(
+                f"{where}: 'limits_deg' must map x/y/z to [min, max] degrees, got {raw!r}"
+            )
         for axis, value in raw.items():
             if axis not in ("x", "y", "z"):
                 raise ConfigError(f"{where}: limits_deg axis {axis!r} is not x, y or z")
-            if (
-                not isinstance(value, list)
-                or len(value) != 2
-                or not all(isinstance(v, (int, float)) for v in value)
-                or value[0] > value[1]
-            ):
-                raise ConfigError(f"{where}: limits_deg.{axis} must be [min, max] with min <= max")
-            lim["xyz".index(axis)] = np.radians(value)
+            key = f"{where}: limits_deg.{axis}"
+            if not isinstance(value, list) or len(value) != 2:
+                raise ConfigError(f"{key} must be [min, max] degrees, got {value!r}")
+            lo, hi = (finite_float(v, key, low=-MAX_LIMIT_DEG, high=MAX_LIMIT_DEG) for v in value)
+            if lo > hi:
+                raise ConfigError(f"{key} must be [min, max] with min <= max, got {value!r}")
+            lim["xyz".index(axis)] = np.radians([lo, hi])
         names.append(name)
         parent_names.append(parent)
-        positions.append([float(v) * factor for v in pos])
+        positions.append(xyz)
         limits.append(lim)
     index = {n: i for i, n in enumerate(names)}
     parents = []

@@ -52,6 +52,7 @@ def summarize_character(c: Character, fps: float | None = None) -> dict:
                 "influences_max": int(n.max(initial=0)),
                 "influences_mean": round(float(n.mean()) if len(n) else 0.0, 3),
                 "uvs": m.uvs is not None,
+                "vertex_colors": m.colors is not None,
                 "texture": None
                 if m.base_color_texture is None
                 else list(m.base_color_texture.shape[:2]),

@@ -105,9 +105,15 @@ class FrameStats:
         self.first_ns: int | None = None
         self.last_ns: int | None = None
         self.last_sequence: int | None = None
+        # every frame's done time, warm-up included: the rate of a run too short to measure
+        self.seen_first_ns: int | None = None
+        self.seen_last_ns: int | None = None
 
     def add(self, start_ns: int, draw_ns: int, done_ns: int, sample, loop_cpu_ns: int = 0) -> None:
         self.seen += 1
+        if self.seen_first_ns is None:
+            self.seen_first_ns = done_ns
+        self.seen_last_ns = done_ns
         if self.seen <= self.warmup:
             self.last_sequence = getattr(sample, "sequence", None)
             return
@@ -153,10 +159,15 @@ class FrameStats:
         return self._recent(self.loop_cpu_ms, self.frames, self.capacity, last)
 
     @property
-    def fps(self) -> float:
-        if self.frames < 2 or self.first_ns is None or self.last_ns == self.first_ns:
-            return 0.0
-        return (self.frames - 1) / ((self.last_ns - self.first_ns) * 1e-9)
+    def fps(self) -> float | None:
+        """Frames per second over the measured frames (after the warm-up); over every frame
+        drawn when fewer than two were measured (a --frames 3 run); None below two frames."""
+        if self.frames >= 2 and self.first_ns is not None and self.last_ns != self.first_ns:
+            return (self.frames - 1) / ((self.last_ns - self.first_ns) * 1e-9)
+        first, last = self.seen_first_ns, self.seen_last_ns
+        if self.seen >= 2 and first is not None and last is not None and last > first:
+            return (self.seen - 1) / ((last - first) * 1e-9)
+        return None
 
 
 def _percentile(values: np.ndarray, q: float) -> float | None:
@@ -233,6 +244,14 @@ class Viewer:
         self._frame_start_ns = 0
         self._loop_cpu_ns = 0
         self.states: list[tuple[str, int]] = []  # (device state text, first frame) changes
+        # Frame-exact offscreen playback (set by rig.view.offscreen): the HUD's timers run on
+        # frames drawn (`clock`, seconds) and the source's "now" is the playback's clock, so
+        # that every frame, HUD text included, is the same in every run.
+        self.clock: Callable[[], float] = time.monotonic
+        # A replay passes the source its take time as "now" (window too): paused, it is
+        # not "stalled" (rig.view.sources.ReplayPlayback.source_clock_ns).
+        self.source_clock_ns: Callable[[], int] | None = getattr(playback, "source_clock_ns", None)
+        self.frame_exact_fps: float | None = None
         names = character.skeleton.names
         self._joint_index = {n: i for i, n in enumerate(names)}
         self._held_mask = np.zeros(len(names), dtype=bool)  # reused by the overlay each frame
@@ -269,7 +288,7 @@ class Viewer:
 
     def notify(self, text: str, seconds: float = 2.5) -> None:
         self._message = text
-        self._message_until = time.monotonic() + seconds
+        self._message_until = self.clock() + seconds
         self._hud_next, self._hud_dirty = 0.0, True
 
     # -- input ---------------------------------------------------------------------------
@@ -461,7 +480,8 @@ class Viewer:
         start_ns = time.monotonic_ns()
         start_cpu_ns = time.thread_time_ns()
         if not self.paused or self.frame is None:
-            self.frame = self.source.update(start_ns)
+            clock = self.source_clock_ns
+            self.frame = self.source.update(start_ns if clock is None else clock())
         frame = self.frame
         self._frame_start_ns = start_ns
         self.renderer.upload_palette(frame.palette, frame.palette_dq)
@@ -525,7 +545,10 @@ class Viewer:
         ms = float(np.mean(frame_ms)) if len(frame_ms) else 0.0
         skin = "DQS (dual quaternion)" if self.renderer.skinning == "dqs" else "LBS (linear blend)"
         lines.append((f"{self.character.name}   {self.renderer.num_vertices} vertices", WHITE))
-        rate = f"{fps:5.1f} fps  {ms:5.1f} ms" if len(frame_ms) else "  - fps"
+        if self.frame_exact_fps is not None:  # the wall-clock rate would differ run to run
+            rate = f"{self.frame_exact_fps:g} fps frame-exact"
+        else:
+            rate = f"{fps:5.1f} fps  {ms:5.1f} ms" if len(frame_ms) else "  - fps"
         lines.append((f"{rate}   skinning {skin}", WHITE))
         status = getattr(self.frame, "status", None)
         if status is not None:
@@ -534,15 +557,27 @@ class Viewer:
                 "connected" if connected else "not connected"
             )
             what = "take" if self.playback is not None else "device"  # a replay's "device"
-            lines.append((f"{what}: {state}", GOOD if connected else WARN))
-            rate = status_field(status, "device_rate_hz", default=0.0) or 0.0
+            streaming = state.startswith("streaming")
+            lines.append((f"{what}: {state}", GOOD if connected and streaming else WARN))
+            # Why it is not streaming (samples that do not fit the topology, ...): one line.
+            reason = str(status_field(status, "reason", default="") or "")
+            if reason:
+                lines.append((f"  {reason[:100]}{'...' if len(reason) > 100 else ''}", WARN))
+            # A take's rate is the recorded one: the replay's arrival rate is 0 while paused
+            # and bunched up when it plays frame by frame.
+            take_rate = getattr(self.playback, "sample_rate_hz", None)
+            if take_rate is not None:
+                rate_text = f"sample rate {float(take_rate):6.0f} Hz (take)"
+            else:
+                rate = status_field(status, "device_rate_hz", default=0.0) or 0.0
+                rate_text = f"sample rate {float(rate):6.0f} Hz"
             latency = self.stats.latencies(last=120)
             lat = (
                 f"latency {np.median(latency):.1f} ms p50 / {np.percentile(latency, 99):.1f} p99"
-                if len(latency) and connected
+                if len(latency) and connected and self.frame_exact_fps is None
                 else "latency -"
             )
-            lines.append((f"sample rate {float(rate):6.0f} Hz   {lat}", WHITE))
+            lines.append((f"{rate_text}   {lat}", WHITE))
             dropped = status_field(status, "dropped", default=0)
             crc = status_field(status, "crc_errors", default=0)
             modules = status_field(status, "num_modules", default=0)
@@ -598,7 +633,7 @@ class Viewer:
         return lines
 
     def _draw_hud(self) -> None:
-        now = time.monotonic()
+        now = self.clock()
         rebuild = self._hud_dirty
         if self.playback is not None:  # the timeline's knob: rebuilt when it moves a pixel
             knob = self._timeline_knob_px()
@@ -681,7 +716,7 @@ class Viewer:
         out = {
             "frames": self.stats.seen,
             "measured_frames": self.stats.frames,
-            "fps": round(self.stats.fps, 3),
+            "fps": None if self.stats.fps is None else round(self.stats.fps, 3),
             "frame_ms_p50": _percentile(frame_ms, 50),
             "frame_ms_p99": _percentile(frame_ms, 99),
             "device_rate_hz": float(status_field(status, "device_rate_hz", default=0.0) or 0.0),
@@ -696,6 +731,7 @@ class Viewer:
             "crc_errors": int(status_field(status, "crc_errors", default=0) or 0),
             "connected": bool(status_field(status, "connected", default=False)),
             "state": str(status_field(status, "state", default="") or ""),
+            "reason": str(status_field(status, "reason", default="") or ""),
             "skinning": self.renderer.skinning,
             "size": list(self.viewport),
             "character": self.character.name,
@@ -703,6 +739,12 @@ class Viewer:
             "snapshots": [str(p) for p in self.snapshots],
             "states": [[state, frame] for state, frame in self.states[:200]],
         }
+        if self.playback is not None:
+            out["playback"] = {
+                "position_s": round(float(self.playback.position_s), 6),
+                "duration_s": round(float(self.playback.duration_s), 6),
+                "frame_exact": self.frame_exact_fps is not None,
+            }
         return out
 
     def write_stats(self, path: Path) -> dict:
@@ -720,16 +762,20 @@ class Viewer:
 class FrameLoop:
     """What the window and the offscreen loop share around `Viewer.draw`: the scripted key
     presses (options.keys), the end (options.frames / options.exit_after; `default_frames`
-    when neither is set) and the frame-rate cap (options.fps; None: 60, 0: none). Sleeping
+    when neither is set) and the frame-rate cap (options.fps; None: 60, 0: none; paced=False:
+    none either, options.fps then only names the rate of a frame-exact video). Sleeping
     before the next update (not after it) keeps the sample that frame takes as fresh as
     possible."""
 
-    def __init__(self, options: ViewOptions, default_frames: int | None = None) -> None:
+    def __init__(
+        self, options: ViewOptions, default_frames: int | None = None, paced: bool = True
+    ) -> None:
         self.frames = options.frames
         if self.frames is None and options.exit_after is None:
             self.frames = default_frames
         self.fps = 60.0 if options.fps is None else float(options.fps)
-        self.period_ns = int(1e9 / self.fps) if self.fps > 0 else 0
+        # Not paced: frame-exact playback, whose frames do not depend on when they are drawn.
+        self.period_ns = int(1e9 / self.fps) if self.fps > 0 and paced else 0
         self.start_ns = time.monotonic_ns()
         self.deadline_ns = (
             self.start_ns + int(options.exit_after * 1e9)

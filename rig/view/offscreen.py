@@ -1,5 +1,6 @@
 """Headless viewing with EGL (no display needed): a fixed number of frames or seconds into an
 offscreen framebuffer, with a PNG snapshot, an MP4 video (imageio-ffmpeg) and JSON stats.
+Playback (a take, a character's clip) is frame-exact here: frame k shows position + k / fps.
 
 Never mix with `rig.view.window` in one process (EGL and GLX contexts do not coexist).
 """
@@ -85,7 +86,13 @@ def run_offscreen(
 ) -> dict:
     """Draw options.frames frames (or for options.exit_after seconds; 60 frames if neither) at
     options.size, paced to options.fps (None: 60; 0: as fast as possible). on_frame(i, viewer) is
-    called before each frame (tests drive the simulated armature from it). Returns the stats."""
+    called before each frame (tests drive the simulated armature from it). Returns the stats.
+
+    Playback is frame-exact when the controller offers a frame clock (`use_frame_clock(fps)`
+    returning True, then `sync()` before each frame, `advance_frame()` after it and
+    `clock_ns()` as the source's "now"): frame k shows position + k * speed / fps whatever
+    the wall clock does, unpaced, so a video or snapshot is the same in every run; the HUD
+    then runs its timers on frames drawn and shows nothing measured on the wall clock."""
     own_ctx = ctx is None
     ctx = ctx or create_egl_context()
     width, height = options.size
@@ -94,13 +101,25 @@ def run_offscreen(
     fbo = ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
     viewer = Viewer(ctx, character, source, options, playback=playback, recorder=recorder)
     finish = gil_free_finish(ctx)
-    loop = FrameLoop(options, default_frames=60)
-    video = VideoWriter(options.video, (width, height), loop.fps or 60.0) if options.video else None
+    clock_fps = float(options.fps) if options.fps else 60.0  # None and 0: a 60 fps video
+    frame_clock = None
+    use_frame_clock = getattr(playback, "use_frame_clock", None)
+    if callable(use_frame_clock) and use_frame_clock(clock_fps):
+        frame_clock = playback
+    loop = FrameLoop(options, default_frames=60, paced=frame_clock is None)
+    if frame_clock is not None:
+        viewer.clock = lambda: loop.index / clock_fps
+        viewer.source_clock_ns = frame_clock.clock_ns
+        viewer.frame_exact_fps = clock_fps
+    video_fps = clock_fps if frame_clock is not None else (loop.fps or 60.0)
+    video = VideoWriter(options.video, (width, height), video_fps) if options.video else None
     try:
         while loop.running():
             loop.before_frame(viewer, on_frame)
             if viewer.quit_requested:
                 break
+            if frame_clock is not None:
+                frame_clock.sync()  # this frame's samples are all in (after its keys)
             fbo.use()
             draw_ns = viewer.draw((width, height))
             finish()  # "drawn": the GPU (llvmpipe) has finished the frame
@@ -111,8 +130,13 @@ def run_offscreen(
             if video is not None:
                 video.add(fbo.read(components=3))
             loop.after_frame()
+            if frame_clock is not None:
+                frame_clock.advance_frame()
         if options.snapshot is not None:
-            # One more frame, with the HUD's numbers brought up to date, for the picture.
+            # One more frame, with the HUD's numbers brought up to date, for the picture (in
+            # frame-exact playback: at the position the run ended at, the one it reports).
+            if frame_clock is not None:
+                frame_clock.sync()
             fbo.use()
             viewer.refresh_hud()
             viewer.draw((width, height))

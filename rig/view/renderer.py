@@ -16,8 +16,8 @@ context it is given (EGL offscreen in `rig.view.offscreen`, a window's in `rig.v
 Per frame the caller uploads the bone palette once (`upload_palette`): J mat4 (joint_world @
 inverse_bind, row-major float32 exactly as numpy holds it) into one uniform block and J x 2 vec4
 (unit dual quaternions) into another. Vertex data (up to 8 influences as JOINTS_0/1 and
-WEIGHTS_0/1, ivec4/vec4 attributes) is uploaded once. Nothing is allocated per frame except
-for small uniform writes.
+WEIGHTS_0/1, ivec4/vec4 attributes; UVs and COLOR_0 vertex colours, which multiply the base
+colour) is uploaded once. Nothing is allocated per frame except for small uniform writes.
 """
 
 from __future__ import annotations
@@ -38,15 +38,17 @@ VERTEX_DTYPE = np.dtype(
         ("position", np.float32, 3),
         ("normal", np.float32, 3),
         ("uv", np.float32, 2),
+        ("color", np.float32, 4),
         ("joints", np.int32, 8),
         ("weights", np.float32, 8),
     ]
 )
-VERTEX_FORMAT = "3f 3f 2f 4i 4i 4f 4f"
+VERTEX_FORMAT = "3f 3f 2f 4f 4i 4i 4f 4f"
 VERTEX_ATTRIBUTES = (
     "in_position",
     "in_normal",
     "in_uv",
+    "in_color",
     "in_joints0",
     "in_joints1",
     "in_weights0",
@@ -94,6 +96,8 @@ def pack_vertices(mesh: SkinnedMesh, num_joints: int) -> np.ndarray:
     out["normal"] = mesh.normals
     if mesh.uvs is not None:
         out["uv"] = mesh.uvs
+    # COLOR_0 multiplies the base colour in mesh.frag; white leaves it as it is
+    out["color"] = 1.0 if mesh.colors is None else mesh.colors
     k = mesh.joints.shape[1]
     joints = np.asarray(mesh.joints, dtype=np.int64)
     weights = np.asarray(mesh.weights, dtype=np.float32)
@@ -112,8 +116,11 @@ def pack_vertices(mesh: SkinnedMesh, num_joints: int) -> np.ndarray:
 
 
 def character_bounds(character: Character) -> tuple[np.ndarray, np.ndarray]:
-    """(lower (3,), upper (3,)) metres: the bind-pose meshes' box, or for a character without
-    meshes (a BVH motion) the box of its rest-pose joints and of its animation's first frame."""
+    """(lower (3,), upper (3,)) metres, what the camera frames and the floor sits under: the
+    box of the meshes skinned to the rest pose (`Character.bounds`; the bind-pose vertices can
+    be far from where the rest pose puts them, e.g. one mesh under many skins), or for a
+    character without meshes (a BVH motion) the box of its rest-pose joints and of its
+    animation's first frame."""
     if character.num_vertices:
         return character.bounds()
     from rig.skeleton import forward_kinematics
@@ -297,10 +304,11 @@ class Renderer:
         layout = [(vbo, VERTEX_FORMAT, *VERTEX_ATTRIBUTES)]
         skinned = ctx.buffer(reserve=max(len(vertices), 1) * 24)
         content = [(skinned, "3f 3f", "in_position", "in_normal")]
-        if "in_uv" in self.mesh_program:
-            uv_at = VERTEX_DTYPE.fields["uv"][1]
-            rest = VERTEX_DTYPE.itemsize - uv_at - 8
-            content.append((vbo, f"{uv_at}x 2f {rest}x", "in_uv"))
+        for name, field, fmt, size in (("in_uv", "uv", "2f", 8), ("in_color", "color", "4f", 16)):
+            if name in self.mesh_program:  # read straight from the unskinned vertex buffer
+                at = VERTEX_DTYPE.fields[field][1]
+                rest = VERTEX_DTYPE.itemsize - at - size
+                content.append((vbo, f"{at}x {fmt} {rest}x", name))
         vao = ctx.vertex_array(self.mesh_program, content, ibo, index_size)
         feedback_vao = ctx.vertex_array(self.feedback_program, _used(self.feedback_program, layout))
         texture = None

@@ -1,5 +1,7 @@
 """Pose sources for the viewer when no device drives it: the rest pose, or an animation clip
-played back (with the playback-controller interface the viewer's timeline drives).
+played back (with the playback-controller interface the viewer's timeline drives); and
+`ReplayPlayback`, the controller of a take replayed through the driver (`rig play`), which plays
+frame-exact offscreen.
 
 A pose source has `update(now_ns=None) -> frame`, where the frame has `joint_world (J, 4, 4)`,
 `palette (J, 4, 4) float32`, `palette_dq (J, 8) float32` and may have `status` and `sample`
@@ -8,6 +10,7 @@ A pose source has `update(now_ns=None) -> frame`, where the frame has `joint_wor
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass
 
@@ -54,8 +57,9 @@ class RestPoseSource:
 
 
 class AnimationSource:
-    """Plays one of the character's animations on the wall clock; also a playback controller
-    (paused, pause/resume/toggle_pause, step, seek, speed, position_s, duration_s, loop)."""
+    """Plays one of the character's animations on the wall clock, or frame-exact offscreen
+    (`use_frame_clock`: frame k is at k * speed / fps); also a playback controller (paused,
+    pause/resume/toggle_pause, step, seek, speed, position_s, duration_s, loop)."""
 
     def __init__(
         self, character: Character, animation, loop: bool = True, fps: float = 30.0
@@ -72,6 +76,25 @@ class AnimationSource:
         self._last_ns: int | None = None
         self._frame: PoseFrame | None = None
         self._frame_position: float | None = None
+        self._frame_clock_ns: int | None = None  # set by use_frame_clock
+        self._frame_period_ns = 0
+
+    def use_frame_clock(self, fps: float) -> bool:
+        """Advance by frames drawn instead of the wall clock (the offscreen loop asks)."""
+        self._frame_clock_ns = 0
+        self._frame_period_ns = int(round(1e9 / (fps if fps and fps > 0 else 60.0)))
+        return True
+
+    def clock_ns(self) -> int:
+        """The frame clock's time, passed to update() as now_ns."""
+        return self._frame_clock_ns or 0
+
+    def sync(self) -> None:
+        """Nothing to wait for: the clip is sampled in update()."""
+
+    def advance_frame(self) -> None:
+        if self._frame_clock_ns is not None:
+            self._frame_clock_ns += self._frame_period_ns
 
     @property
     def duration_s(self) -> float:
@@ -116,3 +139,321 @@ class AnimationSource:
             self._frame = pose_frame(self.character, r, t, s)
             self._frame_position = self._position
         return self._frame
+
+
+class _HandledBarrier:
+    """The transport a replay's Driver reads (wrapping a device.recording.ReplayTransport),
+    with one addition: `wait_handled()` returns once the driver has handled every byte queued
+    so far (decoded, topology applied, sample listeners run). The frame-exact playback needs
+    that: frame k must show exactly the samples up to its take time, not whichever the reader
+    thread happened to get to before the frame was drawn.
+
+    How: the driver handles all it read before it reads again, so a read that starts after
+    the bytes were queued and finds nothing left proves they were all handled. Every read
+    first asks the replay without waiting; only when that finds nothing does it note the
+    ticket it started with and then wait as the driver asked."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self._cond = threading.Condition()
+        self._ticket = 0  # bumped by wait_handled() once the bytes to wait for are queued
+        self._idle = 0  # the newest ticket a read found nothing left at
+
+    @property
+    def info(self):
+        return self.inner.info
+
+    def open(self) -> None:
+        self.inner.open()
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def write(self, data: bytes) -> None:
+        self.inner.write(data)
+
+    def read(self, max_bytes: int, timeout_s: float) -> bytes:
+        with self._cond:
+            ticket = self._ticket
+        data = self.inner.read(max_bytes, 0.0)
+        if data:
+            return data
+        with self._cond:
+            if ticket > self._idle:
+                self._idle = ticket
+                self._cond.notify_all()
+        return self.inner.read(max_bytes, timeout_s)
+
+    def wait_handled(self, timeout_s: float = 5.0) -> bool:
+        """Wait until the driver has handled everything queued before this call (False on
+        timeout: the driver is gone or reconnecting; the frame then shows what it has)."""
+        with self._cond:
+            self._ticket += 1
+            ticket = self._ticket
+            return self._cond.wait_for(lambda: self._idle >= ticket, timeout_s)
+
+
+def take_sample_rate(take, samples: int = 1000) -> float:
+    """The recorded sample rate (Hz) of a device.recording.Take, from the device clock of its
+    first `samples` SAMPLEs (host times bunch up: one read stamps many frames alike); 0.0
+    when it holds fewer than two."""
+    from device.messages import SAMPLE_HEAD, MessageType
+
+    kind = bytes([MessageType.SAMPLE])
+    times: list[int] = []
+    for _, payload in take.iter_frames(take.start_ns):
+        if payload[:1] == kind and len(payload) >= SAMPLE_HEAD.size:
+            t_us = SAMPLE_HEAD.unpack_from(payload)[2]
+            if times and t_us < times[-1]:
+                break  # the device rebooted: its clock restarted
+            times.append(t_us)
+            if len(times) >= samples:
+                break
+    if len(times) < 2 or times[-1] <= times[0]:
+        return 0.0
+    return (len(times) - 1) / ((times[-1] - times[0]) * 1e-6)
+
+
+class ReplayPlayback:
+    """The playback controller of `rig play` (the viewer's `playback=`): a take replayed by a
+    device.recording.ReplayTransport through the real Driver and LivePipeline.
+
+    Give the driver `transport_factory` (the replay behind a _HandledBarrier). Two clocks:
+
+    wall (frame_exact=False, the window): the replay runs on its own clock and the controls
+    go to it. Seeking or starting while paused still shows the pose there (`prime()`, and a
+    seek emits the sample at the new position), instead of keeping the old one.
+
+    frame (frame_exact=True, offscreen and --video): the replay stays paused and this
+    controller moves it. Frame k shows the take at position + k * speed / fps: before each
+    frame `sync()` emits every sample up to the playhead (at least the first one at or after
+    a seek, so a paused start shows its pose) and waits until the driver has handled them;
+    after it `advance_frame()` moves the playhead by speed / fps. Nothing depends on the wall
+    clock, so two runs draw the same frames however loaded the machine is.
+
+    In both, `clock_ns()` (also `source_clock_ns`) is the pipeline's "now": take time, so a
+    paused replay never looks stalled.
+
+    Also: sample_rate_hz (the take's recorded rate) and the usual controls (paused, pause,
+    resume, toggle_pause, step, seek, speed, loop, position_s, duration_s, finished).
+    """
+
+    def __init__(
+        self, transport, frame_exact: bool = False, fps: float = 60.0, paused: bool = False
+    ) -> None:
+        self.transport = transport
+        self.take = transport.take
+        self.link = _HandledBarrier(transport)
+        self.frame_exact = bool(frame_exact)
+        self.fps = float(fps) if fps and fps > 0 else 60.0
+        self.sample_rate_hz = take_sample_rate(self.take)
+        self._start_ns = int(self.take.start_ns)
+        self._duration_ns = max(0, int(self.take.end_ns) - self._start_ns)
+        self._paused = bool(paused)
+        self._speed = float(transport.speed)
+        self._loop = bool(transport.loop)
+        self._finished = False
+        self._position_ns = int(round(transport.position_s * 1e9))
+        # The playhead is base + ticks * speed / fps, from a count (not a running sum of
+        # rounded frame periods, which would drift off the frame grid): rebased on any change.
+        self._base_ns = self._position_ns
+        self._ticks = 0
+        self._frames = None
+        self._next_ns: int | None = None
+        self._show_one = True
+        self._wait_s = 5.0  # for the driver to handle a frame's samples (see _wait)
+        self._reset_cursor(self._position_ns)
+
+    def transport_factory(self):
+        """The Driver's transport factory: the same replay on every (re)connect."""
+        return self.link
+
+    # -- the frame clock -------------------------------------------------------------------
+    def use_frame_clock(self, fps: float) -> bool:
+        """Called by the offscreen loop: True (frame-exact at `fps`) if built frame_exact."""
+        if self.frame_exact and fps and fps > 0:
+            self.fps = float(fps)
+            self._rebase()
+        return self.frame_exact
+
+    def clock_ns(self) -> int:
+        """The pipeline's "now": the take's host time at the playhead. The viewer passes it
+        to the pipeline's update() in both modes (Viewer reads `source_clock_ns`), so a paused
+        replay is not "stalled", while a gap in the take still is."""
+        if self.frame_exact:
+            return self._start_ns + self._position_ns
+        return self._start_ns + int(round(self.transport.position_s * 1e9))
+
+    source_clock_ns = clock_ns
+
+    def prime(self) -> None:
+        """Show the pose at the current position now (the first frame, paused or not)."""
+        if self.frame_exact:
+            self.sync()
+        elif self.transport.paused:
+            self.transport.step(1)
+            self._wait()
+
+    def sync(self) -> None:
+        """Frame mode: emit the samples up to the playhead and wait until they are handled."""
+        target = self._start_ns + self._position_ns
+        n = 0
+        if self._show_one and self._next_ns is not None:
+            n += 1  # a seek or the start: the first sample at or after it, even if later
+            self._advance_cursor()
+        self._show_one = False
+        while self._next_ns is not None and self._next_ns <= target:
+            n += 1
+            self._advance_cursor()
+        if n:
+            self.transport.step(n)
+            self._wait()
+
+    def advance_frame(self) -> None:
+        """Frame mode: the playhead moves on by speed / fps (looping or stopping at the end)."""
+        if self._paused or self._finished:
+            return
+        self._ticks += 1
+        self._position_ns = self._base_ns + int(round(self._ticks * 1e9 * self._speed / self.fps))
+        if self._position_ns > self._duration_ns:
+            if self._loop and self._duration_ns > 0:
+                wrapped = self._position_ns % self._duration_ns
+                self._seek_ns(0)  # from the start: sync() emits the samples up to `wrapped`
+                self._position_ns = wrapped
+                self._rebase()
+            else:
+                self._position_ns = self._duration_ns
+                self._finished = True
+
+    # -- the controls ----------------------------------------------------------------------
+    @property
+    def paused(self) -> bool:
+        return self._paused if self.frame_exact else self.transport.paused
+
+    @property
+    def finished(self) -> bool:
+        return self._finished if self.frame_exact else self.transport.finished
+
+    @property
+    def position_s(self) -> float:
+        return self._position_ns / 1e9 if self.frame_exact else self.transport.position_s
+
+    @property
+    def duration_s(self) -> float:
+        return self.transport.duration_s
+
+    @property
+    def speed(self) -> float:
+        return self._speed if self.frame_exact else self.transport.speed
+
+    @speed.setter
+    def speed(self, value: float) -> None:
+        value = float(value)
+        if not value > 0:
+            from rig.errors import RigError
+
+            raise RigError(f"replay speed must be > 0 (got {value})")
+        if self.frame_exact:
+            self._rebase()
+            self._speed = value
+        else:
+            self.transport.speed = value
+
+    @property
+    def loop(self) -> bool:
+        return self._loop if self.frame_exact else self.transport.loop
+
+    @loop.setter
+    def loop(self, value: bool) -> None:
+        if self.frame_exact:
+            self._loop = bool(value)
+        else:
+            self.transport.loop = bool(value)
+
+    def pause(self) -> None:
+        if self.frame_exact:
+            self._paused = True
+        else:
+            self.transport.pause()
+
+    def resume(self) -> None:
+        if not self.frame_exact:
+            self.transport.resume()
+            return
+        if self._finished:
+            self.seek(0.0)
+        self._paused = False
+
+    def toggle_pause(self) -> None:
+        if self.paused:
+            self.resume()
+        else:
+            self.pause()
+
+    def step(self, n: int = 1) -> None:
+        """Pause and move by n samples (forward: the next n; backward: n sample periods)."""
+        if not self.frame_exact:
+            self.transport.step(n)
+            return
+        self._paused = True
+        if n >= 0:
+            emitted = 0
+            last = None
+            while emitted < n and self._next_ns is not None:
+                last = self._next_ns
+                self._advance_cursor()
+                emitted += 1
+            self._show_one = False
+            if emitted:
+                self.transport.step(emitted)
+                self._wait()  # drawn next: the stepped-to sample, whatever the load
+                self._position_ns = last - self._start_ns
+                self._finished = False
+                self._rebase()
+            return
+        period = 1e9 / self.sample_rate_hz if self.sample_rate_hz > 0 else 1e6
+        self._seek_ns(max(0, self._position_ns - int(round(-n * period))))
+
+    def seek(self, t_s: float) -> None:
+        """Jump to t_s seconds; the pose there is shown at the next frame, paused or not."""
+        position = int(round(min(max(0.0, float(t_s)), self.duration_s) * 1e9))
+        if self.frame_exact:
+            self._seek_ns(position)
+            return
+        self.transport.seek(t_s)
+        if self.transport.paused:
+            self.transport.step(1)  # show where the seek went (playing, it shows anyway)
+
+    # -- internals -------------------------------------------------------------------------
+    def _seek_ns(self, position_ns: int) -> None:
+        self.transport.seek(position_ns / 1e9)
+        self._reset_cursor(position_ns)
+        self._position_ns = position_ns
+        self._rebase()
+        self._finished = False
+        self._show_one = True
+
+    def _wait(self) -> None:
+        """Wait for the driver to handle what was emitted; once that timed out (the driver
+        failed or is reconnecting: the HUD says so), wait only briefly until it works again,
+        so the run goes on instead of stalling seconds on every frame."""
+        handled = self.link.wait_handled(self._wait_s)
+        self._wait_s = 5.0 if handled else 0.05
+
+    def _rebase(self) -> None:
+        self._base_ns = self._position_ns
+        self._ticks = 0
+
+    def _reset_cursor(self, position_ns: int) -> None:
+        """The SAMPLE times from `position_ns` on: the replay's own cursor after a seek there
+        (ReplayTransport.step(n) emits the next n SAMPLEs and the frames between them)."""
+        from device.messages import MessageType
+
+        kind = bytes([MessageType.SAMPLE])
+        self._frames = (
+            t for t, p in self.take.iter_frames(self._start_ns + position_ns) if p[:1] == kind
+        )
+        self._advance_cursor()
+
+    def _advance_cursor(self) -> None:
+        self._next_ns = next(self._frames, None)

@@ -2,7 +2,10 @@
 
 It is not the firmware (that is `device.sim`, tested against the same vectors); it lets the
 driver tests run without MicroPython and control every byte: static counts known in advance,
-unplug/replug, hot plug, bit errors, another protocol version, a silent device.
+unplug/replug, hot plug, bit errors, another protocol version, a silent device, and a
+hostile one (`sequence_fn`, `clock_fn`, `start_status`, `payload_filter`, `send_log`,
+`announce`, `reboot`): random sequence numbers, a clock running backwards, a hub stuck
+BUSY, invalid topologies, LOG floods, a HELLO of another version or serial mid-stream.
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ from __future__ import annotations
 import random
 import threading
 import time
+from collections.abc import Callable
 
 from device.errors import DisconnectedError
 from device.framing import FrameDecoder, encode_frame
@@ -21,6 +25,7 @@ from device.messages import (
     Detached,
     Hello,
     HelloRequest,
+    Log,
     ModuleInfo,
     Ping,
     Pong,
@@ -108,6 +113,12 @@ class FakeArmature:
         self._rng = random.Random(seed)
         self._connection = 0
         self.sent_samples: list[SampleMessage] = []
+        # Hostile behaviour (None: a well-behaved hub).
+        self.sequence_fn: Callable[[int], int] | None = None  # n-th sample -> its sequence
+        self.clock_fn: Callable[[int], int] | None = None  # true µs since boot -> reported µs
+        self.start_status: AckStatus | None = None  # answer START_STREAM with this instead
+        self.payload_filter: Callable[[bytes], bytes | None] | None = None  # before framing
+        self._produced = 0
 
     # -- the device's state --------------------------------------------------------------
 
@@ -119,10 +130,16 @@ class FakeArmature:
         return known_counts(self.channel_count)
 
     def _now_us(self) -> int:
-        return int((time.monotonic() - self._boot) * 1e6)
+        us = int((time.monotonic() - self._boot) * 1e6)
+        return us if self.clock_fn is None else self.clock_fn(us) & 0xFFFFFFFFFFFFFFFF
 
     def _emit(self, msg: object) -> None:
-        frame = encode_frame(encode_message(msg))  # type: ignore[arg-type]
+        payload = encode_message(msg)  # type: ignore[arg-type]
+        if self.payload_filter is not None:
+            payload = self.payload_filter(payload)
+            if payload is None:
+                return
+        frame = encode_frame(payload)
         if self.bit_error_rate > 0.0:
             frame = bytearray(frame)
             for i in range(len(frame)):
@@ -156,6 +173,8 @@ class FakeArmature:
             self._emit(self._hello())
         elif isinstance(msg, RequestTopology):
             self._emit_topology()
+        elif isinstance(msg, StartStream) and self.start_status is not None:
+            status = self.start_status
         elif isinstance(msg, StartStream | SetRate):
             if not 1 <= msg.rate_hz <= self.max_rate_hz:
                 status = AckStatus.BAD_ARGUMENT
@@ -210,8 +229,12 @@ class FakeArmature:
         n = 0
         while self._next_sample <= now and n < 200:
             c = self.channel_count
+            sequence = self.sequence
+            if self.sequence_fn is not None:
+                sequence = self.sequence_fn(self._produced) & 0xFFFFFFFF
+            self._produced += 1
             msg = SampleMessage(
-                self.sequence,
+                sequence,
                 self._now_us(),
                 self.generation,
                 0,
@@ -240,6 +263,33 @@ class FakeArmature:
             self.unplugged = False
             self._connection += 1
             self._emit(self._hello())  # unsolicited HELLO after USB connection
+
+    def send_log(self, level: int, text: str, count: int = 1) -> None:
+        """`count` LOG messages (a flood, for count in the thousands)."""
+        with self._cond:
+            for _ in range(count):
+                self._emit(Log(level, text))
+
+    def announce(
+        self, serial_number: str | None = None, protocol: tuple[int, int] | None = None
+    ) -> None:
+        """An unsolicited HELLO with a new serial number and/or protocol version, which the
+        device keeps from now on (as after a firmware update or another hub on the port)."""
+        with self._cond:
+            if serial_number is not None:
+                self.serial_number = serial_number
+            if protocol is not None:
+                self.protocol = protocol
+            self._emit(self._hello())
+
+    def reboot(self) -> None:
+        """Reset without a USB disconnect: sequence and clock restart, then a HELLO."""
+        with self._cond:
+            self.streaming = False
+            self.sequence = 0
+            self._produced = 0
+            self._boot = time.monotonic()
+            self._emit(self._hello())
 
     def stall(self, seconds: float) -> None:
         with self._cond:

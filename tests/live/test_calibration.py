@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import tomllib
+
 import numpy as np
 import pytest
+import tomli_w
 from _humanoid import HUMANOID, build_topology
 
 from rig.calibration import Calibration, apply_offsets, circular_mean
@@ -87,9 +90,10 @@ def test_merge_keeps_modules_not_plugged_in(cfg):
 def test_axes_mismatch_is_ignored(cfg):
     topo, _ = build_topology()
     Calibration.from_angles(topo, np.full(topo.channel_count, 0.1)).save()
-    text = (cfg / "calibration.toml").read_text()
-    text = text.replace('[modules.0x00000106]\naxes = ["X"]', '[modules.0x00000106]\naxes = ["Z"]')
-    (cfg / "calibration.toml").write_text(text)
+    data = tomllib.loads((cfg / "calibration.toml").read_text())
+    assert data["modules"]["0x00000106"]["axes"] == ["X"]
+    data["modules"]["0x00000106"]["axes"] = ["Z"]  # as if edited by hand for another module
+    (cfg / "calibration.toml").write_text(tomli_w.dumps(data))
     cal = Calibration.load()
     assert cal.channel_offsets(topo)[_channels(topo, 0x106)][0] == 0.0
     assert 0x106 in cal.covers(topo)[1]

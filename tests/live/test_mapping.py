@@ -464,3 +464,18 @@ def test_the_simulated_humanoid_drives_the_default_character():
             quat_mul(posed[b], quat_conjugate(rest[b])),
             quat_mul(dev_posed[jm.module_index], quat_conjugate(dev_rest[jm.module_index])),
         ), jm.describe()
+
+
+def test_to_toml_round_trips_names_that_need_escaping():
+    """Bone names come from users' files: quotes, backslashes and dots must survive."""
+    import dataclasses
+
+    topo, names = build_topology()
+    plain = build_skeleton()
+    odd = tuple(f'rig\\"{n}".L' for n in plain.names)
+    sk = dataclasses.replace(plain, names=odd)
+    m = Mapping(topo, sk, module_names=names)
+    assert any(len(j.bones) > 1 for j in m.joints)  # chains and weights are written too
+    again = Mapping(topo, sk, parse_mapping_text(m.to_toml(), "gen.toml"), module_names=names)
+    assert [j.bones for j in again.joints] == [j.bones for j in m.joints]
+    assert all(b in odd for j in again.joints for b in j.bones)

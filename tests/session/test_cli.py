@@ -75,9 +75,10 @@ def test_session_info_text_and_json(takes):
 
 
 def test_session_info_reports_a_recovered_file(takes):
-    # A damaged take: the report of what was recovered, one warning line, exit status 1.
+    # A damaged take: the report of what was recovered, one warning line, exit status 0 (a
+    # recoverable take is no failure for a script looping over takes).
     result = rig("session", "info", str(takes["cut"]), "--json")
-    assert result.returncode == 1, result.stderr
+    assert result.returncode == 0, result.stderr
     assert "Traceback" not in result.stderr
     assert result.stderr.startswith("rig: warning:") and result.stderr.count("\n") == 1
     assert "damaged take" in result.stderr and str(takes["cut"]) in result.stderr
@@ -86,7 +87,7 @@ def test_session_info_reports_a_recovered_file(takes):
     assert 0 < info["health"]["recovered_bytes"] < info["health"]["file_bytes"]
     assert 0 < info["sample_count"] < 3000
     text = rig("session", "info", str(takes["cut"]))
-    assert text.returncode == 1 and "RECOVERED" in text.stdout
+    assert text.returncode == 0 and "RECOVERED" in text.stdout
 
 
 def test_a_damaged_take_still_exports_with_a_warning(takes):

@@ -36,7 +36,8 @@ def _expected_angles(times_s: np.ndarray) -> np.ndarray:
 
 def test_csv_has_one_column_per_channel_in_radians(humanoid_take, tmp_path):
     out = tmp_path / "angles.csv"
-    result = export_take(humanoid_take, out, fps=FPS, progress=False)
+    # unfiltered: the recorded samples themselves (the filtered default: test_take_defects.py)
+    result = export_take(humanoid_take, out, fps=FPS, use_filter=False, progress=False)
     rows = list(csv.reader(out.open()))
     header, body = rows[0], rows[1:]
     assert header[0] == "time_s"
@@ -52,7 +53,9 @@ def test_csv_has_one_column_per_channel_in_radians(humanoid_take, tmp_path):
 
 def test_trim_exports_only_the_range(humanoid_take, tmp_path):
     out = tmp_path / "trim.csv"
-    result = export_take(humanoid_take, out, fps=10, trim=parse_trim("1:2.5"), progress=False)
+    result = export_take(
+        humanoid_take, out, fps=10, trim=parse_trim("1:2.5"), use_filter=False, progress=False
+    )
     body = list(csv.reader(out.open()))[1:]
     assert result.frames == len(body) == 16
     values = np.array([[float(v) for v in r[1:]] for r in body])
@@ -64,7 +67,7 @@ def test_bvh_reimports_to_the_live_pipeline_poses(humanoid_take, tmp_path):
     from rig.skeleton import rest_world
 
     out = tmp_path / "take.bvh"
-    result = export_take(humanoid_take, out, fps=FPS, progress=False)
+    result = export_take(humanoid_take, out, fps=FPS, use_filter=False, progress=False)
     character = default_character()
     # No "ik" record in this take: the viewer's defaults (feet pinned to the floor, grounded).
     expected, size = live_pipeline_positions(
@@ -83,8 +86,8 @@ def test_no_pins_exports_the_mapped_angles_only(humanoid_take, tmp_path):
 
     character = default_character()
     pinned, unpinned = tmp_path / "pinned.bvh", tmp_path / "unpinned.bvh"
-    result = export_take(humanoid_take, pinned, fps=FPS, progress=False)
-    export_take(humanoid_take, unpinned, fps=FPS, pins=False, progress=False)
+    result = export_take(humanoid_take, pinned, fps=FPS, use_filter=False, progress=False)
+    export_take(humanoid_take, unpinned, fps=FPS, pins=False, use_filter=False, progress=False)
     free, size = live_pipeline_positions(
         humanoid_take, character, FPS, calibration=False, filter_enabled=False, pins={}
     )
@@ -110,8 +113,8 @@ def test_gltf_export_passes_the_khronos_validator(humanoid_take, tmp_path):
 
 def test_filter_smooths_the_exported_angles(humanoid_take, tmp_path):
     raw, smooth = tmp_path / "raw.csv", tmp_path / "smooth.csv"
-    export_take(humanoid_take, raw, fps=FPS, progress=False)
-    export_take(humanoid_take, smooth, fps=FPS, use_filter=True, progress=False)
+    export_take(humanoid_take, raw, fps=FPS, use_filter=False, progress=False)
+    export_take(humanoid_take, smooth, fps=FPS, progress=False)  # filtered: the default
     a = np.loadtxt(raw, delimiter=",", skiprows=1)[:, 1:]
     b = np.loadtxt(smooth, delimiter=",", skiprows=1)[:, 1:]
     np.testing.assert_allclose(a[0], b[0], atol=1e-12)  # the first step passes through

@@ -43,7 +43,9 @@ def test_exported_bvh_equals_the_live_pipeline_poses(mock_take, tmp_path):
     path, character, pins, names = mock_take
     assert pins["l_hand"].enabled and not isinstance(pins["l_hand"].target, str)
     out = tmp_path / "take.bvh"
-    result = export_take(path, out, fps=FPS, progress=False)
+    # the oracle polls one sample a frame, so the parity is of the unfiltered pose (the
+    # filtered default against a device-rate oracle: test_take_defects.py)
+    result = export_take(path, out, fps=FPS, use_filter=False, progress=False)
     expected, size = live_pipeline_positions(
         path, character, FPS, calibration=False, filter_enabled=False, pins=pins,
         module_names=names, ground=True,

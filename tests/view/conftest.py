@@ -1,9 +1,14 @@
 """Fixtures of the viewer tests: one EGL context per session (never a GLX one in this process:
-window tests run `rig view` in a subprocess), test characters and a twisted-cylinder rig."""
+window tests run `rig view` in a subprocess, on `x_display`), test characters and a
+twisted-cylinder rig."""
 
 from __future__ import annotations
 
 import os
+import shutil
+import subprocess
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -72,3 +77,37 @@ def cylinder_character(
 @pytest.fixture(scope="session")
 def cylinder() -> Character:
     return cylinder_character()
+
+
+@pytest.fixture(scope="module")
+def x_display():
+    """A display for window tests: $DISPLAY if set, else an Xvfb started here."""
+    if os.environ.get("DISPLAY"):
+        yield os.environ["DISPLAY"]
+        return
+    xvfb = shutil.which("Xvfb")
+    if xvfb is None:
+        if os.environ.get("CI"):  # .ci/run installs xvfb: a missing one there is a failure
+            pytest.fail("no DISPLAY and no Xvfb")
+        pytest.skip("no DISPLAY and no Xvfb (apt install xvfb xauth)")
+    for number in range(91, 120):
+        if (
+            not Path(f"/tmp/.X11-unix/X{number}").exists()
+            and not Path(f"/tmp/.X{number}-lock").exists()
+        ):
+            break
+    proc = subprocess.Popen(
+        [xvfb, f":{number}", "-screen", "0", "1600x1000x24", "-nolisten", "tcp"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 10
+        while not Path(f"/tmp/.X11-unix/X{number}").exists():
+            if proc.poll() is not None or time.monotonic() > deadline:
+                pytest.skip("Xvfb did not start")
+            time.sleep(0.05)
+        yield f":{number}"
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -128,6 +127,7 @@ def test_video_and_scripted_keys(tmp_path):
         (["--offscreen", "--frames", "0"], "--frames must be at least 1"),
         (["missing-character.glb", "--offscreen"], "missing-character.glb"),
         (["--video", "v.mp4"], "--offscreen"),
+        (["--offscreen", "--mapping", "m.toml"], "add --mock or --port"),
     ],
 )
 def test_bad_arguments_are_clear_errors(tmp_path, args, message):
@@ -136,40 +136,6 @@ def test_bad_arguments_are_clear_errors(tmp_path, args, message):
     )
     assert r.returncode != 0
     assert message in r.stderr and "Traceback" not in r.stderr
-
-
-@pytest.fixture(scope="module")
-def x_display():
-    """A display for window tests: $DISPLAY if set, else an Xvfb started here."""
-    if os.environ.get("DISPLAY"):
-        yield os.environ["DISPLAY"]
-        return
-    xvfb = shutil.which("Xvfb")
-    if xvfb is None:
-        if os.environ.get("CI"):  # .ci/run installs xvfb: a missing one there is a failure
-            pytest.fail("no DISPLAY and no Xvfb")
-        pytest.skip("no DISPLAY and no Xvfb (apt install xvfb xauth)")
-    for number in range(91, 120):
-        if (
-            not Path(f"/tmp/.X11-unix/X{number}").exists()
-            and not Path(f"/tmp/.X{number}-lock").exists()
-        ):
-            break
-    proc = subprocess.Popen(
-        [xvfb, f":{number}", "-screen", "0", "1600x1000x24", "-nolisten", "tcp"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        deadline = time.monotonic() + 10
-        while not Path(f"/tmp/.X11-unix/X{number}").exists():
-            if proc.poll() is not None or time.monotonic() > deadline:
-                pytest.skip("Xvfb did not start")
-            time.sleep(0.05)
-        yield f":{number}"
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10)
 
 
 def test_window_under_xvfb_draws_frames_and_exits(tmp_path, x_display):

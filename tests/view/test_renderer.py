@@ -285,3 +285,157 @@ def test_base_color_texture_is_sampled(gl, assets):
         assert ((plain_pixels.max(axis=1) - plain_pixels.min(axis=1)) > 60).sum() < 20
     finally:
         renderer.release()
+
+
+# ----------------------------------------------------------------------------- glTF material features
+
+
+def _gltf_builder():
+    """The hand-built glTF helpers of the loader tests (tests/rig/formats)."""
+    import importlib
+    import sys
+    from pathlib import Path
+
+    folder = str(Path(__file__).resolve().parents[1] / "rig" / "formats")
+    if folder not in sys.path:
+        sys.path.insert(0, folder)
+    return importlib.import_module("_formats_gltf_build")
+
+
+def _rest_frame(character):
+    from rig.skeleton import rest_world
+
+    joint_world = rest_world(character.skeleton)
+    palette = skinning_palette(joint_world, character.skeleton.inverse_bind)
+    return joint_world, palette.astype(np.float32), dq_from_matrix(palette).astype(np.float32)
+
+
+def _front_view(gl, character):
+    """Render `character` at rest from +Z, framed on the renderer's bounds: (image, mask, box)
+    with box = (top, bottom, left, right) pixel rows/columns of what it covers."""
+    renderer = Renderer(gl, character)
+    try:
+        camera = OrbitCamera(yaw=0.0, pitch=0.0)
+        camera.aspect = 320 / 240
+        camera.frame(*renderer.bounds, margin=1.3)
+        image, mask = render_mask(gl, renderer, camera, _rest_frame(character))
+    finally:
+        renderer.release()
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    return image, mask, (rows.min(), rows.max(), cols.min(), cols.max())
+
+
+def _at(image, box, fx: float, fy: float) -> np.ndarray:
+    """The pixel (int RGB) at fraction (fx, fy) across the covered box (0, 0 = top left)."""
+    top, bottom, left, right = box
+    return image[int(top + fy * (bottom - top)), int(left + fx * (right - left))].astype(int)
+
+
+def _dominant(pixel: np.ndarray) -> str:
+    order = np.argsort(pixel)
+    assert pixel[order[2]] > 1.6 * max(pixel[order[1]], 10), pixel  # one channel clearly leads
+    return "rgb"[order[2]]
+
+
+QUADRANTS = {"r": (255, 0, 0), "g": (0, 255, 0), "b": (0, 0, 255)}
+
+
+def _quadrant_texture() -> np.ndarray:
+    """64 x 64: red top left, green top right, blue bottom left, grey bottom right."""
+    tex = np.full((64, 64, 3), 128, np.uint8)
+    tex[:32, :32], tex[:32, 32:], tex[32:, :32] = QUADRANTS["r"], QUADRANTS["g"], QUADRANTS["b"]
+    return tex
+
+
+def _textured_quad_file(tmp_path, transform):
+    build = _gltf_builder()
+    gltf, blob = build.quad()
+    tex, blob = build.add_texture(gltf, blob, _quadrant_texture())
+    info = {"index": tex}
+    if transform is not None:
+        info["extensions"] = {"KHR_texture_transform": transform}
+        gltf["extensionsUsed"] = ["KHR_texture_transform"]
+    gltf["materials"] = [
+        {"pbrMetallicRoughness": {"baseColorFactor": [1, 1, 1, 1], "baseColorTexture": info}}
+    ]
+    gltf["meshes"][0]["primitives"][0]["material"] = 0
+    return build.write_glb(tmp_path / "quad.glb", gltf, blob)
+
+
+def test_texture_transform_decides_the_rendered_colours(gl, tmp_path):
+    from rig.formats.gltf import load_gltf
+
+    plain = load_gltf(_textured_quad_file(tmp_path, None))
+    image, _, box = _front_view(gl, plain)
+    assert [_dominant(_at(image, box, fx, 0.25)) for fx in (0.25, 0.75)] == ["r", "g"]
+    assert _dominant(_at(image, box, 0.25, 0.75)) == "b"
+    # offset half a texture to the right: the left half now shows the green quadrant, the
+    # right half wraps around (repeat) to the red one
+    moved = load_gltf(_textured_quad_file(tmp_path, {"offset": [0.5, 0.0]}))
+    image, _, box = _front_view(gl, moved)
+    assert [_dominant(_at(image, box, fx, 0.25)) for fx in (0.25, 0.75)] == ["g", "r"]
+    # a quarter turn (counter-clockwise in v-down UV space) with the offset bringing it back
+    # into [0, 1]: u' = v, v' = 1 - u, so the quad's top left shows the texture's bottom left
+    # (blue) and its top right the texture's top left (red); turned the other way it would be
+    # green and grey
+    turned = load_gltf(
+        _textured_quad_file(tmp_path, {"rotation": float(np.pi / 2), "offset": [0.0, 1.0]})
+    )
+    image, _, box = _front_view(gl, turned)
+    assert [_dominant(_at(image, box, fx, 0.25)) for fx in (0.25, 0.75)] == ["b", "r"]
+
+
+def test_vertex_colours_multiply_the_base_colour(gl, tmp_path):
+    from rig.formats.gltf import load_gltf
+
+    build = _gltf_builder()
+    gltf, blob = build.quad(uvs=False)
+    # vertices 0 and 3 are on the left (blue), 1 and 2 on the right (red), as normalized ubytes
+    colors = np.array([[0, 0, 255, 255], [255, 0, 0, 255], [255, 0, 0, 255], [0, 0, 255, 255]])
+    prim = gltf["meshes"][0]["primitives"][0]
+    prim["attributes"]["COLOR_0"], blob = build.append_accessor(
+        gltf, blob, colors, build.UBYTE, "VEC4", normalized=True
+    )
+    gltf["materials"] = [{"pbrMetallicRoughness": {"baseColorFactor": [1, 1, 1, 1]}}]
+    prim["material"] = 0
+    character = load_gltf(build.write_glb(tmp_path / "colors.glb", gltf, blob))
+    image, _, box = _front_view(gl, character)
+    assert _dominant(_at(image, box, 0.1, 0.5)) == "b"
+    assert _dominant(_at(image, box, 0.9, 0.5)) == "r"
+    # the base colour still multiplies: a green base factor over red vertices is black-ish
+    gltf["materials"][0]["pbrMetallicRoughness"]["baseColorFactor"] = [0, 1, 0, 1]
+    character = load_gltf(build.write_glb(tmp_path / "green.glb", gltf, blob))
+    renderer = Renderer(gl, character)
+    try:
+        camera = OrbitCamera(yaw=0.0, pitch=0.0)
+        camera.aspect = 320 / 240
+        camera.frame(*renderer.bounds, margin=1.3)
+        image, _ = render_mask(gl, renderer, camera, _rest_frame(character))
+    finally:
+        renderer.release()
+    centre = image[110:130, 150:170].astype(int)
+    assert centre[..., 1].max() < 40 and centre[..., 0].max() < 40  # green x (red or blue) = 0
+
+
+def test_camera_frames_the_skinned_rest_pose(gl, tmp_path):
+    """One mesh under three skins standing 10 m apart: framing on the bind-pose vertices would
+    show only the middle copy (all three overlap at bind time)."""
+    from rig.formats.gltf import load_gltf
+
+    build = _gltf_builder()
+    path = build.write_glb(tmp_path / "three.glb", *build.one_mesh_many_skins())
+    character = load_gltf(path)
+    renderer = Renderer(gl, character)
+    try:
+        lower, upper = renderer.bounds
+        np.testing.assert_allclose(lower, [-10.5, 0.0, 0.0], atol=1e-6)
+        np.testing.assert_allclose(upper, [10.5, 2.0, 0.0], atol=1e-6)
+        assert renderer.floor_y == 0.0
+    finally:
+        renderer.release()
+    image, mask, (top, bottom, left, right) = _front_view(gl, character)
+    columns = mask.any(axis=0)
+    # three separate strips, the outer ones well inside the picture
+    runs = np.flatnonzero(np.diff(columns.astype(int)) == 1)
+    assert len(runs) + (1 if columns[0] else 0) == 3
+    assert left > 10 and right < 310

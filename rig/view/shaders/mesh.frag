@@ -11,6 +11,7 @@ uniform vec3 u_tint;            // multiplies the result (1 normally)
 in vec3 v_position;
 in vec3 v_normal;
 in vec2 v_uv;
+in vec4 v_color;                // linear RGBA vertex colour, multiplies the base colour
 out vec4 f_color;
 
 // Gamma 2 instead of the exact sRGB curve: pow() is costly per pixel on llvmpipe and the
@@ -21,7 +22,7 @@ vec3 linear_to_srgb(vec3 c) { return sqrt(clamp(c, 0.0, 1.0)); }
 void main() {
     vec3 n = normalize(v_normal);
     if (!gl_FrontFacing) n = -n;
-    vec4 base = u_base_color;
+    vec4 base = u_base_color * v_color;
     if (u_has_texture) {
         vec4 texel = texture(u_base_texture, v_uv);
         base *= vec4(srgb_to_linear(texel.rgb), texel.a);

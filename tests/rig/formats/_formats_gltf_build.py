@@ -223,3 +223,102 @@ def write_gltf_external(path: Path, gltf: dict, blob: bytes, bin_name: str = "da
     (path.parent / bin_name).write_bytes(blob)
     path.write_text(json.dumps(g))
     return path
+
+
+def append_accessor(
+    gltf: dict, blob: bytes, array, component: int, kind: str, **extra
+) -> tuple[int, bytes]:
+    """Append `array` to the buffer as a new bufferView and accessor of `gltf` (whose single
+    buffer is `blob`); returns (accessor index, new blob) and updates the buffer's byteLength."""
+    data = np.ascontiguousarray(array, dtype=DTYPE[component]).tobytes()
+    index, blob = append_view(gltf, blob, data)
+    acc = {"bufferView": index, "componentType": component, "count": len(array), "type": kind}
+    acc.update(extra)
+    gltf["accessors"].append(acc)
+    return len(gltf["accessors"]) - 1, blob
+
+
+def append_view(gltf: dict, blob: bytes, data: bytes) -> tuple[int, bytes]:
+    """Append raw bytes as a new bufferView (4-byte aligned); returns (view index, new blob)."""
+    blob = blob + b"\0" * ((4 - len(blob) % 4) % 4)
+    gltf["bufferViews"].append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(data)})
+    blob = blob + data
+    blob += b"\0" * ((4 - len(blob) % 4) % 4)
+    gltf["buffers"][0]["byteLength"] = len(blob)
+    return len(gltf["bufferViews"]) - 1, blob
+
+
+def png_bytes(rgba: np.ndarray) -> bytes:
+    """A PNG file of the (H, W, 3 or 4) uint8 image."""
+    import io
+
+    from PIL import Image
+
+    out = io.BytesIO()
+    Image.fromarray(np.asarray(rgba, dtype=np.uint8)).save(out, "PNG")
+    return out.getvalue()
+
+
+def add_texture(gltf: dict, blob: bytes, rgba: np.ndarray) -> tuple[int, bytes]:
+    """Embed a PNG texture in a bufferView; returns (texture index, new blob)."""
+    view, blob = append_view(gltf, blob, png_bytes(rgba))
+    gltf.setdefault("images", []).append({"bufferView": view, "mimeType": "image/png"})
+    gltf.setdefault("textures", []).append({"source": len(gltf["images"]) - 1})
+    return len(gltf["textures"]) - 1, blob
+
+
+def quad(uvs: bool = True) -> tuple[dict, bytes]:
+    """A 2 x 2 m quad in the z = 0 plane facing +Z (corners (-1, -1) .. (1, 1)), skinned to one
+    joint at the origin; TEXCOORD_0 maps the whole texture onto it (glTF: v down, so the
+    texture's top row is at y = 1). Vertices: 0 bottom left, 1 bottom right, 2 top right,
+    3 top left."""
+    b = Builder()
+    pos = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=np.float32)
+    attrs = {
+        "POSITION": b.accessor(pos, FLOAT, "VEC3", min=[-1, -1, 0], max=[1, 1, 0]),
+        "NORMAL": b.accessor(np.tile(np.float32([0, 0, 1]), (4, 1)), FLOAT, "VEC3"),
+        "JOINTS_0": b.accessor(np.zeros((4, 4)), USHORT, "VEC4"),
+        "WEIGHTS_0": b.accessor(np.tile(np.float32([1, 0, 0, 0]), (4, 1)), FLOAT, "VEC4"),
+    }
+    if uvs:
+        uv = np.stack([(pos[:, 0] + 1) / 2, (1 - pos[:, 1]) / 2], axis=1)
+        attrs["TEXCOORD_0"] = b.accessor(uv, FLOAT, "VEC2")
+    indices = b.accessor(np.array([0, 1, 2, 0, 2, 3]), USHORT, "SCALAR")
+    gltf = {
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": [0, 1]}],
+        "nodes": [{"name": "root"}, {"name": "quad", "mesh": 0, "skin": 0}],
+        "meshes": [{"name": "quad", "primitives": [{"attributes": attrs, "indices": indices}]}],
+        "skins": [{"joints": [0]}],
+        "accessors": b.accessors,
+        "bufferViews": b.views,
+    }
+    blob = bytes(b.blob) + b"\0" * ((4 - len(b.blob) % 4) % 4)
+    gltf["buffers"] = [{"byteLength": len(blob)}]
+    return gltf, blob
+
+
+def one_mesh_many_skins(copies: int = 3, spacing: float = 10.0) -> tuple[dict, bytes]:
+    """The strip mesh bound by `copies` skins whose joints stand `spacing` m apart in x: each
+    skin's inverse binds put its copy of the mesh at the origin at bind time, so the bind-pose
+    vertices all overlap while the rest pose spreads the copies out."""
+    gltf, blob = two_bone_strip()
+    nodes, scene = [], []
+    for k in range(copies):
+        x = (k - (copies - 1) / 2) * spacing
+        first = len(nodes)
+        nodes += [
+            {"name": f"root{k}", "translation": [x, 0, 0], "children": [first + 1]},
+            {"name": f"tip{k}", "translation": [0, 1, 0]},
+        ]
+        scene.append(first)
+    for k in range(copies):
+        nodes.append({"name": f"strip{k}", "mesh": 0, "skin": k})
+        scene.append(len(nodes) - 1)
+    ibm = gltf["skins"][0]["inverseBindMatrices"]
+    gltf["skins"] = [{"joints": [2 * k, 2 * k + 1], "inverseBindMatrices": ibm}
+                     for k in range(copies)]  # fmt: skip
+    gltf["nodes"] = nodes
+    gltf["scenes"] = [{"nodes": scene}]
+    return gltf, blob
