@@ -18,21 +18,21 @@ import logging
 import math
 import os
 import weakref
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from device.messages import MessageType, sample_payload_size
 from device.recording import (
     FRAMES_TOPIC,
+    DecodedTake,
     Recovery,
-    SampleArrays,
     SessionError,
     Take,
-    decode_sample_payloads,
+    TakeSegment,
+    decode_take,
 )
 from rig.errors import FormatError, RigError
 
@@ -41,171 +41,6 @@ EXPORT_SUFFIXES = (".bvh", ".glb", ".csv")
 # Warnings about a take's recorded settings go here once per opened take; with logging not
 # configured (the CLI) they print to stderr as they are, like rig.live's mapping warnings.
 _log = logging.getLogger("rig.session")
-
-
-# ---------------------------------------------------------------------------------------------
-# Decoding
-
-
-@dataclass
-class TakeSegment:
-    """The samples of one topology generation, in receive order.
-
-    topology  device.topology.Topology in force; samples SampleArrays (N of them, C channels);
-    angles (N, C) float64 radians (the topology's calibration applied).
-    """
-
-    topology: Any
-    samples: SampleArrays
-    angles: np.ndarray
-    after_reboot: bool = False  # the device rebooted just before it (its sequence restarted)
-
-    @property
-    def host_time_ns(self) -> np.ndarray:
-        return self.samples.host_time_ns
-
-
-@dataclass
-class DecodedTake:
-    """Everything decoded from a take's frames (read-only after `decode_take`)."""
-
-    start_ns: int
-    end_ns: int
-    segments: list[TakeSegment]
-    frame_count: int
-    stale_samples: int  # samples whose generation/channel count did not match the topology
-    malformed_frames: int
-    hellos: int
-    topology_changes: list[tuple[int, int, int, int]]  # (host ns, generation, modules, channels)
-    events: list[tuple[int, str, int]]  # (host ns, "attached"/"detached", module id)
-    reboots: list[int] = field(default_factory=list)  # host ns of each HELLO after a sample
-
-
-def _topology_from_payloads(payloads: Sequence[bytes]) -> Any:
-    from device.messages import decode_message
-    from device.topology import Topology
-
-    messages = [decode_message(p) for p in payloads]
-    return Topology.from_messages(messages[0], messages[1:-1], messages[-1])
-
-
-def decode_take(
-    take: Take,
-    start_ns: int | None = None,
-    end_ns: int | None = None,
-    progress: Callable[[float], None] | None = None,
-) -> DecodedTake:
-    """Decode the frames of `take` between `start_ns` and `end_ns` (host clock, ns).
-
-    The topology in force at `start_ns` is taken from the take's topology list, later ones
-    from the stream, exactly as the driver assembles them; SAMPLEs whose generation or channel
-    count does not match the current topology are dropped (stale), as the driver drops them.
-    `progress(fraction)` is called now and then with the share of the range decoded.
-    """
-    from device.errors import DeviceError
-    from device.messages import ProtocolError, decode_message
-    from device.topology import TopologyAssembler
-
-    current = None
-    if start_ns is not None:
-        recorded = take.topology_at(start_ns)
-        if recorded is not None:
-            try:
-                current = _topology_from_payloads(recorded.frames)
-            except (DeviceError, ProtocolError, ValueError):
-                current = None
-    assembler = TopologyAssembler()
-    segments: list[TakeSegment] = []
-    payloads: list[bytes] = []
-    times: list[int] = []
-    stale = malformed = frames = hellos = 0
-    changes: list[tuple[int, int, int, int]] = []
-    events: list[tuple[int, str, int]] = []
-
-    reboots: list[int] = []
-
-    def close_segment() -> None:
-        if payloads and current is not None:
-            samples = decode_sample_payloads(payloads, np.asarray(times, np.int64))
-            after_reboot = bool(reboots) and (
-                not segments or reboots[-1] > segments[-1].host_time_ns[-1]
-            )
-            segments.append(
-                TakeSegment(
-                    current, samples, current.counts_to_radians(samples.counts), after_reboot
-                )
-            )
-        payloads.clear()
-        times.clear()
-
-    SAMPLE, HELLO = int(MessageType.SAMPLE), int(MessageType.HELLO)
-    ATTACHED, DETACHED = int(MessageType.ATTACHED), int(MessageType.DETACHED)
-    TOPOLOGY_BEGIN, TOPOLOGY_END = int(MessageType.TOPOLOGY_BEGIN), int(MessageType.TOPOLOGY_END)
-
-    expected_length = -1
-    generation = -1
-    if current is not None:
-        expected_length = sample_payload_size(current.channel_count)
-        generation = current.generation
-        changes.append(
-            (start_ns or 0, current.generation, len(current.modules), current.channel_count)
-        )
-    first = last = None
-    range_start = take.start_ns if start_ns is None else start_ns
-    range_ns = max(1, (take.end_ns if end_ns is None else min(end_ns, take.end_ns)) - range_start)
-    for t, payload in take.iter_frames(start_ns, end_ns):
-        frames += 1
-        if progress is not None and not frames & 0x3FFF:
-            progress(min(1.0, max(0.0, (t - range_start) / range_ns)))
-        kind = payload[0] if payload else -1
-        if kind == SAMPLE:
-            first = t if first is None else first
-            last = t
-            if len(payload) == expected_length and (payload[13] | (payload[14] << 8)) == generation:
-                payloads.append(payload)
-                times.append(t)
-            else:
-                stale += 1
-            continue
-        if kind == HELLO:
-            hellos += 1
-            if first is not None:
-                # The device rebooted mid-take (as the driver sees it live: an unsolicited
-                # HELLO while streaming); its sequence restarts, so the segment ends here.
-                close_segment()
-                reboots.append(t)
-            continue
-        if TOPOLOGY_BEGIN <= kind <= TOPOLOGY_END or kind in (ATTACHED, DETACHED):
-            try:
-                message = decode_message(payload)
-            except ProtocolError:
-                malformed += 1
-                continue
-            if kind in (ATTACHED, DETACHED):
-                events.append(
-                    (t, "attached" if kind == ATTACHED else "detached", message.module_id)
-                )
-                continue
-            try:
-                topology = assembler.feed(message)
-            except DeviceError:
-                malformed += 1
-                continue
-            if topology is None:
-                continue
-            if current is not None and topology == current:
-                continue  # the same generation again (a repeated REQUEST_TOPOLOGY)
-            close_segment()
-            current = topology
-            expected_length = sample_payload_size(current.channel_count)
-            generation = current.generation
-            changes.append((t, current.generation, len(current.modules), current.channel_count))
-    close_segment()
-    start = first if first is not None else (start_ns or take.start_ns)
-    end = last if last is not None else start
-    return DecodedTake(
-        start, end, segments, frames, stale, malformed, hellos, changes, events, reboots
-    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1459,15 +1294,12 @@ def _plain(value: Any) -> Any:
 
 
 __all__ = [
-    "DecodedTake",
     "ExportResult",
     "FRAMES_TOPIC",
     "Gap",
     "SessionInfo",
-    "TakeSegment",
     "TakeSettings",
     "channel_names",
-    "decode_take",
     "describe_export",
     "export_take",
     "format_info",

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from device.messages import Hello, encode_message
-from device.recording import SessionWriter
-from rig.session import decode_take, export_take, format_info, session_info
+from device.recording import SessionWriter, decode_take
+from rig.session import export_take, format_info, session_info
 from tests.session.helpers import T0, Replay, expected_samples, key, wait_for
 from tests.session.synth import sample_payload, topology_payloads
 
