@@ -3,8 +3,9 @@
     python bench/bench_fk.py [--frames 10000] [--repeat 3]
 
 Rows: rig.skeleton.forward_kinematics on the whole batch at once (one numpy pass per depth
-level); the same function called once per frame; a naive per-frame, per-joint loop of 4x4
-matrix products (the textbook definition, also the correctness reference). float64 and
+level); the same function called once per frame; rig.kernels.fk once per frame into
+preallocated buffers (the live pipeline's per-frame FK); a naive per-frame, per-joint loop of
+4x4 matrix products (the textbook definition, also the correctness reference). float64 and
 float32. Best of `--repeat`; the machine may be shared, so figures are noisy.
 """
 
@@ -15,6 +16,7 @@ import time
 
 import numpy as np
 
+from rig import kernels
 from rig.skeleton import Skeleton, forward_kinematics
 from rig.transforms import quat_normalize, quat_to_matrix
 
@@ -113,11 +115,23 @@ def main() -> None:
     n_loop = min(args.naive_frames, args.frames)
     t_loop, _ = best(lambda: [forward_kinematics(sk, q[f]) for f in range(n_loop)], 1)
     rows.append(("forward_kinematics called per frame", t_loop * args.frames / n_loop))
+    plan, scratch = sk.fk_plan, kernels.FKScratch(sk.fk_plan)
+    out = np.empty((sk.num_joints, 4, 4))
+
+    def kernel_loop() -> np.ndarray:
+        frames = np.empty((n_loop, sk.num_joints, 4, 4))
+        for f in range(n_loop):
+            frames[f] = kernels.fk(plan, q[f], t, out, scratch)
+        return frames
+
+    t_kernel, kernel_world = best(kernel_loop, 1)
+    rows.append(("rig.kernels.fk per frame, into buffers", t_kernel * args.frames / n_loop))
     t_naive, naive = best(lambda: naive_fk(sk, q[:n_loop], t), 1)
     rows.append(("naive per-frame, per-joint loop", t_naive * args.frames / n_loop))
 
     err = np.abs(world[:n_loop] - naive).max()
     err32 = np.abs(world32[:n_loop] - naive).max()
+    err_kernel = np.abs(kernel_world - naive).max()
     print(
         f"FK: {args.frames} frames x {sk.num_joints} joints ({len(sk.depth_levels)} depth levels), "
         f"best of {args.repeat}; loops timed on {n_loop} frames and scaled"
@@ -130,7 +144,10 @@ def main() -> None:
         print(
             f"{name:44s} {total:9.3f} {1e6 * total / args.frames:9.2f} {naive_total / total:7.1f}x"
         )
-    print(f"max |batch - naive| = {err:.1e} (float64), {err32:.1e} (float32)")
+    print(
+        f"max |batch - naive| = {err:.1e} (float64), {err32:.1e} (float32); "
+        f"max |kernels.fk - naive| = {err_kernel:.1e}"
+    )
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""Benchmark: 7-joint chain IK, rig.ik (DLS, CCD) against ikpy, same targets, same start pose.
+"""Benchmark: 7-joint chain IK, rig.ik (DLS, CCD) against ikpy, same targets, same start pose;
+then two-bone IK of four limbs of the default character, batched against one chain at a time.
 
     python bench/bench_ik.py [--targets 40] [--tolerance 1e-4] [--repeat 5]
 
@@ -8,6 +9,11 @@ reachable). Both libraries start from the straight chain. ikpy's `tol` is its op
 tolerance, not a distance, so the table reports the errors actually reached: compare the
 error columns, not only the times. Times are the best of `--repeat` runs over all targets
 (the machine may be shared: figures are noisy).
+
+The two-bone rows: rig.ik.solve_two_bone_batch (the live pipeline's pins: four independent
+chains from one FK) against rig.ik.solve_two_bone_chain called once per chain (each with its
+own FK), on random poses and targets (some out of reach); the batch's local rotations are
+checked against the chain solver's.
 """
 
 from __future__ import annotations
@@ -18,10 +24,19 @@ import warnings
 
 import numpy as np
 
-import rig.ik
-from rig.ik import DLSSolver, IKTarget, solve_ccd, solve_dls
+from rig.formats import default_character
+from rig.ik import (
+    DLS_LAYOUT_CACHE,
+    DLSSolver,
+    IKTarget,
+    TwoBoneChains,
+    solve_ccd,
+    solve_dls,
+    solve_two_bone_batch,
+    solve_two_bone_chain,
+)
 from rig.skeleton import Skeleton, forward_kinematics
-from rig.transforms import quat_from_axis_angle, quat_identity
+from rig.transforms import quat_from_axis_angle, quat_from_euler, quat_identity, quat_mul
 
 LINK = 0.2
 AXES = np.array([[0, 1, 0], [1, 0, 0]] * 3 + [[0, 1, 0]], dtype=np.float64)  # 7 hinges
@@ -96,9 +111,9 @@ def main() -> None:
     warm = [(r.local_rotations, g) for r, g in zip(solved, nudged, strict=True)]
 
     def uncached_dls(s0, g):
-        # solve_dls caches its prepared solver per layout: clear it to time the setup too (the
-        # cost of the first call with a new skeleton / effector layout)
-        rig.ik._SOLVER_CACHE.clear()
+        # solve_dls caches its layout per skeleton and effectors: clear it to time the setup
+        # too (the cost of the first call with a new skeleton / effector layout)
+        DLS_LAYOUT_CACHE.clear()
         return solve_dls(sk, s0, None, IKTarget(tip, g), 7, tolerance=tol)
 
     def ours_error(result, goal):
@@ -227,6 +242,58 @@ def main() -> None:
             "speedup over ikpy, warm start (1 cm): "
             f"{ms['ikpy, warm 1 cm (FK evals)'] / ms['rig.ik DLSSolver.solve, warm 1 cm']:.1f}x"
         )
+    two_bone_rows(args.repeat)
+
+
+def two_bone_rows(repeat: int, poses: int = 50) -> None:
+    """Batched against per-chain two-bone IK on the default character's four limbs."""
+    sk = default_character().skeleton
+    limbs = ("l_hand", "r_hand", "l_foot", "r_foot")
+    chains = TwoBoneChains.build(sk, limbs)
+    rng = np.random.default_rng(3)
+    cases = []
+    for _ in range(poses):
+        q = quat_mul(sk.rest_rotations, quat_from_euler(rng.uniform(-0.4, 0.4, (sk.num_joints, 3))))
+        world = forward_kinematics(sk, q)
+        root = world[chains.root, :3, 3]
+        target = root + rng.normal(size=root.shape) * 0.4
+        pole = world[chains.mid, :3, 3] + [0.0, 0.0, 1.0]
+        cases.append((q, world, target, pole))
+
+    def batched(q, world, target, pole):
+        res = solve_two_bone_batch(chains, world, target, pole)
+        out = q.copy()
+        out[chains.root], out[chains.mid] = res.root_rotation, res.mid_rotation
+        return out
+
+    def per_chain(q, world, target, pole):
+        out = q
+        for k, name in enumerate(limbs):
+            out = solve_two_bone_chain(
+                sk, out, None, name, target[k], pole[k], limits=False
+            ).local_rotations
+        return out
+
+    methods = [("solve_two_bone_batch, 4 chains", batched), ("solve_two_bone_chain x 4", per_chain)]
+    best = np.full((len(methods), poses), np.inf)
+    results: list[list] = [[None] * poses for _ in methods]
+    for _ in range(repeat):
+        for m, (_, solve) in enumerate(methods):
+            for i, case in enumerate(cases):
+                t0 = time.perf_counter()
+                results[m][i] = solve(*case)
+                best[m, i] = min(best[m, i], time.perf_counter() - t0)
+    rows = np.r_[chains.root, chains.mid]
+    dev = max(
+        float(np.minimum(np.abs(a[rows] - b[rows]), np.abs(a[rows] + b[rows])).max())
+        for a, b in zip(results[0], results[1], strict=True)
+    )
+    print()
+    print(f"two-bone IK, default character, 4 limbs, {poses} random poses, best of {repeat}")
+    print(f"{'solver':38s} {'ms/solve':>9s}")
+    for m, (name, _) in enumerate(methods):
+        print(f"{name:38s} {1e3 * best[m].mean():9.3f}")
+    print(f"max |batch - chain solver| local rotations: {dev:.1e}")
 
 
 if __name__ == "__main__":

@@ -6,10 +6,13 @@
    radians), on one core: a naive per-byte reference decoder (the peer), the driver's
    per-frame path, and the batched path (FrameDecoder.feed_batch + decode_sample_batch).
 2. Sample-to-host latency over a pseudo-terminal at 1 kHz: the simulated armature (the real
-   firmware under MicroPython, device.sim) if installed, else the in-process fake hub of the
-   tests behind a real pty (labelled). Latency = host receipt time - the sample's device
-   timestamp mapped to the host clock through the minimum-RTT PING offset. The peer is a
-   naive pyserial reader (read(1) per byte, per-byte COBS) on the same port and clock sync.
+   firmware under MicroPython, device.sim). Latency = host receipt time - the sample's device
+   timestamp mapped to the host clock through the minimum-RTT PING offset
+   (`Driver.clock_offset_ns`). The peer is a naive pyserial reader (read(1) per byte,
+   per-byte COBS) on the same port and clock sync.
+
+The naive peers parse the bytes themselves on purpose: they are the baseline the host's codec
+(device.framing, device.messages) is measured against, not a second codec to use.
 
 Timings on a shared machine are noisy; the best of several repetitions is printed.
 """
@@ -41,6 +44,7 @@ from device.messages import (  # noqa: E402
     decode_sample_fields,
     encode_message,
 )
+from device.records import Sample  # noqa: E402
 from device.topology import Topology  # noqa: E402
 
 CHANNELS = 48
@@ -48,14 +52,43 @@ CHANNELS = 48
 
 def topology_48() -> Topology:
     """hub -> 12 twist-universal-twist modules in a chain: 48 channels of 14 bits."""
-    port = PortInfo((0, 0, 0, 16384), (0, 60, 0))
-    mods = [ModuleInfo(1, 0, 0x100, 0, 0, 0xFF, (), (port,))]
+    port = PortInfo(rotation_q14=(0, 0, 0, 16384), offset_mm=(0, 60, 0))
+    mods = [
+        ModuleInfo(
+            generation=1,
+            index=0,
+            module_id=0x100,
+            kind=0,
+            parent_id=0,
+            parent_port=0xFF,
+            axes=(),
+            ports=(port,),
+        )
+    ]
     for k in range(12):
         parent = mods[-1].module_id
-        axes = tuple(AxisInfo(a, 14, 1000 * k + a, 1 if a % 2 else -1) for a in (1, 0, 2, 1))
-        mods.append(ModuleInfo(1, k + 1, 0x200 + k, 4, parent, 0, axes, (port,)))
+        axes = tuple(
+            AxisInfo(
+                axis=a, resolution_bits=14, zero_counts=1000 * k + a, polarity=1 if a % 2 else -1
+            )
+            for a in (1, 0, 2, 1)
+        )
+        mods.append(
+            ModuleInfo(
+                generation=1,
+                index=k + 1,
+                module_id=0x200 + k,
+                kind=4,
+                parent_id=parent,
+                parent_port=0,
+                axes=axes,
+                ports=(port,),
+            )
+        )
     return Topology.from_messages(
-        TopologyBegin(1, len(mods), CHANNELS), mods, TopologyEnd(1, len(mods))
+        TopologyBegin(generation=1, module_count=len(mods), channel_count=CHANNELS),
+        mods,
+        TopologyEnd(generation=1, module_count=len(mods)),
     )
 
 
@@ -67,12 +100,12 @@ def make_stream(n: int, seed: int = 0) -> bytes:
         encode_frame(
             encode_message(
                 SampleMessage(
-                    i,
-                    1_000 * i + 123,
-                    1,
-                    0,
-                    tuple(counts[i].tolist()),
-                    tuple(faults[i].tolist()),
+                    sequence=i,
+                    device_time_us=1_000 * i + 123,
+                    topology_generation=1,
+                    flags=0,
+                    counts=tuple(counts[i].tolist()),
+                    faults=tuple(faults[i].tolist()),
                 )
             )
         )
@@ -188,33 +221,19 @@ def bench_throughput(frames: int) -> list[tuple[str, str, str]]:
 
 def bench_latency(seconds: float) -> tuple[str, list[tuple[str, str, str]]]:
     from device.driver import Driver
+    from device.sim import SimulatedArmature
     from device.transport import SerialTransport
 
-    sim = None
-    bridge = None
-    try:
-        from device.sim import SimulatedArmature  # type: ignore[attr-defined]
-
-        sim = SimulatedArmature()
-        start = getattr(sim, "start", None)
-        if callable(start):
-            start()
-        port = sim.port
-        label = "simulated armature (firmware under MicroPython) over a pty"
-    except ImportError:
-        sys.path.insert(0, str(ROOT / "tests" / "device"))
-        from fakes import FakeArmature, PtyBridge  # type: ignore[import-not-found]
-
-        bridge = PtyBridge(FakeArmature())
-        port = bridge.port
-        label = "in-process fake hub (device.sim missing) over a pty"
+    label = "simulated armature (firmware under MicroPython) over a pty"
     latencies: list[float] = []
-    try:
+    with SimulatedArmature(register=False) as sim:
+        port = sim.port
+        assert port is not None
         with Driver(SerialTransport(port), rate_hz=1000) as driver:
             time.sleep(1.0)  # let the clock sync settle
 
-            def on_sample(sample, _driver=driver) -> None:
-                offset = _driver._clock.offset_ns
+            def on_sample(sample: Sample, _driver: Driver = driver) -> None:
+                offset = _driver.clock_offset_ns
                 if offset is not None:
                     latencies.append(
                         (sample.host_time_ns - (sample.device_time_us * 1000 - offset)) / 1e6
@@ -225,15 +244,6 @@ def bench_latency(seconds: float) -> tuple[str, list[tuple[str, str, str]]]:
             stats = driver.stats()
         time.sleep(0.2)
         peer = np.array(naive_latency(port, seconds))
-    finally:
-        if sim is not None:
-            for name in ("stop", "close"):
-                fn = getattr(sim, name, None)
-                if callable(fn):
-                    fn()
-                    break
-        if bridge is not None:
-            bridge.close()
     lat = np.array(latencies)
 
     def pct(a: np.ndarray, q: float) -> str:
@@ -262,10 +272,10 @@ def naive_latency(port: str, seconds: float) -> list[float]:
     def send(msg) -> None:
         ser.write(encode_frame(encode_message(msg)))
 
-    send(HelloRequest(1))
-    send(RequestTopology(2))
+    send(HelloRequest(token=1))
+    send(RequestTopology(token=2))
     time.sleep(0.3)
-    send(StartStream(3, 1000))
+    send(StartStream(token=3, rate_hz=1000))
     pings: dict[int, int] = {}
     best: tuple[int, int] | None = None  # (rtt, offset)
     latencies: list[float] = []
@@ -277,7 +287,7 @@ def naive_latency(port: str, seconds: float) -> list[float]:
         if time.monotonic() >= next_ping:
             token += 1
             pings[token] = time.monotonic_ns()
-            send(Ping(token & 0xFFFF, token))
+            send(Ping(token=token & 0xFFFF, ping_token=token))
             next_ping = time.monotonic() + 0.2
         byte = ser.read(1)
         if not byte:
@@ -308,7 +318,7 @@ def naive_latency(port: str, seconds: float) -> list[float]:
         elif kind == 0x10 and best is not None:
             device_us = struct.unpack_from("<Q", decoded, 5)[0]
             latencies.append((now - (device_us * 1000 - best[1])) / 1e6)
-    send(StopStream(4))
+    send(StopStream(token=4))
     ser.close()
     return latencies
 

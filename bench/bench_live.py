@@ -1,17 +1,19 @@
-"""Benchmark of the live pipeline: LivePipeline.update() (calibration + One Euro filter +
-mapping + IK pins + FK + palette) on the default character, and the CPU use of a 60 Hz loop.
+"""Benchmark of the live pipeline: LivePipeline.update() (mapping + IK pins + FK + palette) and
+the sample step before it (calibration + One Euro filter, on the driver's reader thread live) on
+the default character, and the CPU use of a 60 Hz loop.
 
     python bench/bench_live.py [--frames 2000] [--seconds 5] [--no-sim]
 
-Rows: per-update cost (median, p99 ms) with a new sample every update (the usual case at
-60 Hz from a 1 kHz device), without pins / with the default pins (feet on the floor, which
-ground the character) / with all four pins enabled and targets (two-bone IK each), plus
-mapping.apply alone, and the IK step alone for those 4 pins with the batched two-bone solver
-(what the pipeline uses) and with a prepared rig.ik.DLSSolver. Then CPU use of an update loop paced at 60 Hz: pipeline only (scripted
-in-process driver), and with the real driver reading the simulated armature over its pty
-(this process: update loop + the driver's reader thread, with the One Euro filter run once
-per frame or for every sample on the reader thread; the MicroPython firmware process is not
-counted).
+Rows: per-frame cost (median, p99 ms) with a new sample every frame (the usual case at 60 Hz
+from a 1 kHz device): "sample + update" is one sample through the pipeline's sample listener
+(what the reader thread does) then update(); "update alone" is the frame thread's share.
+Without pins / with the default pins (feet on the floor, which ground the character) / with
+all four pins enabled and targets (two-bone IK each), plus mapping.apply alone, and the IK
+step alone for those 4 pins with the batched two-bone solver (what the pipeline uses) and
+with a prepared rig.ik.DLSSolver. Then CPU use of an update loop paced at 60 Hz: pipeline
+only (scripted in-process driver, one sample a frame), and with the real driver reading the
+simulated armature over its pty (this process: update loop + the driver's reader thread,
+which filters every sample; the MicroPython firmware process is not counted).
 Timings on a shared machine are noisy; compare runs side by side.
 """
 
@@ -31,14 +33,15 @@ sys.path.insert(0, str(ROOT / "tests" / "live"))
 
 from _humanoid import topology_from_assembly  # noqa: E402
 
-from device.driver import LinkStats, Sample  # noqa: E402
+from device.records import LinkStats, Sample  # noqa: E402
 from rig.calibration import Calibration  # noqa: E402
 from rig.formats import default_character  # noqa: E402
 from rig.live import LivePipeline, Pin  # noqa: E402
 
 
 class ScriptedDriver:
-    """A driver whose latest() makes a new sample of a smooth motion each call."""
+    """A driver (rig.live.contracts.LiveDriver) whose tick() makes a new sample of a smooth
+    motion and hands it to the sample listeners, as the real driver's reader thread does."""
 
     def __init__(self, topology) -> None:
         import queue
@@ -48,40 +51,90 @@ class ScriptedDriver:
         self.connected = True
         self.error = None
         self.seq = 0
+        self.listeners = []
+        self._latest = None
         c = topology.channel_count
         self._phase = np.linspace(0, 2 * np.pi, c, endpoint=False)
         self._counts = np.zeros(c, np.uint16)
         self._faults = np.zeros(c, bool)
 
-    def latest(self):
+    def tick(self) -> None:
         self.seq += 1
         t = self.seq / 60.0
         angles = 0.4 * np.sin(2 * np.pi * 0.5 * t + self._phase)
-        return Sample(self.seq, int(t * 1e6), self.seq, self.topology.generation,
-                      self._counts, angles, self._faults, 0)  # fmt: skip
+        self._latest = sample = Sample(
+            sequence=self.seq,
+            device_time_us=int(t * 1e6),
+            host_time_ns=self.seq,
+            topology_generation=self.topology.generation,
+            counts=self._counts,
+            angles=angles,
+            faults=self._faults,
+            flags=0,
+        )
+        for fn in self.listeners:
+            fn(sample)
+
+    def latest(self):
+        return self._latest
+
+    def add_sample_listener(self, fn) -> None:
+        self.listeners = [*self.listeners, fn]
+
+    def remove_sample_listener(self, fn) -> None:
+        self.listeners = [f for f in self.listeners if f is not fn]
+
+    def pause_decoding(self) -> None:
+        pass
+
+    def resume_decoding(self) -> None:
+        pass
 
     def stats(self):
-        return LinkStats(True, self.seq, self.seq, 0, 0, 0, 0, 0, 0, 0, 0, 1000.0, 1.0, 2.0,
-                         0.2, self.topology.generation)  # fmt: skip
+        return LinkStats(
+            connected=True,
+            frames=self.seq,
+            samples=self.seq,
+            dropped=0,
+            crc_errors=0,
+            malformed=0,
+            oversize=0,
+            stale=0,
+            bytes_discarded=0,
+            reconnects=0,
+            lost_in_reconnects=0,
+            rate_hz=1000.0,
+            latency_p50_ms=1.0,
+            latency_p99_ms=2.0,
+            rtt_ms=0.2,
+            topology_generation=self.topology.generation,
+        )
 
 
-def timed(fn, frames: int) -> tuple[float, float]:
+def timed(fn, frames: int, before=None) -> tuple[float, float]:
+    """(median, p99) ms of fn(); `before()` runs ahead of each call, outside the timing."""
     for _ in range(20):
+        if before is not None:
+            before()
         fn()
     t = np.empty(frames)
     for i in range(frames):
+        if before is not None:
+            before()
         t0 = time.perf_counter_ns()
         fn()
         t[i] = time.perf_counter_ns() - t0
     return float(np.median(t) / 1e6), float(np.percentile(t, 99) / 1e6)
 
 
-def cpu_at_60hz(live: LivePipeline, seconds: float) -> tuple[float, int]:
+def cpu_at_60hz(live: LivePipeline, seconds: float, tick=None) -> tuple[float, int]:
     period = 1 / 60
     c0, w0 = time.process_time(), time.perf_counter()
     n = 0
     nxt = w0
     while time.perf_counter() - w0 < seconds:
+        if tick is not None:
+            tick()
         live.update()
         n += 1
         nxt += period
@@ -107,16 +160,34 @@ def main() -> int:
         return LivePipeline(character, drv, module_names=names, pins=pins,
                             calibration=Calibration()), drv  # fmt: skip
 
-    live, _ = pipeline({})
-    rows.append(("update, no pins", *timed(live.update, args.frames)))
-    live, _ = pipeline(None)
-    rows.append(("update, default pins (feet on floor)", *timed(live.update, args.frames)))
-    live, _ = pipeline(None)
-    live.update()
-    for name, target in (("l_hand", [0.35, 1.2, 0.25]), ("r_hand", [-0.35, 1.2, 0.25])):
-        live.set_pin_target(name, target)
-    live.pins["l_foot"] = Pin("l_foot", np.array([0.25, 0.1, 0.1]))
-    rows.append(("update, 4 position pins (two-bone)", *timed(live.update, args.frames)))
+    def both(live, drv):
+        """One sample through the listener (the reader thread's share) and the update."""
+
+        def frame():
+            drv.tick()
+            live.update()
+
+        return frame
+
+    def four_pins():
+        live, drv = pipeline(None)
+        drv.tick()
+        live.update()
+        for name, target in (("l_hand", [0.35, 1.2, 0.25]), ("r_hand", [-0.35, 1.2, 0.25])):
+            live.set_pin_target(name, target)
+        live.pins["l_foot"] = Pin(joint="l_foot", target=np.array([0.25, 0.1, 0.1]))
+        return live, drv
+
+    for label, make in (
+        ("no pins", lambda: pipeline({})),
+        ("default pins (feet on floor)", lambda: pipeline(None)),
+        ("4 position pins (two-bone)", four_pins),
+    ):
+        live, drv = make()
+        rows.append((f"sample + update, {label}", *timed(both(live, drv), args.frames)))
+        live, drv = make()
+        rows.append((f"update alone, {label}",
+                     *timed(live.update, args.frames, before=drv.tick)))  # fmt: skip
     # the IK step alone for those 4 pins: the batched analytic two-bone solver the pipeline
     # uses, against a prepared damped least squares solver (built once, solved per frame)
     sk = character.skeleton
@@ -139,45 +210,44 @@ def main() -> int:
     )
     rows.append(("IK alone: prepared DLSSolver, 4 targets",
                  *timed(lambda: dls.solve(q0, t0, iterations=30), args.frames)))  # fmt: skip
-    live, _ = pipeline({})
+    live, drv = pipeline({})
+    drv.tick()
     live.update()
     m = live.mapping
     angles = np.random.default_rng(0).uniform(-1, 1, topo.channel_count)
     out = character.skeleton.rest_rotations.copy()
     rows.append(("mapping.apply alone", *timed(lambda: m.apply(angles, out), args.frames)))
-    live.filter_enabled = True
-    f = live._filter
+    f = live.filter
     rows.append(("One Euro step alone (31 ch)", *timed(lambda: f.step(angles, time.perf_counter()),
                                                        args.frames)))  # fmt: skip
 
-    print(f"LivePipeline.update on the default character ({character.skeleton.num_joints} joints,"
+    print(f"LivePipeline on the default character ({character.skeleton.num_joints} joints,"
           f" {topo.channel_count} channels), {args.frames} updates each")  # fmt: skip
-    print(f"{'what':44s} {'median ms':>10s} {'p99 ms':>10s}")
+    print(f"{'what':48s} {'median ms':>10s} {'p99 ms':>10s}")
     for name, med, p99 in rows:
-        print(f"{name:44s} {med:10.3f} {p99:10.3f}")
+        print(f"{name:48s} {med:10.3f} {p99:10.3f}")
 
     print(f"\nCPU of this process for a 60 Hz update loop ({args.seconds:.0f} s)")
-    live, _ = pipeline(None)
-    cpu, n = cpu_at_60hz(live, args.seconds)
-    print(f"{'scripted driver, default pins':44s} {cpu:9.1f} %  ({n} updates)")
+    live, drv = pipeline(None)
+    cpu, n = cpu_at_60hz(live, args.seconds, drv.tick)
+    print(f"{'scripted driver, default pins':48s} {cpu:9.1f} %  ({n} updates)")
     if not args.no_sim:
         try:
             from rig.live import close_device, open_device, sim_module_names
 
             driver, sim = open_device("mock")
         except Exception as exc:  # noqa: BLE001 - report and carry on
-            print(f"{'simulated armature':44s} skipped: {exc}")
+            print(f"{'simulated armature':48s} skipped: {exc}")
         else:
             try:
-                for rate in ("frame", "device"):
-                    live = LivePipeline(character, driver, module_names=sim_module_names(sim),
-                                        calibration=Calibration(), filter_rate=rate)  # fmt: skip
-                    cpu, n = cpu_at_60hz(live, args.seconds)
-                    st = live.update().status
-                    live.close()
-                    label = f"sim + real driver, filter per {rate}"
-                    print(f"{label:44s} {cpu:9.1f} %  ({n} updates; device "
-                          f"{st.device_rate_hz:.0f} Hz, {st.state!r})")  # fmt: skip
+                live = LivePipeline(character, driver, module_names=sim_module_names(sim),
+                                    calibration=Calibration())  # fmt: skip
+                cpu, n = cpu_at_60hz(live, args.seconds)
+                st = live.update().status
+                live.close()
+                label = "sim + real driver (filter per sample)"
+                print(f"{label:48s} {cpu:9.1f} %  ({n} updates; device "
+                      f"{st.device_rate_hz:.0f} Hz, {st.link_state.value})")  # fmt: skip
             finally:
                 close_device(driver, sim)
     return 0

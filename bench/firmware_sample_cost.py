@@ -105,7 +105,14 @@ def peer_table(n: int) -> str:
     from device.framing import encode_frame
     from device.messages import SampleMessage, encode_message
 
-    msg = SampleMessage(1, 2, 3, 0, tuple(range(100, 131)), (False,) * 31)
+    msg = SampleMessage(
+        sequence=1,
+        device_time_us=2,
+        topology_generation=3,
+        flags=0,
+        counts=tuple(range(100, 131)),
+        faults=(False,) * 31,
+    )
     t0 = time.perf_counter()
     for _ in range(n):
         encode_frame(encode_message(msg))

@@ -18,6 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from device.discovery import USB_PRODUCT_ID, USB_VENDOR_ID  # noqa: E402
 from device.driver import Driver  # noqa: E402
 from device.sim import SimulatedArmature  # noqa: E402
 from device.transport import HidTransport, SerialTransport  # noqa: E402
@@ -29,7 +30,7 @@ def run(usb: str, rate: int, seconds: float) -> tuple:
             transport = SerialTransport(sim.port)
         else:
             dev = sim.hid_device()
-            dev.open(0x2E8A, 0x10E0, sim.serial_number)
+            dev.open(USB_VENDOR_ID, USB_PRODUCT_ID, sim.serial_number)
             transport = HidTransport(dev, serial_number=sim.serial_number)
         with Driver(transport, rate_hz=rate) as drv:
             time.sleep(0.5)

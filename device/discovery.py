@@ -46,7 +46,7 @@ class DeviceInfo:
 def hid_module() -> tuple[Any | None, str | None]:
     """(the hidapi module, None) or (None, why it is unavailable)."""
     try:
-        import hid  # type: ignore[import-not-found]
+        import hid
     except ImportError as exc:
         text = str(exc)
         if "Unable to load" in text or "libhidapi" in text:
@@ -111,7 +111,7 @@ def _hid_devices() -> list[DeviceInfo]:
 
 def _sim_devices() -> list[DeviceInfo]:
     try:
-        from device.sim.registry import list_registered  # type: ignore[import-not-found]
+        from device.sim.registry import list_registered
     except ImportError:
         return []  # the simulator is not part of this installation
     out = []

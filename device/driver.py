@@ -23,7 +23,16 @@ Listeners run on the reader thread and must be quick: `add_sample_listener(fn(Sa
 `add_frame_listener(fn(payload: bytes, host_time_ns: int))`. The frame listener receives
 every frame that passed the framing checks (COBS, length, CRC), as its payload (type byte +
 body, without COBS, CRC and delimiter) exactly as received, before it is decoded, so a
-recording holds the frames the driver saw, including ones the decoder rejects later.
+recording holds the frames the driver saw, including ones the decoder rejects later. A
+listener that raises is counted (`LinkStats.listener_errors`), its first traceback logged,
+and it keeps being called: one buggy listener neither stops the link nor the others.
+
+What the driver delivers is in `device.records` (`Sample`, `LinkStats`) and
+`device.events` (the events and their queue); its counters and clock sync are in
+`device.link_stats`. This module is the connection state machine (connect, handshake,
+stream, reconnect) and the reader loop around it; it is longer than 600 lines because that
+state is shared by the handshake and the frame handlers, which read clearer side by side than
+spread over modules that would all reach into one object.
 """
 
 from __future__ import annotations
@@ -33,12 +42,8 @@ import logging
 import queue
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from typing import Any
-
-import numpy as np
 
 from device.errors import (
     DeviceBusyError,
@@ -50,13 +55,20 @@ from device.errors import (
     ProtocolVersionError,
     TopologyError,
 )
-from device.framing import FrameDecoder
+from device.events import (
+    Connected,
+    DeviceLog,
+    Disconnected,
+    EventQueue,
+    Reconnected,
+    TopologyChanged,
+)
+from device.framing import FrameDecoder, encode_frame
+from device.link_stats import ClockSync, LinkCounters, LogLimiter
 from device.messages import (
     ALL_MODULES,
     PROTOCOL_MAJOR,
     PROTOCOL_MINOR,
-    SAMPLE_HEAD,
-    SAMPLE_HEAD_SIZE,
     Ack,
     AckStatus,
     Attached,
@@ -64,6 +76,7 @@ from device.messages import (
     Hello,
     HelloRequest,
     Log,
+    Message,
     MessageType,
     ModuleInfo,
     Ping,
@@ -76,8 +89,11 @@ from device.messages import (
     TopologyEnd,
     ZeroCalibrate,
     decode_message,
+    decode_sample_fields,
     encode_message,
+    message_type,
 )
+from device.records import LinkStats, Sample
 from device.topology import Topology, TopologyAssembler
 from device.transport import Transport, TransportInfo
 
@@ -89,241 +105,9 @@ _TOPOLOGY_TYPE_BYTES = frozenset(int(t.TYPE) for t in _TOPOLOGY_TYPES)
 # Longest the reader leaves received bytes undecoded while decoding is paused (a frame's
 # update takes ~1 ms; the cap keeps the link alive if the pausing thread never resumes).
 PAUSE_MAX_S = 0.004
-# Events kept for an application that does not drain `events` (the oldest are dropped): a
-# TopologyChanged of 64 modules holds ~64 kB, so a topology flood stays under ~8 MB.
-EVENT_QUEUE_MAX = 128
-# Device LOG lines passed on per second (per driver, i.e. per hub); the rest are counted and
-# summed up in one line, so a LOG flood cannot fill stderr and starve the viewer.
-LOG_LINES_PER_S = 20
-# Latencies outside [-(half the PING round trip + LATENCY_SLACK_NS), LATENCY_MAX_NS] cannot
-# be real (the clock offset estimate is off by at most half a round trip): not in the stats.
-LATENCY_MAX_NS = 10_000_000_000
-LATENCY_SLACK_NS = 1_000_000
 # How long START_STREAM is retried while the device answers BUSY (a topology scan), and how
 # often: the scan of a healthy armature ends within a few hundred milliseconds.
 BUSY_RETRY_S = 0.1
-
-# ---------------------------------------------------------------------------------------------
-# Public data
-
-
-@dataclass(frozen=True, slots=True)
-class Sample:
-    """One SAMPLE as delivered: counts (C,) uint16, angles (C,) float64 radians, faults (C,)
-    bool, in the channel order of topology generation `topology_generation`."""
-
-    sequence: int
-    device_time_us: int
-    host_time_ns: int  # time.monotonic_ns() when its bytes were read
-    topology_generation: int
-    counts: np.ndarray
-    angles: np.ndarray
-    faults: np.ndarray
-    flags: int
-
-
-class DeviceEvent:
-    """Base class of what arrives on `Driver.events`."""
-
-
-@dataclass(frozen=True)
-class Connected(DeviceEvent):
-    info: TransportInfo
-    hello: Hello
-    topology: Topology
-
-
-@dataclass(frozen=True)
-class TopologyChanged(DeviceEvent):
-    old: Topology | None
-    new: Topology
-    added: tuple[int, ...]
-    removed: tuple[int, ...]
-
-
-@dataclass(frozen=True)
-class Disconnected(DeviceEvent):
-    reason: str
-
-
-@dataclass(frozen=True)
-class Reconnected(DeviceEvent):
-    gap_s: float
-    lost_samples: int
-
-
-@dataclass(frozen=True)
-class DeviceLog(DeviceEvent):
-    level: int
-    text: str
-
-
-@dataclass(frozen=True)
-class LinkStats:
-    """Counters since the driver started; rate and latency over the recent window."""
-
-    connected: bool
-    frames: int
-    samples: int
-    dropped: int  # samples missing from sequence gaps (lost or dropped for corruption)
-    crc_errors: int
-    malformed: int  # bad COBS/length, or a body the message decoder rejected
-    oversize: int
-    stale: int  # samples for another topology generation or channel count
-    bytes_discarded: int
-    reconnects: int
-    lost_in_reconnects: int
-    rate_hz: float  # samples per second over the last second
-    latency_p50_ms: float | None
-    latency_p99_ms: float | None
-    rtt_ms: float | None  # smallest PING round trip in the sync window
-    topology_generation: int | None
-    # Added later, with defaults: code that builds LinkStats positionally keeps working.
-    resyncs: int = 0  # sequence jumps no loss explains (backwards, or > 1 s of samples ahead)
-    latency_rejected: int = 0  # impossible latencies left out of the percentiles
-    log_suppressed: int = 0  # device LOG lines over LOG_LINES_PER_S, not logged nor queued
-    events_dropped: int = 0  # oldest events dropped from a full `Driver.events`
-    # the header of the last sample counted in `stale` (what did not fit the topology)
-    stale_generation: int | None = None
-    stale_channels: int | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "connected": self.connected,
-            "frames": self.frames,
-            "samples": self.samples,
-            "dropped": self.dropped,
-            "crc_errors": self.crc_errors,
-            "malformed": self.malformed,
-            "oversize": self.oversize,
-            "stale": self.stale,
-            "bytes_discarded": self.bytes_discarded,
-            "reconnects": self.reconnects,
-            "lost_in_reconnects": self.lost_in_reconnects,
-            "rate_hz": round(self.rate_hz, 2),
-            "latency_ms": {"p50": self.latency_p50_ms, "p99": self.latency_p99_ms},
-            "rtt_ms": self.rtt_ms,
-            "topology_generation": self.topology_generation,
-            "resyncs": self.resyncs,
-            "latency_rejected": self.latency_rejected,
-            "log_suppressed": self.log_suppressed,
-            "events_dropped": self.events_dropped,
-            "stale_generation": self.stale_generation,
-            "stale_channels": self.stale_channels,
-        }
-
-
-# ---------------------------------------------------------------------------------------------
-# Helpers
-
-
-class _Ring:
-    """Fixed-size ring of float64 values (written by the reader thread, copied by readers)."""
-
-    __slots__ = ("values", "count")
-
-    def __init__(self, size: int) -> None:
-        self.values = np.zeros(size, dtype=np.float64)
-        self.count = 0
-
-    def push(self, value: float) -> None:
-        self.values[self.count % self.values.shape[0]] = value
-        self.count += 1
-
-    def recent(self) -> np.ndarray:
-        n = min(self.count, self.values.shape[0])
-        return self.values[:n].copy()
-
-
-class EventQueue:
-    """`Driver.events`: a FIFO of `DeviceEvent`s that never holds more than `maxsize`.
-
-    The consumer API of `queue.SimpleQueue` (`get(block, timeout)`, `get_nowait()`,
-    `empty()`, `qsize()`; `queue.Empty` when there is nothing). `put` never blocks the reader
-    thread: when full it drops the oldest event and counts it in `dropped`, so an application
-    that never drains the queue keeps a bounded backlog instead of growing without end.
-    """
-
-    def __init__(self, maxsize: int = EVENT_QUEUE_MAX) -> None:
-        if maxsize < 1:
-            raise ValueError(f"EventQueue maxsize must be at least 1, not {maxsize}")
-        self.maxsize = maxsize
-        self.dropped = 0
-        self._items: deque[DeviceEvent] = deque()
-        self._cond = threading.Condition(threading.Lock())
-
-    def put(self, item: DeviceEvent, block: bool = True, timeout: float | None = None) -> None:
-        """Append `item`, dropping the oldest event if full (`block`, `timeout`: ignored, as
-        in SimpleQueue, whose put never blocks either)."""
-        with self._cond:
-            if len(self._items) >= self.maxsize:
-                self._items.popleft()
-                self.dropped += 1
-            self._items.append(item)
-            self._cond.notify()
-
-    def put_nowait(self, item: DeviceEvent) -> None:
-        self.put(item)
-
-    def get(self, block: bool = True, timeout: float | None = None) -> DeviceEvent:
-        """The oldest event; waits up to `timeout` s (forever if None) when `block`, else
-        raises queue.Empty at once."""
-        with self._cond:
-            if not self._items:
-                if not block or not self._cond.wait_for(lambda: self._items, timeout):
-                    raise queue.Empty
-            return self._items.popleft()
-
-    def get_nowait(self) -> DeviceEvent:
-        return self.get(block=False)
-
-    def empty(self) -> bool:
-        return not self._items
-
-    def qsize(self) -> int:
-        return len(self._items)
-
-
-class _ClockSync:
-    """Device -> host clock offset from PING round trips: the minimum-RTT ping of a window.
-
-    offset_ns = device_time_ns - host_time_ns at the moment the device answered, estimated as
-    the midpoint of the round trip; a sample's device time maps to host time as t - offset.
-    """
-
-    def __init__(self, window: int = 16) -> None:
-        self._window = window
-        self._pending: dict[int, int] = {}
-        self._recent: list[tuple[int, int]] = []  # (rtt_ns, offset_ns)
-        self.offset_ns: int | None = None
-        self.rtt_ns: int | None = None
-        # Smallest latency that can be real: the offset is off by at most half a round trip.
-        self.min_latency_ns = -LATENCY_SLACK_NS
-
-    def reset(self) -> None:
-        self._pending.clear()
-        self._recent.clear()
-        self.offset_ns = None
-        self.rtt_ns = None
-        self.min_latency_ns = -LATENCY_SLACK_NS
-
-    def sent(self, ping_token: int, host_ns: int) -> None:
-        self._pending[ping_token] = host_ns
-        if len(self._pending) > 64:  # unanswered pings of a lossy link
-            for key in list(self._pending)[:32]:
-                del self._pending[key]
-
-    def received(self, ping_token: int, device_time_us: int, host_ns: int) -> None:
-        sent = self._pending.pop(ping_token, None)
-        if sent is None:
-            return
-        rtt = host_ns - sent
-        offset = device_time_us * 1000 - (sent + rtt // 2)
-        self._recent.append((rtt, offset))
-        if len(self._recent) > self._window:
-            del self._recent[0]
-        self.rtt_ns, self.offset_ns = min(self._recent)
-        self.min_latency_ns = -(self.rtt_ns // 2 + LATENCY_SLACK_NS)
 
 
 def _version_advice(device_major: int) -> str:
@@ -343,6 +127,17 @@ class Driver:
     again for every reconnect), or a string for `discovery.open_transport` ("/dev/ttyACM0",
     "hid:SERIAL"). Without a factory, reconnecting finds the hub again by the serial number
     of its HELLO through `device.discovery`.
+
+    Threads. The reader thread (started by `start()`) is the only one that reads the
+    transport, decodes, and writes the driver's state and counters; it calls the listeners.
+    Any thread may call, at the same time as the reader runs: `latest()`, `topology`,
+    `hello`, `info`, `connected`, `error`, `stats()`, `clock_offset_ns` (each reads one
+    reference or int, swapped in whole by the reader), `samples()`, `events.get*()`,
+    `add_/remove_sample_listener`, `add_/remove_frame_listener` (copy-on-write lists),
+    `pause_decoding()` / `resume_decoding()`, and the commands `set_rate`,
+    `zero_calibrate`, `request_topology` (they write to the transport and wait for the ACK
+    the reader hands over; never call them from a listener, which runs on the reader and
+    would wait for itself). `start()` and `stop()` belong to the thread that owns the driver.
     """
 
     def __init__(
@@ -367,10 +162,10 @@ class Driver:
         self._first: Transport | None = None
         if isinstance(source, str):
             pass
-        elif callable(source) and not hasattr(source, "read"):
+        elif callable(source) and not isinstance(source, Transport):
             self._factory = source
         else:
-            self._first = source  # type: ignore[assignment]
+            self._first = source
         self.rate_hz = int(rate_hz)
         self.reconnect = reconnect
         self.handshake_timeout_s = handshake_timeout_s
@@ -391,7 +186,7 @@ class Driver:
 
         self._decoder = FrameDecoder()
         self._assembler = TopologyAssembler()
-        self._clock = _ClockSync()
+        self._clock = ClockSync()
         self._tokens = itertools.count(1)
         self._token_lock = threading.Lock()
         self._pending: dict[int, list[Any]] = {}  # token -> [threading.Event, status]
@@ -399,6 +194,7 @@ class Driver:
         self._sample_listeners: list[Callable[[Sample], None]] = []
         self._frame_listeners: list[Callable[[bytes, int], None]] = []
         self._subscribers: list[queue.SimpleQueue[Sample]] = []
+        self._listener_lock = threading.Lock()
         self._topology_cond = threading.Condition()
 
         self._thread: threading.Thread | None = None
@@ -407,29 +203,12 @@ class Driver:
         self._error: BaseException | None = None
         self._connected = False
 
-        # Counters (reader thread writes, stats() reads).
-        self._samples = 0
-        self._dropped = 0
-        self._stale = 0
-        self._stale_layout: tuple[int, int] | None = None  # (generation, channels) last stale
-        self._protocol_errors = 0
-        self._reconnects = 0
-        self._lost_in_reconnects = 0
-        self._last_sequence: int | None = None
-        self._last_sample_host_ns: int | None = None
-        self._last_device_us = -1  # device time of the last sample (-1: none this connection)
-        self._resyncs = 0
-        self._latency_rejected = 0
-        self._clock_reset_ns = 0  # when a device clock step last reset the clock sync
-        # LOG rate limit: a one-second window, lines passed and suppressed in it.
-        self._log_window_ns = 0
-        self._log_lines = 0
-        self._log_window_suppressed = 0
-        self._log_suppressed = 0
+        # Counters (reader thread writes, stats() reads) and the LOG rate limit.
+        self._counters = LinkCounters(self._clock)
+        self._log_limit = LogLimiter(log)
+        self._failed_listeners: set[object] = set()  # whose first traceback was logged
         self._topology_problem: str | None = None  # why the last topology was refused
         self._reconnect_gap: tuple[int, Sample | None] | None = None  # (disconnect ns, last)
-        self._arrivals = _Ring(4096)
-        self._latencies = _Ring(2048)
         self._last_rx_ns = 0
         self._next_ping_ns = 0
         self._handshake_hello: Hello | None = None
@@ -498,7 +277,8 @@ class Driver:
     def samples(self, timeout: float | None = 1.0) -> Iterator[Sample]:
         """Every sample from now on, in order; ends after `timeout` s without one."""
         q: queue.SimpleQueue[Sample] = queue.SimpleQueue()
-        self._subscribers = [*self._subscribers, q]
+        with self._listener_lock:
+            self._subscribers = [*self._subscribers, q]
         try:
             while True:
                 try:
@@ -506,7 +286,8 @@ class Driver:
                 except queue.Empty:
                     return
         finally:
-            self._subscribers = [s for s in self._subscribers if s is not q]
+            with self._listener_lock:
+                self._subscribers = [s for s in self._subscribers if s is not q]
 
     @property
     def topology(self) -> Topology | None:
@@ -529,17 +310,24 @@ class Driver:
         """Why the reader thread gave up (reconnect disabled or impossible), else None."""
         return self._error
 
+    # Listener lists are copied on write under a lock (two threads adding at once keep both);
+    # the reader iterates whichever list it read, without the lock.
+
     def add_sample_listener(self, fn: Callable[[Sample], None]) -> None:
-        self._sample_listeners = [*self._sample_listeners, fn]
+        with self._listener_lock:
+            self._sample_listeners = [*self._sample_listeners, fn]
 
     def remove_sample_listener(self, fn: Callable[[Sample], None]) -> None:
-        self._sample_listeners = [f for f in self._sample_listeners if f is not fn]
+        with self._listener_lock:
+            self._sample_listeners = [f for f in self._sample_listeners if f is not fn]
 
     def add_frame_listener(self, fn: Callable[[bytes, int], None]) -> None:
-        self._frame_listeners = [*self._frame_listeners, fn]
+        with self._listener_lock:
+            self._frame_listeners = [*self._frame_listeners, fn]
 
     def remove_frame_listener(self, fn: Callable[[bytes, int], None]) -> None:
-        self._frame_listeners = [f for f in self._frame_listeners if f is not fn]
+        with self._listener_lock:
+            self._frame_listeners = [f for f in self._frame_listeners if f is not fn]
 
     def pause_decoding(self) -> None:
         """Until resume_decoding() (at most PAUSE_MAX_S), the reader thread stamps the bytes it
@@ -554,47 +342,29 @@ class Driver:
         self._decoding.set()
 
     def stats(self) -> LinkStats:
-        d = self._decoder
-        now = time.monotonic_ns()
-        arrivals = self._arrivals.recent()
-        recent = arrivals[arrivals > now - 1e9]
-        rate = float(recent.shape[0])
-        lat = self._latencies.recent()
-        p50 = p99 = None
-        if lat.shape[0]:
-            p50, p99 = (round(float(v), 3) for v in np.percentile(lat, [50, 99]))
-        rtt = self._clock.rtt_ns
-        topo = self._topology
-        return LinkStats(
+        """The link's counters now (any thread)."""
+        topology = self._topology
+        return self._counters.snapshot(
+            decoder=self._decoder,
             connected=self._connected,
-            frames=d.frames,
-            samples=self._samples,
-            dropped=self._dropped,
-            crc_errors=d.crc_errors,
-            malformed=d.malformed + self._protocol_errors,
-            oversize=d.oversize,
-            stale=self._stale,
-            stale_generation=None if self._stale_layout is None else self._stale_layout[0],
-            stale_channels=None if self._stale_layout is None else self._stale_layout[1],
-            bytes_discarded=d.bytes_discarded,
-            reconnects=self._reconnects,
-            lost_in_reconnects=self._lost_in_reconnects,
-            rate_hz=rate,
-            latency_p50_ms=p50,
-            latency_p99_ms=p99,
-            rtt_ms=None if rtt is None else round(rtt / 1e6, 3),
-            topology_generation=None if topo is None else topo.generation,
-            resyncs=self._resyncs,
-            latency_rejected=self._latency_rejected,
-            log_suppressed=self._log_suppressed,
+            topology_generation=None if topology is None else topology.generation,
+            log_suppressed=self._log_limit.suppressed,
             events_dropped=self.events.dropped,
+            now_ns=time.monotonic_ns(),
         )
+
+    @property
+    def clock_offset_ns(self) -> int | None:
+        """Device clock minus host clock (ns) from the fastest recent PING round trip, None
+        before the first PONG: a sample's device time maps to host time as
+        `device_time_us * 1000 - clock_offset_ns`."""
+        return self._clock.offset_ns
 
     # -- commands (any thread) ---------------------------------------------------------------
 
     def set_rate(self, rate_hz: int) -> None:
         """Change the stream rate; raises DeviceError if the device refuses or does not ACK."""
-        status = self._command(SetRate(self._token(), int(rate_hz)))
+        status = self._command(SetRate(token=self._token(), rate_hz=int(rate_hz)))
         if status == AckStatus.BAD_ARGUMENT:
             top = self._hello.max_rate_hz if self._hello else "?"
             raise DeviceError(
@@ -610,7 +380,7 @@ class Driver:
         Waits for the ACK and then (if `wait_topology`) for the topology of the new generation
         the device sends with the new calibration; returns the topology in use afterwards."""
         before = self._topology
-        status = self._command(ZeroCalibrate(self._token(), int(module_id)))
+        status = self._command(ZeroCalibrate(token=self._token(), module_id=int(module_id)))
         if status == AckStatus.UNKNOWN_MODULE:
             raise DeviceError(
                 f"{self._describe()}: no module 0x{module_id:08X} on the armature; "
@@ -625,7 +395,7 @@ class Driver:
         return self._topology  # type: ignore[return-value]
 
     def request_topology(self) -> None:
-        self._send(RequestTopology(self._token()))
+        self._send(RequestTopology(token=self._token()))
 
     # -- internals: sending ------------------------------------------------------------------
 
@@ -643,15 +413,13 @@ class Driver:
         with self._token_lock:
             return next(self._tokens) & 0xFFFF or next(self._tokens) & 0xFFFF
 
-    def _send(self, msg: Any) -> None:
-        from device.framing import encode_frame
-
+    def _send(self, msg: Message) -> None:
         transport = self._transport
         if transport is None:
             raise DisconnectedError(f"{self._describe()}: not connected")
         transport.write(encode_frame(encode_message(msg)))
 
-    def _command(self, msg: Any) -> int:
+    def _command(self, msg: SetRate | ZeroCalibrate) -> int:
         """Send a command and wait for its ACK; returns the ACK status."""
         entry: list[Any] = [threading.Event(), None]
         with self._pending_lock:
@@ -672,10 +440,11 @@ class Driver:
         if status == AckStatus.OK:
             return
         name = AckStatus(status).name if status in AckStatus._value2member_map_ else str(status)
-        advice = {
+        advices: dict[int, str] = {
             AckStatus.BUSY: "a topology scan is in progress; try again in a moment",
             AckStatus.UNSUPPORTED: "this firmware cannot do that; update it",
-        }.get(status, "see PROTOCOL.md section 2")
+        }
+        advice = advices.get(status, "see PROTOCOL.md section 2")
         raise DeviceError(f"{self._describe()}: {what} answered {name}: {advice}")
 
     # -- internals: the reader thread --------------------------------------------------------
@@ -730,9 +499,7 @@ class Driver:
             return
         if stop_stream:
             try:
-                from device.framing import encode_frame
-
-                transport.write(encode_frame(encode_message(StopStream(self._token()))))
+                transport.write(encode_frame(encode_message(StopStream(token=self._token()))))
             except DeviceError:
                 pass
         transport.close()
@@ -793,8 +560,7 @@ class Driver:
         self._decoder.reset()
         self._assembler.reset()
         self._clock.reset()
-        self._last_sequence = None
-        self._last_device_us = -1
+        self._counters.new_stream()
         old_topology = self._topology
         self._expected_serial = None if first or self._hello is None else self._hello.serial_number
         self._handshake(transport)
@@ -805,7 +571,7 @@ class Driver:
             self.events.put(Connected(transport.info, self._hello, topology))
             self._ready.set()
         else:
-            self._reconnects += 1
+            self._counters.reconnects += 1
             if old_topology is not None and not old_topology.same_layout(topology):
                 added, removed = old_topology.diff(topology)
                 self.events.put(TopologyChanged(old_topology, topology, added, removed))
@@ -835,11 +601,25 @@ class Driver:
                 try:
                     fn(payload, now)
                 except Exception:  # noqa: BLE001  a listener bug must not stop the link
-                    log.exception("frame listener failed")
+                    self._listener_failed(fn, "frame")
+            # The type byte (PROTOCOL.md section 1; framing delivers no empty payload) picks
+            # the handler: SAMPLEs take the allocation-light path, the rest decode_message.
             if payload[0] == _SAMPLE:
                 self._on_sample(payload, now)
             else:
                 self._on_message(payload, now)
+
+    def _listener_failed(self, fn: object, kind: str) -> None:
+        """A listener raised (called in its `except`): count it, log its first traceback."""
+        self._counters.listener_errors += 1
+        if fn not in self._failed_listeners:
+            self._failed_listeners.add(fn)
+            log.exception(
+                "%s listener %r failed (counted in LinkStats.listener_errors; "
+                "later failures of it are not logged)",
+                kind,
+                fn,
+            )
 
     def _handshake(self, transport: Transport) -> None:
         """HELLO (every 200 ms, 2 s), REQUEST_TOPOLOGY, START_STREAM; raises on failure."""
@@ -856,7 +636,13 @@ class Driver:
                     "run `rig devices` to find the right port"
                 )
             if now >= next_request:
-                self._send(HelloRequest(self._token(), PROTOCOL_MAJOR, PROTOCOL_MINOR))
+                self._send(
+                    HelloRequest(
+                        token=self._token(),
+                        host_protocol_major=PROTOCOL_MAJOR,
+                        host_protocol_minor=PROTOCOL_MINOR,
+                    )
+                )
                 next_request = now + self.hello_interval_s
             self._pump(0.02)
             if self._stop.is_set():
@@ -908,7 +694,7 @@ class Driver:
                     f"{self.topology_timeout_s:g} s; replug it"
                 )
             if now >= next_request:
-                self._send(RequestTopology(self._token()))
+                self._send(RequestTopology(token=self._token()))
                 next_request = now + 0.5
             self._pump(0.02)
             if self._stop.is_set():
@@ -926,7 +712,7 @@ class Driver:
             with self._pending_lock:
                 self._pending[token] = entry
             try:
-                self._send(StartStream(token, self.rate_hz))
+                self._send(StartStream(token=token, rate_hz=self.rate_hz))
                 deadline = time.monotonic() + self.command_timeout_s
                 while entry[1] is None and time.monotonic() < deadline:
                     self._pump(0.02)
@@ -974,9 +760,9 @@ class Driver:
         ping_token = (token * 2654435761) & 0xFFFFFFFF
         now = time.monotonic_ns()
         self._clock.sent(ping_token, now)
-        self._send(Ping(token, ping_token))
+        self._send(Ping(token=token, ping_token=ping_token))
         # Sync quickly after connecting, then once per ping interval.
-        fast = len(self._clock._recent) < 4
+        fast = self._clock.synced_pings < 4
         self._next_ping_ns = now + int((0.05 if fast else self.ping_interval_s) * 1e9)
 
     def _silence_limit_ns(self) -> int:
@@ -992,8 +778,7 @@ class Driver:
             now = time.monotonic_ns()
             if now >= self._next_ping_ns:
                 self._send_ping()
-            if self._log_window_suppressed and now - self._log_window_ns >= 1_000_000_000:
-                self._end_log_window(now)  # the flood stopped: still say how much was cut
+            self._log_limit.tick(now)  # a flood that stopped: still say how much was cut
             if now - self._last_rx_ns > silence:
                 raise DisconnectedError(
                     f"{self._describe()}: no data for {silence / 1e9:g} s (device stalled)"
@@ -1002,49 +787,32 @@ class Driver:
     # -- internals: handling frames ----------------------------------------------------------
 
     def _on_sample(self, payload: bytes, host_ns: int) -> None:
+        counters = self._counters
+        try:
+            seq, t_us, gen, flags, counts, faults = decode_sample_fields(payload)
+        except ProtocolError:
+            counters.protocol_errors += 1
+            return
         topology = self._topology
-        n = len(payload)
-        if n < SAMPLE_HEAD_SIZE + 3:
-            self._protocol_errors += 1
+        if topology is None or gen != topology.generation or len(counts) != topology.channel_count:
+            counters.stale += 1
+            counters.stale_layout = (gen, len(counts))  # one reference assignment: stats()
             return
-        _, seq, t_us, gen, c, flags = SAMPLE_HEAD.unpack_from(payload)
-        if c == 0 or n != SAMPLE_HEAD_SIZE + 2 * c + ((c + 7) >> 3):
-            self._protocol_errors += 1
-            return
-        if topology is None or gen != topology.generation or c != topology.channel_count:
-            self._stale += 1
-            self._stale_layout = (gen, c)  # one reference assignment: read by stats()
-            return
-        counts = np.frombuffer(payload, "<u2", c, SAMPLE_HEAD_SIZE)
-        faults = np.unpackbits(
-            np.frombuffer(payload, np.uint8, (c + 7) >> 3, SAMPLE_HEAD_SIZE + 2 * c),
-            count=c,
-            bitorder="little",
-        ).view(np.bool_)
         angles = topology.counts_to_radians(counts)
         angles.flags.writeable = False  # a Sample is shared between threads: read-only
         faults.flags.writeable = False  # (counts is a view of the immutable payload)
-        sample = Sample(seq, t_us, host_ns, gen, counts, angles, faults, flags)
-        last = self._last_sequence
-        if last is not None:
-            gap = (seq - last - 1) & 0xFFFFFFFF
-            if gap:
-                self._sequence_gap(gap, host_ns)  # rare: its arithmetic stays off this path
-        self._last_sequence = seq
-        self._last_sample_host_ns = host_ns
-        self._samples += 1
-        self._arrivals.push(host_ns)
-        clock = self._clock
-        offset = clock.offset_ns
-        if t_us < self._last_device_us:
-            self._device_clock_stepped_back(host_ns)
-        elif offset is not None:
-            latency_ns = host_ns - t_us * 1000 + offset
-            if clock.min_latency_ns <= latency_ns <= LATENCY_MAX_NS:
-                self._latencies.push(latency_ns / 1e6)
-            else:
-                self._latency_rejected += 1
-        self._last_device_us = t_us
+        sample = Sample(
+            sequence=seq,
+            device_time_us=t_us,
+            host_time_ns=host_ns,
+            topology_generation=gen,
+            counts=counts,
+            angles=angles,
+            faults=faults,
+            flags=flags,
+        )
+        if counters.count_sample(seq, t_us, host_ns, self.rate_hz):
+            self._next_ping_ns = 0  # the device clock stepped back: the stream loop pings now
         if self._reconnect_gap is not None:
             self._report_reconnect_gap(sample)
         self._latest = sample
@@ -1054,50 +822,13 @@ class Driver:
         for fn in self._sample_listeners:
             try:
                 fn(sample)
-            except Exception:  # noqa: BLE001
-                log.exception("sample listener failed")
-
-    def _sequence_gap(self, gap: int, host_ns: int) -> None:
-        """`gap` sequence numbers skipped: lost samples if the link could have lost that many
-        since the last sample (its time plus 1 s at the stream rate), else a resync (the
-        device jumped, backwards or far ahead), which says nothing about lost samples."""
-        last_ns = self._last_sample_host_ns
-        elapsed_ns = 0 if last_ns is None else max(0, host_ns - last_ns)
-        if gap <= self._plausible_samples(elapsed_ns):
-            self._dropped += gap
-        else:
-            self._resyncs += 1
-
-    def _plausible_samples(self, elapsed_ns: int) -> int:
-        """The most samples the device can have produced in `elapsed_ns`, plus 1 s of them."""
-        return self.rate_hz * (elapsed_ns + 1_000_000_000) // 1_000_000_000
-
-    def _device_clock_stepped_back(self, host_ns: int) -> None:
-        """A sample older than the previous one: the device clock stepped back (a reset
-        without HELLO) or runs backwards. Its latency means nothing; the clock offset from
-        before the step is stale, so sync again (at most once a second: a clock that keeps
-        running backwards must not turn into a PING flood)."""
-        self._latency_rejected += 1
-        if host_ns - self._clock_reset_ns >= 1_000_000_000:
-            self._clock_reset_ns = host_ns
-            self._clock.reset()
-            self._next_ping_ns = 0  # the stream loop pings at once
+            except Exception:  # noqa: BLE001  a listener bug must not stop the link
+                self._listener_failed(fn, "sample")
 
     def _report_reconnect_gap(self, sample: Sample) -> None:
         lost_at_ns, before = self._reconnect_gap  # type: ignore[misc]
         self._reconnect_gap = None
-        if before is None:
-            gap_s = (sample.host_time_ns - lost_at_ns) / 1e9
-            lost = max(0, round(gap_s * self.rate_hz) - 1)
-        else:
-            gap_s = (sample.host_time_ns - before.host_time_ns) / 1e9
-            dseq = (sample.sequence - before.sequence) & 0xFFFFFFFF
-            plausible = self._plausible_samples(sample.host_time_ns - before.host_time_ns)
-            if sample.device_time_us > before.device_time_us and 0 < dseq <= plausible:
-                lost = dseq - 1  # the same boot: the sequence tells exactly
-            else:
-                lost = max(0, round(gap_s * self.rate_hz) - 1)  # rebooted: estimate
-        self._lost_in_reconnects += lost
+        gap_s, lost = self._counters.count_reconnect_gap(sample, before, lost_at_ns, self.rate_hz)
         if self._connected:
             self.events.put(Reconnected(gap_s, lost))
         else:  # a sample during the handshake: report once the handshake is complete
@@ -1107,9 +838,9 @@ class Driver:
         try:
             msg = decode_message(payload)
         except ProtocolError as exc:
-            self._protocol_errors += 1
+            self._counters.protocol_errors += 1
             log.debug("dropped a malformed frame: %s", exc)
-            if payload[0] in _TOPOLOGY_TYPE_BYTES:
+            if message_type(payload) in _TOPOLOGY_TYPE_BYTES:
                 # It passed the CRC: the device sent it so (e.g. a MODULE with 9 axes). The
                 # topology it belongs to can never complete; the handshake error says why.
                 self._topology_problem = str(exc)
@@ -1118,7 +849,7 @@ class Driver:
             try:
                 topology = self._assembler.feed(msg)
             except TopologyError as exc:
-                self._protocol_errors += 1
+                self._counters.protocol_errors += 1
                 text = str(exc)
                 if text != self._topology_problem:  # a device repeating it must not flood
                     log.warning("the armature sent an invalid topology: %s", text)
@@ -1145,7 +876,7 @@ class Driver:
         elif isinstance(msg, Attached | Detached):
             pass  # the full topology of the new generation follows
         else:
-            self._protocol_errors += 1  # a host-to-device type from the device
+            self._counters.protocol_errors += 1  # a host-to-device type from the device
 
     def _on_hello_while_streaming(self, msg: Hello) -> None:
         """An unsolicited HELLO while streaming: the device rebooted (or another one took the
@@ -1168,37 +899,19 @@ class Driver:
                 f"{msg.protocol_major}.{msg.protocol_minor}, this host speaks "
                 f"{PROTOCOL_MAJOR}.{PROTOCOL_MINOR}; {_version_advice(msg.protocol_major)}"
             )
-        self._last_sequence = None
-        self._last_device_us = -1
+        self._counters.new_stream()
         self._clock.reset()  # the device clock restarted with it
         self._next_ping_ns = 0
         self._hello = msg
-        self._send(RequestTopology(self._token()))
-        self._send(StartStream(self._token(), self.rate_hz))
+        self._send(RequestTopology(token=self._token()))
+        self._send(StartStream(token=self._token(), rate_hz=self.rate_hz))
 
     def _on_log(self, msg: Log, host_ns: int) -> None:
-        """Pass a device LOG line to the log and `events`, at most LOG_LINES_PER_S a second;
-        count the rest and sum them up in one line when the second is over."""
-        if host_ns - self._log_window_ns >= 1_000_000_000:
-            self._end_log_window(host_ns)
-        if self._log_lines >= LOG_LINES_PER_S:
-            self._log_window_suppressed += 1
-            self._log_suppressed += 1
-            return
-        self._log_lines += 1
-        self.events.put(DeviceLog(msg.level, msg.text))
-        log.log(10 + 10 * msg.level, "armature: %s", msg.text)
-
-    def _end_log_window(self, now_ns: int) -> None:
-        if self._log_window_suppressed:
-            log.warning(
-                "armature: %d device log lines suppressed (more than %d a second)",
-                self._log_window_suppressed,
-                LOG_LINES_PER_S,
-            )
-        self._log_window_ns = now_ns
-        self._log_lines = 0
-        self._log_window_suppressed = 0
+        """Pass a device LOG line to the log and `events`, at most LOG_LINES_PER_S a second
+        (the rest are counted and summed up in one line when the second is over)."""
+        if self._log_limit.admit(host_ns):
+            self.events.put(DeviceLog(msg.level, msg.text))
+            log.log(10 + 10 * msg.level, "armature: %s", msg.text)
 
     def _set_topology(self, topology: Topology) -> None:
         old = self._topology

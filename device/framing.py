@@ -253,6 +253,7 @@ class FrameDecoder:
                     self.bytes_discarded += n
                     continue
                 code = chunk[0]
+                checked: bytes | None
                 if code == n:
                     checked = chunk[1:]
                 else:
@@ -338,9 +339,9 @@ class FrameDecoder:
             walking = np.flatnonzero(pos < qend)
             if walking.shape[0] == 0:
                 break
-            p = pos[walking]
-            out[p] = 0
-            pos[walking] = p + arr[p]
+            at = pos[walking]
+            out[at] = 0
+            pos[walking] = at + arr[at]
         else:
             walking = np.flatnonzero(pos < qend)
             for w in walking.tolist():  # long chains (garbage of 0x01 bytes): finish here
@@ -375,7 +376,7 @@ class FrameDecoder:
             | (out[crc_at + 2].astype(np.uint32) << 16)
             | (out[crc_at + 3].astype(np.uint32) << 24)
         )
-        view = memoryview(out)
+        view = out.data  # a memoryview of the decoded bytes
         crc = zlib.crc32
         computed = np.fromiter(
             (crc(view[a:b]) for a, b in zip(offsets.tolist(), crc_at.tolist(), strict=True)),

@@ -10,45 +10,23 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from enum import IntEnum
 
 import numpy as np
 
-from device.errors import TopologyError
+from device.errors import ProtocolError, TopologyError
 from device.messages import (
+    AXIS_NAMES,
+    KIND_LAYOUT,
     MAX_CHANNELS,
     MAX_MODULES,
     ModuleInfo,
+    ModuleKind,
     TopologyBegin,
     TopologyEnd,
+    decode_message,
 )
 
 HUB_PARENT_PORT = 0xFF
-
-
-class ModuleKind(IntEnum):
-    HUB = 0
-    TWIST = 1
-    BEND = 2
-    TWIST_BEND_TWIST = 3
-    TWIST_UNIVERSAL_TWIST = 4
-    SPLITTER = 5
-    TERMINAL = 6
-    EXTENSION = 7
-
-
-# kind -> (allowed axis counts, allowed port counts): the table of PROTOCOL.md section 5.
-KIND_LAYOUT: dict[ModuleKind, tuple[tuple[int, ...], tuple[int, ...]]] = {
-    ModuleKind.HUB: ((0,), (1, 2, 3, 4, 5)),
-    ModuleKind.TWIST: ((1,), (1,)),
-    ModuleKind.BEND: ((1,), (1,)),
-    ModuleKind.TWIST_BEND_TWIST: ((3,), (1,)),
-    ModuleKind.TWIST_UNIVERSAL_TWIST: ((4,), (1,)),
-    ModuleKind.SPLITTER: ((0,), (2, 3, 4, 5)),
-    ModuleKind.TERMINAL: ((0,), (0,)),
-    ModuleKind.EXTENSION: ((0,), (1,)),
-}
-AXIS_NAMES = ("X", "Y", "Z")
 
 
 @dataclass(frozen=True)
@@ -151,11 +129,13 @@ class Topology:
                 )
             if m.module_id in (0, 0xFFFFFFFF):
                 raise TopologyError(f"{where}: reserved module id")
-            axes_ok, ports_ok = KIND_LAYOUT[ModuleKind(m.kind)]
-            if len(m.axes) not in axes_ok or len(m.ports) not in ports_ok:
+            layout = KIND_LAYOUT[ModuleKind(m.kind)]
+            if not layout.allows(len(m.axes), len(m.ports)):
+                ports_ok = tuple(range(layout.ports[0], layout.ports[1] + 1))
                 raise TopologyError(
                     f"{where}: a {ModuleKind(m.kind).name} has {len(m.axes)} axes and "
-                    f"{len(m.ports)} ports; PROTOCOL.md allows {axes_ok} axes, {ports_ok} ports"
+                    f"{len(m.ports)} ports; PROTOCOL.md allows {(layout.axis_count,)} axes, "
+                    f"{ports_ok} ports"
                 )
             if m.channel_offset != offset:
                 raise TopologyError(f"{where}: channel_offset {m.channel_offset} != {offset}")
@@ -306,11 +286,15 @@ class Topology:
 
 
 class TopologyAssembler:
-    """Collects BEGIN, MODULE x count and END of one generation into a `Topology`.
+    """Collects BEGIN, MODULE x count and END of one generation into a `Topology`: the one
+    topology assembler (the driver, the recorder and the take decoder all use it).
 
     `feed(msg)` returns the finished Topology, or None. A message of another generation, a
     missing or repeated index, or a second BEGIN discards the partial topology (counted in
     `discarded`); an inconsistent complete one raises TopologyError from `feed`.
+    `feed_payload(payload)` decodes a topology payload first (ProtocolError when it is
+    malformed) and keeps the payloads: `frames` are those of the last finished topology
+    (BEGIN, MODULEs in index order, END), as a take records them.
 
     `problem` says why the last topology was discarded when no lossy link can explain it (an
     index beyond the announced count, an index twice, BEGIN and END disagreeing): the device
@@ -321,8 +305,10 @@ class TopologyAssembler:
     def __init__(self) -> None:
         self._begin: TopologyBegin | None = None
         self._modules: dict[int, ModuleInfo] = {}
+        self._payloads: dict[int, bytes] = {}  # MODULE index (-1 BEGIN) -> payload
         self.discarded = 0
         self.problem: str | None = None
+        self.frames: tuple[bytes, ...] = ()
 
     @property
     def in_progress(self) -> bool:
@@ -333,11 +319,29 @@ class TopologyAssembler:
             self.discarded += 1
         self._begin = None
         self._modules = {}
+        self._payloads = {}
 
-    def feed(self, msg: TopologyBegin | ModuleInfo | TopologyEnd) -> Topology | None:
+    def feed_payload(self, payload: bytes) -> Topology | None:
+        """`feed` the decoded topology payload (TOPOLOGY_BEGIN, MODULE or TOPOLOGY_END),
+        keeping the payload for `frames`. Raises ProtocolError (malformed; the partial
+        topology is dropped) or TopologyError (as `feed`)."""
+        try:
+            msg = decode_message(payload)
+        except ProtocolError:
+            self.reset()
+            raise
+        if not isinstance(msg, TopologyBegin | ModuleInfo | TopologyEnd):
+            raise ProtocolError(f"{msg.TYPE.name} is not a topology message")
+        return self.feed(msg, payload)
+
+    def feed(
+        self, msg: TopologyBegin | ModuleInfo | TopologyEnd, payload: bytes | None = None
+    ) -> Topology | None:
         if isinstance(msg, TopologyBegin):
             self.reset()
             self._begin = msg
+            if payload is not None:
+                self._payloads[-1] = payload
             return None
         begin = self._begin
         if begin is None:
@@ -362,26 +366,43 @@ class TopologyAssembler:
                 self.reset()
                 return None
             self._modules[msg.index] = msg
+            if payload is not None:
+                self._payloads[msg.index] = payload
             return None
-        if isinstance(msg, TopologyEnd):
-            modules = [self._modules.get(i) for i in range(begin.module_count)]
-            self._begin = None
-            self._modules = {}
-            if msg.module_count != begin.module_count:
-                self.problem = (
-                    f"topology {begin.generation}: TOPOLOGY_BEGIN announced "
-                    f"{begin.module_count} modules, TOPOLOGY_END {msg.module_count}"
-                )
-                self.discarded += 1
-                return None
-            if any(m is None for m in modules):
-                self.discarded += 1
-                return None
-            try:
-                topology = Topology.from_messages(begin, modules, msg)  # type: ignore[arg-type]
-            except TopologyError as exc:
-                self.problem = str(exc)
-                raise
-            self.problem = None
-            return topology
-        return None
+        modules = [self._modules.get(i) for i in range(begin.module_count)]
+        payloads = self._payloads
+        self._begin = None
+        self._modules = {}
+        self._payloads = {}
+        if msg.module_count != begin.module_count:
+            self.problem = (
+                f"topology {begin.generation}: TOPOLOGY_BEGIN announced "
+                f"{begin.module_count} modules, TOPOLOGY_END {msg.module_count}"
+            )
+            self.discarded += 1
+            return None
+        complete = [m for m in modules if m is not None]
+        if len(complete) != len(modules):
+            self.discarded += 1
+            return None
+        try:
+            topology = Topology.from_messages(begin, complete, msg)
+        except TopologyError as exc:
+            self.problem = str(exc)
+            raise
+        self.problem = None
+        if payload is not None and len(payloads) == len(modules) + 1:
+            self.frames = (*(payloads[i] for i in range(-1, len(modules))), payload)
+        return topology
+
+
+def topology_from_payloads(payloads: Iterable[bytes]) -> Topology:
+    """The topology of one recorded TOPOLOGY_BEGIN, its MODULEs and TOPOLOGY_END payloads.
+    Raises ProtocolError or TopologyError when they are malformed or do not make one."""
+    assembler = TopologyAssembler()
+    topology = None
+    for payload in payloads:
+        topology = assembler.feed_payload(payload)
+    if topology is None:
+        raise TopologyError("the payloads hold no complete topology")
+    return topology

@@ -26,12 +26,13 @@ File format (TOML):
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import tomli_w
@@ -40,6 +41,10 @@ from rig.config import CALIBRATION_FILE, config_path, ensure_config_dir
 from rig.errors import ConfigError, RigError
 from rig.fileio import finite_float, parse_toml, read_text
 from rig.filters import wrap_angle
+
+if TYPE_CHECKING:
+    from device.topology import Topology
+    from rig.live.contracts import LiveDriver
 
 __all__ = [
     "ModuleCalibration",
@@ -92,7 +97,9 @@ class Calibration:
     # -- building ----------------------------------------------------------------------------
 
     @classmethod
-    def from_angles(cls, topology: Any, angles: np.ndarray, character: str = "") -> Calibration:
+    def from_angles(
+        cls, topology: Topology, angles: np.ndarray, character: str = ""
+    ) -> Calibration:
         """A calibration whose offsets are `angles` (C,) radians (the rest-pose reading)."""
         angles = np.asarray(angles, dtype=np.float64)
         if angles.shape != (topology.channel_count,):
@@ -123,7 +130,7 @@ class Calibration:
 
     # -- use ---------------------------------------------------------------------------------
 
-    def channel_offsets(self, topology: Any) -> np.ndarray:
+    def channel_offsets(self, topology: Topology) -> np.ndarray:
         """(C,) radians for `topology`: each module's stored offsets at its current channels
         (0 for modules without an entry, or whose axes no longer match the entry)."""
         out = np.zeros(int(topology.channel_count))
@@ -138,7 +145,7 @@ class Calibration:
             out[c0 : c0 + len(axes)] = entry.offsets
         return out
 
-    def mismatched(self, topology: Any) -> list[str]:
+    def mismatched(self, topology: Topology) -> list[str]:
         """One message per plugged module whose stored entry has other axes than the module
         reports now (its offsets are not used: `channel_offsets` gives 0 there)."""
         out = []
@@ -156,9 +163,10 @@ class Calibration:
                 )
         return out
 
-    def covers(self, topology: Any) -> tuple[list[int], list[int]]:
+    def covers(self, topology: Topology) -> tuple[list[int], list[int]]:
         """(module ids calibrated, joint module ids without a usable entry) for `topology`."""
-        have, missing = [], []
+        have: list[int] = []
+        missing: list[int] = []
         for m in topology.modules:
             if not m.axes:
                 continue
@@ -170,7 +178,7 @@ class Calibration:
     # -- files -------------------------------------------------------------------------------
 
     @classmethod
-    def load(cls, path: str | Path | None = None) -> Calibration:
+    def load(cls, path: str | os.PathLike[str] | None = None) -> Calibration:
         """The calibration in `path` (default: calibration.toml in the config dir); an empty
         one if the file does not exist. ConfigError naming the file, the key and the value if
         it is malformed (with what to do: the file is ours, so deleting it is always safe)."""
@@ -206,7 +214,7 @@ class Calibration:
         )
         return header + tomli_w.dumps(doc)
 
-    def save(self, path: str | Path | None = None) -> Path:
+    def save(self, path: str | os.PathLike[str] | None = None) -> Path:
         """Write the file atomically (default: the config dir); returns the path."""
         if path is not None:
             path = Path(path)
@@ -280,8 +288,8 @@ def _parse_modules(data: dict[str, Any], source: str) -> dict[int, ModuleCalibra
 
 
 def capture_angles(
-    driver: Any, samples: int = 30, timeout_s: float = 3.0, settle_s: float = 0.0
-) -> tuple[Any, np.ndarray]:
+    driver: LiveDriver, samples: int = 30, timeout_s: float = 3.0, settle_s: float = 0.0
+) -> tuple[Topology, np.ndarray]:
     """Average `samples` distinct samples of the driver's current topology (circular mean).
 
     Returns (topology, mean angles (C,) radians). Samples of another topology generation are
@@ -311,6 +319,7 @@ def capture_angles(
             continue
         last_seq = s.sequence
         got.append(np.array(s.angles, dtype=np.float64))
+    assert topology is not None, "no samples asked for"  # the samples are of this topology
     return topology, circular_mean(np.stack(got))
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sized
 from types import TracebackType
 from typing import IO, Any, TypeVar
 
@@ -130,8 +130,8 @@ def track(
     if not progress_enabled(enabled, stream):
         yield from iterable
         return
-    if total is None and hasattr(iterable, "__len__"):
-        total = len(iterable)  # type: ignore[arg-type]
+    if total is None and isinstance(iterable, Sized):
+        total = len(iterable)
     with Progress(description, total=total, stream=stream) as bar:
         for item in iterable:
             yield item

@@ -13,14 +13,16 @@ joint space to model space.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from rig import kernels
 from rig.errors import RigError
 from rig.transforms import (
-    _quat_to_matrix_into,  # writes rotation matrices straight into a 4x4 buffer view
     as_float,
     matrix_to_trs,
     quat_conjugate,
@@ -28,6 +30,7 @@ from rig.transforms import (
     quat_mul,
     quat_normalize,
     quat_to_euler,
+    quat_to_matrix,
     trs_to_matrix,
 )
 
@@ -44,7 +47,7 @@ __all__ = [
 ]
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, init=False)
 class Skeleton:
     """A joint hierarchy with its rest (bind) pose.
 
@@ -56,6 +59,10 @@ class Skeleton:
     inverse_bind        (J, 4, 4) float64, model space -> joint space at bind time
     limits              (J, 3, 2) float64 radians: min/max of the joint's XYZ Euler angles
                         relative to its rest rotation; NaN where an axis is unlimited
+
+    The constructor takes None for any of the arrays (zero translations, identity rotations,
+    unit scales, identity inverse binds, no limits); every array is stored read-only.
+    Skeletons compare by identity (eq=False), so a skeleton can key a cache.
     """
 
     names: tuple[str, ...]
@@ -64,42 +71,52 @@ class Skeleton:
     rest_rotations: np.ndarray
     rest_scales: np.ndarray
     inverse_bind: np.ndarray
-    limits: np.ndarray = field(default=None)  # type: ignore[assignment]
+    limits: np.ndarray
 
-    def __post_init__(self) -> None:
-        j = len(self.names)
-        parents = np.asarray(self.parents, dtype=np.int32).reshape(-1)
-        if parents.shape != (j,):
-            raise RigError(f"skeleton: {j} names but {parents.size} parents")
-        if len(set(self.names)) != j:
-            dup = sorted({n for n in self.names if self.names.count(n) > 1})
+    def __init__(
+        self,
+        names: Sequence[str],
+        parents: ArrayLike,
+        rest_translations: ArrayLike | None,
+        rest_rotations: ArrayLike | None,
+        rest_scales: ArrayLike | None,
+        inverse_bind: ArrayLike | None,
+        limits: ArrayLike | None = None,
+    ) -> None:
+        names = tuple(names)
+        j = len(names)
+        parents_arr = np.asarray(parents, dtype=np.int32).reshape(-1)
+        if parents_arr.shape != (j,):
+            raise RigError(f"skeleton: {j} names but {parents_arr.size} parents")
+        if len(set(names)) != j:
+            dup = sorted({n for n in names if names.count(n) > 1})
             raise RigError(f"skeleton: duplicate joint names {dup}")
-        bad = [i for i in range(j) if not (-1 <= parents[i] < i)]
+        bad = [i for i in range(j) if not (-1 <= parents_arr[i] < i)]
         if bad:
             raise RigError(
                 f"skeleton: joints {bad[:5]} do not have their parent before them "
                 "(build it with Skeleton.from_unordered to sort the joints)"
             )
 
-        def arr(value, shape, default):
+        def arr(value: ArrayLike | None, shape: tuple[int, ...], default: ArrayLike) -> np.ndarray:
             if value is None:
                 value = np.broadcast_to(default, shape)
-            value = np.array(value, dtype=np.float64)
-            if value.shape != shape:
-                raise RigError(f"skeleton: expected shape {shape}, got {value.shape}")
-            value.setflags(write=False)
-            return value
+            out = np.array(value, dtype=np.float64)
+            if out.shape != shape:
+                raise RigError(f"skeleton: expected shape {shape}, got {out.shape}")
+            out.setflags(write=False)
+            return out
 
-        parents.setflags(write=False)
-        object.__setattr__(self, "names", tuple(self.names))
-        object.__setattr__(self, "parents", parents)
-        object.__setattr__(self, "rest_translations", arr(self.rest_translations, (j, 3), 0.0))
+        parents_arr.setflags(write=False)
+        object.__setattr__(self, "names", names)
+        object.__setattr__(self, "parents", parents_arr)
+        object.__setattr__(self, "rest_translations", arr(rest_translations, (j, 3), 0.0))
         object.__setattr__(
-            self, "rest_rotations", arr(self.rest_rotations, (j, 4), [0.0, 0.0, 0.0, 1.0])
+            self, "rest_rotations", arr(rest_rotations, (j, 4), [0.0, 0.0, 0.0, 1.0])
         )
-        object.__setattr__(self, "rest_scales", arr(self.rest_scales, (j, 3), 1.0))
-        object.__setattr__(self, "inverse_bind", arr(self.inverse_bind, (j, 4, 4), np.eye(4)))
-        object.__setattr__(self, "limits", arr(self.limits, (j, 3, 2), np.nan))
+        object.__setattr__(self, "rest_scales", arr(rest_scales, (j, 3), 1.0))
+        object.__setattr__(self, "inverse_bind", arr(inverse_bind, (j, 4, 4), np.eye(4)))
+        object.__setattr__(self, "limits", arr(limits, (j, 3, 2), np.nan))
 
     @property
     def num_joints(self) -> int:
@@ -107,17 +124,22 @@ class Skeleton:
 
     @cached_property
     def depth_levels(self) -> tuple[np.ndarray, ...]:
-        """Joint indices grouped by depth (roots first): FK composes one level at a time."""
-        depth = np.zeros(self.num_joints, dtype=np.int64)
-        for j, p in enumerate(self.parents):
-            if p >= 0:
-                depth[j] = depth[p] + 1
-        levels = []
-        for d in range(int(depth.max(initial=0)) + 1):
-            idx = np.flatnonzero(depth == d)
+        """Joint indices grouped by depth (roots first), each level ascending: FK composes one
+        level at a time. Linear in J for any depth (rig.kernels.depth_levels)."""
+        levels = kernels.depth_levels(self.parents)
+        for idx in levels:
             idx.setflags(write=False)
-            levels.append(idx)
-        return tuple(levels)
+        return levels
+
+    @cached_property
+    def fk_plan(self) -> kernels.FKPlan:
+        """The plan of rig.kernels.fk for all joints (the per-frame FK into buffers)."""
+        return kernels.fk_plan(self.parents, None if self.unit_scales else self.rest_scales)
+
+    @cached_property
+    def unit_scales(self) -> bool:
+        """Every rest scale is 1 (world rotations are then pure rotations)."""
+        return bool(np.all(self.rest_scales == 1.0))
 
     @cached_property
     def bone_lengths(self) -> np.ndarray:
@@ -187,7 +209,7 @@ class Skeleton:
 
     def chain(self, tip: int, length: int | None = None) -> list[int]:
         """Joint indices from `tip` up towards the root (tip first), at most `length` joints."""
-        out = []
+        out: list[int] = []
         j = tip
         while j >= 0 and (length is None or len(out) < length):
             out.append(j)
@@ -282,7 +304,7 @@ def local_matrices(
         local_translations, skeleton.rest_translations, q.shape[:-2], 3, "local_translations", j
     )
     s = _pose_array(local_scales, skeleton.rest_scales, q.shape[:-2], 3, "local_scales", j)
-    if local_scales is None and np.all(skeleton.rest_scales == 1.0):
+    if local_scales is None and skeleton.unit_scales:
         s = None  # skip the multiply for the common unscaled skeleton
     return trs_to_matrix(t, q, s)
 
@@ -327,7 +349,7 @@ def _forward_kinematics_joint_major(skeleton: Skeleton, q, local_translations, l
         )
     t = _pose_array(local_translations, skeleton.rest_translations, (), 3, "local_translations", j)
     s = _pose_array(local_scales, skeleton.rest_scales, (), 3, "local_scales", j)
-    unscaled = local_scales is None and bool(np.all(skeleton.rest_scales == 1.0))
+    unscaled = local_scales is None and skeleton.unit_scales
     batch = np.broadcast_shapes(q.shape[:-2], t.shape[:-2], s.shape[:-2])
     frames = int(np.prod(batch, dtype=np.int64))
 
@@ -339,7 +361,7 @@ def _forward_kinematics_joint_major(skeleton: Skeleton, q, local_translations, l
 
     # the local matrices, then composed in place: buf[j] <- buf[parent] @ buf[j]
     buf = np.empty((j, frames, 4, 4), dtype=q.dtype)
-    _quat_to_matrix_into(joint_major(q, 4), buf[..., :3, :3])
+    quat_to_matrix(joint_major(q, 4), out=buf[..., :3, :3])
     if not unscaled:
         buf[..., :3, :3] *= joint_major(s, 3)[..., None, :]
     buf[..., :3, 3] = joint_major(t, 3)

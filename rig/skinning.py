@@ -35,8 +35,8 @@ thread otherwise). Outputs are fresh arrays unless `out` is given.
 
 Normals: LBS applies the blended 3x3 matrix and renormalizes (what GPU skinning shaders do; exact
 for rigid and uniformly scaled bones). DQS rotates them by the blended rotation (unit length by
-construction). DQS uses only the rigid part of the palette (scale is dropped by
-`rig.transforms.dq_from_matrix`); use LBS for scaled bones.
+construction). DQS uses only the rigid part of the palette (scale is dropped, as
+`rig.transforms.dq_from_matrix` does: `rig.kernels.palette_dq`); use LBS for scaled bones.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ try:  # private scipy module: the fast path only, see _check_sparse_kernel
 except ImportError:  # pragma: no cover - depends on the scipy release
     _sparsetools = None
 
-from rig import transforms
+from rig import kernels
 from rig.errors import RigError
 
 __all__ = [
@@ -363,6 +363,7 @@ class DualQuaternionSkinner(_Skinner):
         self._rest = np.stack([_rows5(positions), _rows5(normals)])
         self._chunk = max(1, min(int(chunk_size), v)) if v else 1
         c = self._chunk
+        self._dq64 = np.empty((self.num_joints, 8))  # the palette's, before the cast
         self._dq = np.zeros((self.num_joints + 1, 8), dtype=np.float32)
         self._dq[-1, 3] = 1.0  # the identity joint of weightless vertices
         self._rhs = np.empty((len(pairs), 8), dtype=np.float32)
@@ -385,7 +386,7 @@ class DualQuaternionSkinner(_Skinner):
     def _skin(self, palette: np.ndarray, positions: np.ndarray, normals) -> None:
         k = 1 if normals is None else 2  # rows of the stacked (position, normal) work
         dq = self._dq
-        dq[:-1] = transforms.dq_from_matrix(np.asarray(palette, dtype=np.float64))
+        dq[:-1] = kernels.palette_dq(np.asarray(palette, dtype=np.float64), self._dq64, scaled=True)
         real = dq[:, :4]
         flip = np.einsum("ij,ij->i", real[self._pair_pivot], real[self._pair_joint]) < 0
         rhs = self._rhs

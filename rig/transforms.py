@@ -29,6 +29,11 @@ THE CONVENTION (followed by every module of the project)
   for any point p on the axis).
 
 Dtypes: results are float32 when the (first) input is float32, else float64.
+
+This module is the reference: the fast per-frame kernels (rig.kernels: rows, unit inputs,
+out= buffers) are tested against it. It stays one module, past the project's ~600 lines, on
+purpose: it is the single statement of the conventions above, and its sections (quaternions,
+Euler angles, 4x4 matrices, dual quaternions) build on each other and share private helpers.
 """
 
 from __future__ import annotations
@@ -296,12 +301,14 @@ def _quat_to_matrix_into(q: np.ndarray, m: np.ndarray) -> None:
     np.subtract(1.0, xx + yy, out=m[..., 2, 2])
 
 
-def quat_to_matrix(q) -> np.ndarray:
-    """Quaternions (..., 4) (normalized here) -> rotation matrices (..., 3, 3)."""
+def quat_to_matrix(q, out: np.ndarray | None = None) -> np.ndarray:
+    """Quaternions (..., 4) (normalized here) -> rotation matrices (..., 3, 3), written into
+    `out` (..., 3, 3) when given (a view of a larger array such as m[..., :3, :3] is fine)."""
     q = as_float(q)
-    m = np.empty((*q.shape[:-1], 3, 3), dtype=q.dtype)
-    _quat_to_matrix_into(q, m)
-    return m
+    if out is None:
+        out = np.empty((*q.shape[:-1], 3, 3), dtype=q.dtype)
+    _quat_to_matrix_into(q, out)
+    return out
 
 
 def quat_from_matrix(m) -> np.ndarray:

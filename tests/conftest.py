@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -18,3 +19,16 @@ def assets() -> Path:
             f"test assets not found at {ASSETS}: the project expects ../shared/assets beside it"
         )
     return ASSETS
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
+    """With CI set (.ci/run sets it), a skipped test is a failure: CI installs everything the
+    tests need (EGL, Xvfb, fonts, micropython, the glTF validator), so a skip there means an
+    environment guard hid a broken setup. Locally a missing Xvfb still just skips."""
+    outcome = yield
+    report = outcome.get_result()
+    if os.environ.get("CI") and report.skipped and not hasattr(report, "wasxfail"):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else report.longrepr
+        report.outcome = "failed"
+        report.longrepr = f"skipped under CI (CI installs what this needs): {reason}"

@@ -1,4 +1,4 @@
-"""Assembly files of the simulated armature, parsed on the host (stdlib only).
+"""Assembly files of the simulated armature, parsed on the host.
 
 The same JSON format the simulator firmware reads (`firmware/sim/assembly.py`, written
 separately for MicroPython):
@@ -38,9 +38,10 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 from device.errors import DeviceError
+from device.messages import AXIS_NAMES, KIND_LAYOUT, MAX_CHANNELS, MAX_MODULES, ModuleKind
 
 __all__ = [
     "Assembly",
@@ -54,40 +55,11 @@ __all__ = [
 
 _log = logging.getLogger("device.sim")
 
-KINDS: dict[str, int] = {
-    "HUB": 0,
-    "TWIST": 1,
-    "BEND": 2,
-    "TWIST_BEND_TWIST": 3,
-    "TWIST_UNIVERSAL_TWIST": 4,
-    "SPLITTER": 5,
-    "TERMINAL": 6,
-    "EXTENSION": 7,
-}
-KIND_NAMES: dict[int, str] = {v: k for k, v in KINDS.items()}
-_KIND_AXES: dict[int, tuple[int, ...]] = {
-    0: (),
-    1: (1,),
-    2: (0,),
-    3: (1, 0, 1),
-    4: (1, 0, 2, 1),
-    5: (),
-    6: (),
-    7: (),
-}
-_KIND_PORTS: dict[int, tuple[int, int]] = {
-    0: (1, 5),
-    1: (1, 1),
-    2: (1, 1),
-    3: (1, 1),
-    4: (1, 1),
-    5: (2, 5),
-    6: (0, 0),
-    7: (1, 1),
-}
-_AXIS_NAMES = {"X": 0, "Y": 1, "Z": 2}
+# Views of the one kind table (device.messages.KIND_LAYOUT), as assembly files name things.
+KINDS: dict[str, int] = {kind.name: int(kind) for kind in ModuleKind}
+KIND_NAMES: dict[int, str] = {int(kind): kind.name for kind in ModuleKind}
+_AXIS_NUMBERS = {name: i for i, name in enumerate(AXIS_NAMES)}
 OFFSET_MM_RANGE = (-32768, 32767)  # i16 on the wire (PROTOCOL.md, TOPOLOGY ports)
-MAX_MODULES = 64
 MAX_MOTION_ANGLE_RAD = 1000.0  # about 160 turns: the sensor reads modulo one turn anyway
 MAX_MOTION_TIME_S = 1e6
 
@@ -165,7 +137,7 @@ def _walk(
         yield from _walk(child, node)
 
 
-def _is_int(v: Any) -> bool:
+def _is_int(v: Any) -> TypeGuard[int]:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
@@ -178,8 +150,8 @@ def _kind(node: dict[str, Any], where: str) -> int:
     k = node.get("kind")
     if isinstance(k, str) and k in KINDS:
         return KINDS[k]
-    if _is_int(k) and 0 <= k <= 7:
-        return k
+    if _is_int(k) and k in KIND_NAMES:
+        return int(k)
     raise AssemblyError(
         f"{where}: module {node.get('id')!r}: unknown kind {k!r} (use one of {', '.join(KINDS)})"
     )
@@ -187,7 +159,7 @@ def _kind(node: dict[str, Any], where: str) -> int:
 
 def _axes(node: dict[str, Any], kind: int, where: str) -> tuple[tuple[int, int, int, int], ...]:
     spec = node.get("axes")
-    need = _KIND_AXES[kind]
+    need = KIND_LAYOUT[ModuleKind(kind)].axes
     mid = node.get("id")
     if spec is None:
         return tuple((a, 14, 0, 1) for a in need)
@@ -198,7 +170,7 @@ def _axes(node: dict[str, Any], kind: int, where: str) -> tuple[tuple[int, int, 
         if not isinstance(a, dict):
             raise AssemblyError(f"{where}: module {mid}: malformed axis {a!r} (an object)")
         axis = a.get("axis", "Y")
-        axis = _AXIS_NAMES.get(axis, -1) if isinstance(axis, str) else axis
+        axis = _AXIS_NUMBERS.get(axis, -1) if isinstance(axis, str) else axis
         bits, zero, pol = a.get("bits", 14), a.get("zero_counts", 0), a.get("polarity", 1)
         for key, v in (("axis", axis), ("bits", bits), ("zero_counts", zero), ("polarity", pol)):
             if not _is_int(v):
@@ -250,7 +222,7 @@ def _ports(node: dict[str, Any], kind: int, where: str) -> int:
                     f"{where}: module {mid}: ports[{i}].offset_mm value {v!r} is outside "
                     f"{lo}..{hi} mm (a signed 16-bit number on the wire)"
                 )
-    lo, hi = _KIND_PORTS[kind]
+    lo, hi = KIND_LAYOUT[ModuleKind(kind)].ports
     if not lo <= len(ports) <= hi:
         raise AssemblyError(
             f"{where}: module {mid}: a {KIND_NAMES[kind]} has {lo}..{hi} ports, not {len(ports)}"
@@ -320,8 +292,10 @@ def assembly_from_root(
     modules: list[AssemblyModule] = []
     try:
         _collect(root, 0, 0xFF, 0, set(), modules, where)
-        if sum(len(m.axes) for m in modules) > 128:
-            raise AssemblyError(f"{where}: at most {MAX_MODULES} modules and 128 channels")
+        if sum(len(m.axes) for m in modules) > MAX_CHANNELS:
+            raise AssemblyError(
+                f"{where}: at most {MAX_MODULES} modules and {MAX_CHANNELS} channels"
+            )
         return Assembly(name, copy.deepcopy(root), tuple(modules))
     except RecursionError:
         # deep nesting under a key we do not read still goes through deepcopy

@@ -3,7 +3,7 @@
 Usage is the same as with hidapi:
 
     dev = sim.hid_device()                     # like hid.device()
-    dev.open(0x2E8A, 0x10E0, sim.serial_number)  # or dev.open_path(sim.hid_path)
+    dev.open(USB_VENDOR_ID, USB_PRODUCT_ID, sim.serial_number)  # or dev.open_path(sim.hid_path)
     report = dev.read(64, timeout_ms=100)      # list of ints; [] on timeout
     dev.write(b"\\x00" + report64)             # report ID 0, then the 64-byte report
 
@@ -16,24 +16,25 @@ from __future__ import annotations
 
 import queue
 import time
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
+
+from device.discovery import USB_PRODUCT_ID, USB_VENDOR_ID
 
 if TYPE_CHECKING:
-    from device.sim.armature import SimulatedArmature, _Connection
+    from device.sim.armature import SimulatedArmature
+    from device.sim.process import Connection
 
-VENDOR_ID = 0x2E8A  # Raspberry Pi; PRODUCT_ID is a placeholder (firmware/README.md)
-PRODUCT_ID = 0x10E0
 MANUFACTURER = "Tangible Rig"
 PRODUCT = "Tangible Rig sim hub"
 HID_REPORT = 64
 
-__all__ = ["FakeHidDevice", "PRODUCT_ID", "VENDOR_ID"]
+__all__ = ["FakeHidDevice"]
 
 
 class FakeHidDevice:
     def __init__(self, armature: SimulatedArmature) -> None:
         self._armature = armature
-        self._conn: _Connection | None = None
+        self._conn: Connection | None = None
         self._nonblocking = False
         self._error = ""
 
@@ -42,7 +43,9 @@ class FakeHidDevice:
     def open(
         self, vendor_id: int = 0, product_id: int = 0, serial_number: str | None = None
     ) -> None:
-        if (vendor_id and vendor_id != VENDOR_ID) or (product_id and product_id != PRODUCT_ID):
+        if (vendor_id and vendor_id != USB_VENDOR_ID) or (
+            product_id and product_id != USB_PRODUCT_ID
+        ):
             self._fail("open failed")
         if serial_number is not None and serial_number != self._armature.serial_number:
             self._fail("open failed")
@@ -64,11 +67,11 @@ class FakeHidDevice:
     def close(self) -> None:
         self._conn = None
 
-    def _fail(self, text: str) -> None:
+    def _fail(self, text: str) -> NoReturn:
         self._error = text
         raise OSError(text)
 
-    def _live(self) -> _Connection:
+    def _live(self) -> Connection:
         conn = self._conn
         if conn is None:
             raise ValueError("not open")

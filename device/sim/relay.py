@@ -187,21 +187,22 @@ class Relay(threading.Thread):
         while len(self._hid_pending) >= HID_REPORT:
             report = bytes(self._hid_pending[:HID_REPORT])
             del self._hid_pending[:HID_REPORT]
-            report = self._to_host.apply_report(report)
-            if report is None:
+            faulted = self._to_host.apply_report(report)
+            if faulted is None:
                 continue
             try:
-                self._reports.put_nowait(report)
+                self._reports.put_nowait(faulted)
             except queue.Full:
                 self.overflow_dropped += 1  # the hidraw queue is full: the kernel drops it
             else:
                 self.bytes_to_host += HID_REPORT
 
     def _flush_to_host(self) -> None:
-        if not self._pending:
+        host = self._host
+        if not self._pending or host is None:  # None: HID, whose reports go to a queue
             return
         try:
-            n = os.write(self._host, self._pending)
+            n = os.write(host, self._pending)
         except BlockingIOError:
             return
         except OSError as exc:

@@ -10,19 +10,8 @@
 import json
 import math
 
-from armature.protocol import KINDS
+from armature.protocol import KIND_AXES, KIND_PORTS, KINDS
 
-KIND_AXES = {0: [], 1: [1], 2: [0], 3: [1, 0, 1], 4: [1, 0, 2, 1], 5: [], 6: [], 7: []}
-KIND_PORTS = {
-    0: (1, 5),
-    1: (1, 1),
-    2: (1, 1),
-    3: (1, 1),
-    4: (1, 1),
-    5: (2, 5),
-    6: (0, 0),
-    7: (1, 1),
-}
 AXIS_NAMES = {"X": 0, "Y": 1, "Z": 2}
 OFFSET_MM_MIN, OFFSET_MM_MAX = -32768, 32767  # an i16 on the wire: beyond, the value would wrap
 
@@ -55,7 +44,7 @@ def kind_of(node):
         if k not in KINDS:
             raise AssemblyError("module %r: unknown kind %r" % (node.get("id"), k))
         return KINDS[k]
-    if isinstance(k, int) and 0 <= k <= 7:
+    if isinstance(k, int) and k in KIND_AXES:
         return k
     raise AssemblyError("module %r: kind missing or invalid" % node.get("id"))
 

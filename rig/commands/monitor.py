@@ -32,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _kind_name(kind: int) -> str:
-    from device.topology import ModuleKind
+    from device.messages import ModuleKind
 
     try:
         return ModuleKind(kind).name.lower()
@@ -66,7 +66,7 @@ def _modules_json(driver: Any) -> list[dict[str, Any]]:
 def _event_text(event: Any) -> str:
     import logging
 
-    from device.driver import Connected, DeviceLog, Disconnected, Reconnected, TopologyChanged
+    from device.events import Connected, DeviceLog, Disconnected, Reconnected, TopologyChanged
 
     if isinstance(event, Connected):
         return f"connected to {event.info.path} ({event.topology.channel_count} channels)"

@@ -70,7 +70,9 @@ def run(args: argparse.Namespace) -> int:
             sim = SimulatedArmature(assembly="humanoid", motion=args.motion)
             sim.start()  # cleans up after itself if the boot fails or is interrupted
             driver = Driver(sim.port, rate_hz=args.rate)
-            names = {m.module_id: m.name for m in sim.assembly.modules}
+            from rig.live import sim_module_names
+
+            names = sim_module_names(sim)
         else:
             driver = Driver(args.port, rate_hz=args.rate)
             names = {}

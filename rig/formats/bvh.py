@@ -149,7 +149,7 @@ def _parse_hierarchy(path: Path, tokens: _Tokens):
                 raise FormatError(f"{path}:{tokens.line()}: unexpected {tok!r} in joint {name!r}")
 
     tokens.expect("HIERARCHY")
-    while tokens.peek() is not None and tokens.peek().upper() == "ROOT":
+    while (ahead := tokens.peek()) is not None and ahead.upper() == "ROOT":
         tokens.next("ROOT")
         joint(-1)
     if not names:
@@ -287,9 +287,15 @@ def load_bvh(path: str | Path, scale: float = 1.0) -> tuple[Skeleton, Animation,
 
 
 def _skeleton(names: Sequence[str], parents: Sequence[int], rest: np.ndarray) -> Skeleton:
-    sk = Skeleton(tuple(names), np.array(parents, np.int32), rest, None, None, None)
+    """The skeleton of BVH offsets `rest` (J, 3): identity rest rotations, unit scales, bound
+    at its rest pose."""
+    j = len(names)
+    rotations = np.tile([0.0, 0.0, 0.0, 1.0], (j, 1))
+    scales = np.ones((j, 3))
+    sk = Skeleton(tuple(names), np.array(parents, np.int32), rest, rotations, scales,
+                  np.tile(np.eye(4), (j, 1, 1)))  # fmt: skip
     bind = forward_kinematics(sk, sk.rest_rotations)
-    return Skeleton(sk.names, sk.parents, rest, None, None, np.linalg.inv(bind))
+    return Skeleton(sk.names, sk.parents, rest, rotations, scales, np.linalg.inv(bind))
 
 
 def _is_end_site(skeleton: Skeleton, j: int) -> bool:

@@ -11,12 +11,16 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
 from rig.character import Character, SkinnedMesh
 from rig.errors import FormatError
 from rig.skeleton import Skeleton
+
+if TYPE_CHECKING:
+    import trimesh
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off")
 SAVE_SUFFIXES = (".obj", ".ply", ".glb")
@@ -111,7 +115,8 @@ def read_mesh(path: str | Path, group: str | None = None) -> tuple[np.ndarray, n
         import trimesh
 
         try:
-            mesh = trimesh.load(str(path), force="mesh", process=False)
+            # force="mesh": a Trimesh (a scene is concatenated into one)
+            mesh = cast("trimesh.Trimesh", trimesh.load(str(path), force="mesh", process=False))
         except Exception as exc:  # trimesh raises many types on bad input
             raise FormatError(f"{path}: cannot read the mesh ({exc})") from None
         positions = np.asarray(mesh.vertices, dtype=np.float64)

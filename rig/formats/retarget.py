@@ -96,10 +96,10 @@ def _plain(name: str) -> str:
 def match_joints(source: Skeleton, target: Skeleton) -> dict[int, int]:
     """{target joint index: source joint index} by exact names, then the alias table (each
     source joint used at most once)."""
-    src = {}
+    src: dict[str, int] = {}
     for i, n in enumerate(source.names):
         src.setdefault(_plain(n), i)
-    tgt = {}
+    tgt: dict[str, int] = {}
     for i, n in enumerate(target.names):
         tgt.setdefault(_plain(n), i)
     used: set[int] = set()
@@ -155,12 +155,12 @@ def find_joints(skeleton: Skeleton, keys: tuple[str, ...] = FOOT_KEYS) -> dict[s
     pool: dict[str, int] = {}
     for i, n in enumerate(skeleton.names):
         pool.setdefault(_plain(n), i)
-    out = {}
+    out: dict[str, int] = {}
     for key in keys:
         for candidate in ALIASES.get(key, [key]):
-            i = pool.get(candidate.lower())
-            if i is not None:
-                out[key] = i
+            joint = pool.get(candidate.lower())
+            if joint is not None:
+                out[key] = joint
                 break
     return out
 

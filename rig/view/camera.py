@@ -53,6 +53,12 @@ class OrbitCamera:
     aspect: float = 16.0 / 9.0
     min_distance: float = 0.05
     max_distance: float = 1000.0
+    # view_projection_bytes() and eye_tuple() of the camera state `_cache_state`
+    _cache_state: tuple | None = field(default=None, init=False, repr=False, compare=False)
+    _cache_vp: bytes = field(default=b"", init=False, repr=False, compare=False)
+    _cache_eye: tuple[float, float, float] = field(
+        default=(0.0, 0.0, 0.0), init=False, repr=False, compare=False
+    )
 
     def frame(self, lower: np.ndarray, upper: np.ndarray, margin: float = 1.15) -> None:
         """Aim at the centre of the box (lower (3,), upper (3,)) from far enough to see all of it."""
@@ -92,10 +98,11 @@ class OrbitCamera:
     def view_projection_bytes(self) -> bytes:
         """view_projection() as GLSL mat4 bytes, recomputed only when the camera moved."""
         state = self._state()
-        if getattr(self, "_cache_state", None) != state:
+        if self._cache_state != state:
             self._cache_state = state
             self._cache_vp = gl_bytes(self.view_projection())
-            self._cache_eye = tuple(float(x) for x in self.eye)
+            eye = self.eye
+            self._cache_eye = (float(eye[0]), float(eye[1]), float(eye[2]))
         return self._cache_vp
 
     def eye_tuple(self) -> tuple[float, float, float]:

@@ -106,9 +106,9 @@ def _has_glyph(font, char: str, notdef: tuple) -> bool:
 def build_font_atlas(size_px: int = 14, font=None) -> FontAtlas:
     """Render CHARSET with `font` (default: see the module doc) into an atlas; characters
     the font lacks map to the replacement glyph, a hollow box drawn into the atlas."""
-    from PIL import Image, ImageDraw
+    from PIL import Image, ImageDraw, ImageFont
 
-    path = getattr(font, "path", None)
+    path = font.path if isinstance(font, ImageFont.FreeTypeFont) else None
     name = path if isinstance(path, str) else "given"  # an in-memory font has no file name
     if font is None:
         font, name = _load_font(size_px)

@@ -8,10 +8,17 @@ Never mix with `rig.view.window` in one process (EGL and GLX contexts do not coe
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from rig.character import Character
 from rig.errors import DisplayError, RigError
-from rig.view.app import FrameLoop, Viewer, ViewOptions, save_png
+from rig.view.app import Viewer, ViewOptions
+from rig.view.loop import FrameHook, FrameLoop, save_png
+
+if TYPE_CHECKING:
+    import moderngl
+
+    from rig.view.contracts import FrameClock, Playback, PoseSource, Recorder
 
 
 def create_egl_context():
@@ -20,7 +27,8 @@ def create_egl_context():
     import moderngl
 
     try:
-        return moderngl.create_standalone_context(require=330, backend="egl")
+        # (moderngl-stubs type the backend settings as dicts; moderngl takes the name)
+        return moderngl.create_standalone_context(require=330, backend="egl")  # type: ignore[arg-type]
     except Exception as exc:  # moderngl/glcontext raise plain Exceptions
         raise DisplayError(
             f"offscreen rendering needs EGL with OpenGL 3.3 ({exc}); install Mesa's EGL "
@@ -76,21 +84,21 @@ class VideoWriter:
 
 def run_offscreen(
     character: Character,
-    source,
+    source: PoseSource,
     options: ViewOptions,
     *,
-    playback=None,
-    recorder=None,
-    on_frame=None,
-    ctx=None,
-) -> dict:
+    playback: Playback | None = None,
+    recorder: Recorder | None = None,
+    on_frame: FrameHook | None = None,
+    ctx: moderngl.Context | None = None,
+) -> dict[str, Any]:
     """Draw options.frames frames (or for options.exit_after seconds; 60 frames if neither) at
     options.size, paced to options.fps (None: 60; 0: as fast as possible). on_frame(i, viewer) is
     called before each frame (tests drive the simulated armature from it). Returns the stats.
 
-    Playback is frame-exact when the controller offers a frame clock (`use_frame_clock(fps)`
-    returning True, then `sync()` before each frame, `advance_frame()` after it and
-    `clock_ns()` as the source's "now"): frame k shows position + k * speed / fps whatever
+    Playback is frame-exact when its frame clock (`rig.view.contracts.FrameClock`) takes it
+    (`use_frame_clock(fps)` returns True; then `sync()` before each frame, `advance_frame()`
+    after it and `clock_ns()` as the source's "now"): frame k shows position + k * speed / fps whatever
     the wall clock does, unpaced, so a video or snapshot is the same in every run; the HUD
     then runs its timers on frames drawn and shows nothing measured on the wall clock."""
     own_ctx = ctx is None
@@ -102,9 +110,8 @@ def run_offscreen(
     viewer = Viewer(ctx, character, source, options, playback=playback, recorder=recorder)
     finish = gil_free_finish(ctx)
     clock_fps = float(options.fps) if options.fps else 60.0  # None and 0: a 60 fps video
-    frame_clock = None
-    use_frame_clock = getattr(playback, "use_frame_clock", None)
-    if callable(use_frame_clock) and use_frame_clock(clock_fps):
+    frame_clock: FrameClock | None = None
+    if playback is not None and playback.use_frame_clock(clock_fps):
         frame_clock = playback
     loop = FrameLoop(options, default_frames=60, paced=frame_clock is None)
     if frame_clock is not None:

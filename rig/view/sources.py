@@ -1,24 +1,32 @@
 """Pose sources for the viewer when no device drives it: the rest pose, or an animation clip
-played back (with the playback-controller interface the viewer's timeline drives); and
-`ReplayPlayback`, the controller of a take replayed through the driver (`rig play`), which plays
-frame-exact offscreen.
+played back (also the `Playback` the viewer's timeline drives); and `ReplayPlayback`, the
+`Playback` of a take replayed through the driver (`rig play`), frame-exact offscreen.
 
-A pose source has `update(now_ns=None) -> frame`, where the frame has `joint_world (J, 4, 4)`,
-`palette (J, 4, 4) float32`, `palette_dq (J, 8) float32` and may have `status` and `sample`
-(None here). `rig.live.LivePipeline` is the device-driven pose source with the same shape.
+They are `rig.view.contracts.PoseSource`s returning `PoseFrame`s (status and sample None:
+no device); `rig.live.LivePipeline` is the device-driven pose source.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from rig.animation import Animation
 from rig.character import Character
+from rig.errors import RigError
 from rig.skeleton import forward_kinematics, skinning_palette
 from rig.transforms import dq_from_matrix
+
+if TYPE_CHECKING:
+    from device.recording import ReplayTransport
+    from device.transport import TransportInfo
+    from rig.live.status import LiveStatus
+    from rig.view.contracts import TimedSample
 
 
 @dataclass
@@ -29,11 +37,16 @@ class PoseFrame:
     joint_world: np.ndarray
     palette: np.ndarray
     palette_dq: np.ndarray
-    status: object | None = None
-    sample: object | None = None
+    status: LiveStatus | None = None
+    sample: TimedSample | None = None
 
 
-def pose_frame(character: Character, rotations, translations=None, scales=None) -> PoseFrame:
+def pose_frame(
+    character: Character,
+    rotations: np.ndarray,
+    translations: np.ndarray | None = None,
+    scales: np.ndarray | None = None,
+) -> PoseFrame:
     """FK + palette of a local pose: rotations (J, 4), translations (J, 3), scales (J, 3)."""
     sk = character.skeleton
     joint_world = forward_kinematics(sk, rotations, translations, scales)
@@ -58,11 +71,15 @@ class RestPoseSource:
 
 class AnimationSource:
     """Plays one of the character's animations on the wall clock, or frame-exact offscreen
-    (`use_frame_clock`: frame k is at k * speed / fps); also a playback controller (paused,
-    pause/resume/toggle_pause, step, seek, speed, position_s, duration_s, loop)."""
+    (`use_frame_clock`: frame k is at k * speed / fps); also its `Playback` (step: one frame
+    of `fps`)."""
+
+    # A clip has no recorded samples, and no take time to pass the source (the wall clock).
+    sample_rate_hz: float | None = None
+    source_clock_ns: Callable[[], int] | None = None
 
     def __init__(
-        self, character: Character, animation, loop: bool = True, fps: float = 30.0
+        self, character: Character, animation: Animation, loop: bool = True, fps: float = 30.0
     ) -> None:
         self.character = character
         self.animation = animation
@@ -104,6 +121,11 @@ class AnimationSource:
     def position_s(self) -> float:
         """Seconds since the clip's first key."""
         return self._position - self._start
+
+    @property
+    def finished(self) -> bool:
+        """Never: at its end a clip loops, or holds its last pose until a seek."""
+        return False
 
     def pause(self) -> None:
         self.paused = True
@@ -153,14 +175,14 @@ class _HandledBarrier:
     first asks the replay without waiting; only when that finds nothing does it note the
     ticket it started with and then wait as the driver asked."""
 
-    def __init__(self, inner) -> None:
+    def __init__(self, inner: ReplayTransport) -> None:
         self.inner = inner
         self._cond = threading.Condition()
         self._ticket = 0  # bumped by wait_handled() once the bytes to wait for are queued
         self._idle = 0  # the newest ticket a read found nothing left at
 
     @property
-    def info(self):
+    def info(self) -> TransportInfo:
         return self.inner.info
 
     def open(self) -> None:
@@ -193,27 +215,6 @@ class _HandledBarrier:
             return self._cond.wait_for(lambda: self._idle >= ticket, timeout_s)
 
 
-def take_sample_rate(take, samples: int = 1000) -> float:
-    """The recorded sample rate (Hz) of a device.recording.Take, from the device clock of its
-    first `samples` SAMPLEs (host times bunch up: one read stamps many frames alike); 0.0
-    when it holds fewer than two."""
-    from device.messages import SAMPLE_HEAD, MessageType
-
-    kind = bytes([MessageType.SAMPLE])
-    times: list[int] = []
-    for _, payload in take.iter_frames(take.start_ns):
-        if payload[:1] == kind and len(payload) >= SAMPLE_HEAD.size:
-            t_us = SAMPLE_HEAD.unpack_from(payload)[2]
-            if times and t_us < times[-1]:
-                break  # the device rebooted: its clock restarted
-            times.append(t_us)
-            if len(times) >= samples:
-                break
-    if len(times) < 2 or times[-1] <= times[0]:
-        return 0.0
-    return (len(times) - 1) / ((times[-1] - times[0]) * 1e-6)
-
-
 class ReplayPlayback:
     """The playback controller of `rig play` (the viewer's `playback=`): a take replayed by a
     device.recording.ReplayTransport through the real Driver and LivePipeline.
@@ -239,14 +240,20 @@ class ReplayPlayback:
     """
 
     def __init__(
-        self, transport, frame_exact: bool = False, fps: float = 60.0, paused: bool = False
+        self,
+        transport: ReplayTransport,
+        frame_exact: bool = False,
+        fps: float = 60.0,
+        paused: bool = False,
     ) -> None:
         self.transport = transport
         self.take = transport.take
         self.link = _HandledBarrier(transport)
         self.frame_exact = bool(frame_exact)
         self.fps = float(fps) if fps and fps > 0 else 60.0
-        self.sample_rate_hz = take_sample_rate(self.take)
+        from device.recording import recorded_sample_rate_hz
+
+        self.sample_rate_hz = recorded_sample_rate_hz(self.take)  # the device clock's rate
         self._start_ns = int(self.take.start_ns)
         self._duration_ns = max(0, int(self.take.end_ns) - self._start_ns)
         self._paused = bool(paused)
@@ -258,13 +265,13 @@ class ReplayPlayback:
         # rounded frame periods, which would drift off the frame grid): rebased on any change.
         self._base_ns = self._position_ns
         self._ticks = 0
-        self._frames = None
+        self._frames: Iterator[int] = iter(())
         self._next_ns: int | None = None
         self._show_one = True
         self._wait_s = 5.0  # for the driver to handle a frame's samples (see _wait)
         self._reset_cursor(self._position_ns)
 
-    def transport_factory(self):
+    def transport_factory(self) -> _HandledBarrier:
         """The Driver's transport factory: the same replay on every (re)connect."""
         return self.link
 
@@ -284,7 +291,10 @@ class ReplayPlayback:
             return self._start_ns + self._position_ns
         return self._start_ns + int(round(self.transport.position_s * 1e9))
 
-    source_clock_ns = clock_ns
+    @property
+    def source_clock_ns(self) -> Callable[[], int]:
+        """`clock_ns`: the pose source's "now" in a window too."""
+        return self.clock_ns
 
     def prime(self) -> None:
         """Show the pose at the current position now (the first frame, paused or not)."""
@@ -350,8 +360,6 @@ class ReplayPlayback:
     def speed(self, value: float) -> None:
         value = float(value)
         if not value > 0:
-            from rig.errors import RigError
-
             raise RigError(f"replay speed must be > 0 (got {value})")
         if self.frame_exact:
             self._rebase()
@@ -398,16 +406,16 @@ class ReplayPlayback:
         self._paused = True
         if n >= 0:
             emitted = 0
-            last = None
+            last_ns = 0  # the host time of the last sample emitted
             while emitted < n and self._next_ns is not None:
-                last = self._next_ns
+                last_ns = self._next_ns
                 self._advance_cursor()
                 emitted += 1
             self._show_one = False
             if emitted:
                 self.transport.step(emitted)
                 self._wait()  # drawn next: the stepped-to sample, whatever the load
-                self._position_ns = last - self._start_ns
+                self._position_ns = last_ns - self._start_ns
                 self._finished = False
                 self._rebase()
             return
@@ -447,11 +455,13 @@ class ReplayPlayback:
     def _reset_cursor(self, position_ns: int) -> None:
         """The SAMPLE times from `position_ns` on: the replay's own cursor after a seek there
         (ReplayTransport.step(n) emits the next n SAMPLEs and the frames between them)."""
-        from device.messages import MessageType
+        from device.messages import MessageType, message_type
 
-        kind = bytes([MessageType.SAMPLE])
+        sample = MessageType.SAMPLE
         self._frames = (
-            t for t, p in self.take.iter_frames(self._start_ns + position_ns) if p[:1] == kind
+            t
+            for t, p in self.take.iter_frames(self._start_ns + position_ns)
+            if message_type(p) == sample
         )
         self._advance_cursor()
 

@@ -8,10 +8,15 @@ GLX contexts do not coexist (tests run window tests in a subprocess).
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING, Any
 
 from rig.character import Character
 from rig.errors import DisplayError
-from rig.view.app import FrameLoop, Viewer, ViewOptions, save_png
+from rig.view.app import Viewer, ViewOptions
+from rig.view.loop import FrameHook, FrameLoop, save_png
+
+if TYPE_CHECKING:
+    from rig.view.contracts import Playback, PoseSource, Recorder
 
 BACKENDS = ("glfw", "pyglet")
 
@@ -81,14 +86,14 @@ def _key_names(window) -> dict:
 
 def run_window(
     character: Character,
-    source,
+    source: PoseSource,
     options: ViewOptions,
     *,
-    playback=None,
-    recorder=None,
-    on_frame=None,
-    window=None,
-) -> dict:
+    playback: Playback | None = None,
+    recorder: Recorder | None = None,
+    on_frame: FrameHook | None = None,
+    window: Any = None,
+) -> dict[str, Any]:
     """Open a window and run the live loop until it is closed (or options.frames /
     options.exit_after); returns the stats (written to options.stats if set)."""
     window = window or create_window(options)
@@ -117,7 +122,7 @@ def run_window(
         sx, sy = scale()
         states = window.mouse_states
         button = 1 if states.left else 2 if states.right else 3
-        shift = bool(getattr(window.modifiers, "shift", False))
+        shift = bool(window.modifiers.shift)
         viewer.mouse_drag(x * sx, y * sy, dx * sx, dy * sy, button, shift)
 
     def on_scroll(x_offset, y_offset) -> None:

@@ -43,26 +43,65 @@ from device.messages import (
 )
 from device.transport import TransportInfo
 
-IDENTITY_PORT = PortInfo((0, 0, 0, 16384), (0, 50, 0))
+IDENTITY_PORT = PortInfo(rotation_q14=(0, 0, 0, 16384), offset_mm=(0, 50, 0))
 
 
 def small_tree() -> list[ModuleInfo]:
     """hub(2 ports) -> [port 0: twist -> bend -> terminal, port 1: twist-universal-twist]."""
     g = 0
     return [
-        ModuleInfo(g, 0, 0x100, 0, 0, 0xFF, (), (IDENTITY_PORT, IDENTITY_PORT)),
-        ModuleInfo(g, 1, 0x201, 1, 0x100, 0, (AxisInfo(1, 14, 100, 1),), (IDENTITY_PORT,)),
-        ModuleInfo(g, 2, 0x202, 2, 0x201, 0, (AxisInfo(0, 12, 4000, -1),), (IDENTITY_PORT,)),
-        ModuleInfo(g, 3, 0x600, 6, 0x202, 0, (), ()),
         ModuleInfo(
-            g,
-            4,
-            0x401,
-            4,
-            0x100,
-            1,
-            tuple(AxisInfo(a, 14, 8192, 1) for a in (1, 0, 2, 1)),
-            (IDENTITY_PORT,),
+            generation=g,
+            index=0,
+            module_id=0x100,
+            kind=0,
+            parent_id=0,
+            parent_port=0xFF,
+            axes=(),
+            ports=(IDENTITY_PORT, IDENTITY_PORT),
+        ),
+        ModuleInfo(
+            generation=g,
+            index=1,
+            module_id=0x201,
+            kind=1,
+            parent_id=0x100,
+            parent_port=0,
+            axes=(AxisInfo(axis=1, resolution_bits=14, zero_counts=100, polarity=1),),
+            ports=(IDENTITY_PORT,),
+        ),
+        ModuleInfo(
+            generation=g,
+            index=2,
+            module_id=0x202,
+            kind=2,
+            parent_id=0x201,
+            parent_port=0,
+            axes=(AxisInfo(axis=0, resolution_bits=12, zero_counts=4000, polarity=-1),),
+            ports=(IDENTITY_PORT,),
+        ),
+        ModuleInfo(
+            generation=g,
+            index=3,
+            module_id=0x600,
+            kind=6,
+            parent_id=0x202,
+            parent_port=0,
+            axes=(),
+            ports=(),
+        ),
+        ModuleInfo(
+            generation=g,
+            index=4,
+            module_id=0x401,
+            kind=4,
+            parent_id=0x100,
+            parent_port=1,
+            axes=tuple(
+                AxisInfo(axis=a, resolution_bits=14, zero_counts=8192, polarity=1)
+                for a in (1, 0, 2, 1)
+            ),
+            ports=(IDENTITY_PORT,),
         ),
     ]
 
@@ -70,8 +109,26 @@ def small_tree() -> list[ModuleInfo]:
 def arm_subtree() -> list[ModuleInfo]:
     """A subtree to hot-plug on the TUT's port: bend -> twist."""
     return [
-        ModuleInfo(0, 0, 0x701, 2, 0x401, 0, (AxisInfo(2, 14, 0, 1),), (IDENTITY_PORT,)),
-        ModuleInfo(0, 0, 0x702, 1, 0x701, 0, (AxisInfo(1, 14, 0, 1),), (IDENTITY_PORT,)),
+        ModuleInfo(
+            generation=0,
+            index=0,
+            module_id=0x701,
+            kind=2,
+            parent_id=0x401,
+            parent_port=0,
+            axes=(AxisInfo(axis=2, resolution_bits=14, zero_counts=0, polarity=1),),
+            ports=(IDENTITY_PORT,),
+        ),
+        ModuleInfo(
+            generation=0,
+            index=0,
+            module_id=0x702,
+            kind=1,
+            parent_id=0x701,
+            parent_port=0,
+            axes=(AxisInfo(axis=1, resolution_bits=14, zero_counts=0, polarity=1),),
+            ports=(IDENTITY_PORT,),
+        ),
     ]
 
 
@@ -152,16 +209,40 @@ class FakeArmature:
 
     def _emit_topology(self) -> None:
         g = self.generation
-        self._emit(TopologyBegin(g, len(self.modules), self.channel_count))
+        self._emit(
+            TopologyBegin(
+                generation=g, module_count=len(self.modules), channel_count=self.channel_count
+            )
+        )
         for i, m in enumerate(self.modules):
             self._emit(
-                ModuleInfo(g, i, m.module_id, m.kind, m.parent_id, m.parent_port, m.axes, m.ports)
+                ModuleInfo(
+                    generation=g,
+                    index=i,
+                    module_id=m.module_id,
+                    kind=m.kind,
+                    parent_id=m.parent_id,
+                    parent_port=m.parent_port,
+                    axes=m.axes,
+                    ports=m.ports,
+                )
             )
-        self._emit(TopologyEnd(g, len(self.modules)))
+        self._emit(TopologyEnd(generation=g, module_count=len(self.modules)))
 
     def _hello(self) -> Hello:
         major, minor = self.protocol
-        return Hello(major, minor, 0, 1, 0, 0x100, self.max_rate_hz, 0, self.serial_number, "fake")
+        return Hello(
+            protocol_major=major,
+            protocol_minor=minor,
+            firmware_major=0,
+            firmware_minor=1,
+            firmware_patch=0,
+            hub_id=0x100,
+            max_rate_hz=self.max_rate_hz,
+            transport=0,
+            serial_number=self.serial_number,
+            device_name="fake",
+        )
 
     def _handle(self, msg: object) -> None:
         self.received.append(msg)
@@ -186,7 +267,7 @@ class FakeArmature:
         elif isinstance(msg, StopStream):
             self.streaming = False
         elif isinstance(msg, Ping):
-            self._emit(Pong(msg.ping_token, self._now_us()))
+            self._emit(Pong(token=msg.ping_token, device_time_us=self._now_us()))
         elif isinstance(msg, ZeroCalibrate):
             ids = [m.module_id for m in self.modules]
             if msg.module_id != 0xFFFFFFFF and msg.module_id not in ids:
@@ -195,7 +276,7 @@ class FakeArmature:
                 self._zero(msg.module_id)
         else:
             return
-        self._emit(AckMsg(int(msg.TYPE), token, int(status)))
+        self._emit(AckMsg(command_type=int(msg.TYPE), token=token, status=int(status)))
         if isinstance(msg, ZeroCalibrate) and status == AckStatus.OK:
             self.generation = (self.generation + 1) & 0xFFFF
             self._emit_topology()
@@ -207,12 +288,24 @@ class FakeArmature:
             axes = m.axes
             if module_id in (0xFFFFFFFF, m.module_id):
                 axes = tuple(
-                    AxisInfo(a.axis, a.resolution_bits, counts[offset + k], a.polarity)
+                    AxisInfo(
+                        axis=a.axis,
+                        resolution_bits=a.resolution_bits,
+                        zero_counts=counts[offset + k],
+                        polarity=a.polarity,
+                    )
                     for k, a in enumerate(m.axes)
                 )
             out.append(
                 ModuleInfo(
-                    0, m.index, m.module_id, m.kind, m.parent_id, m.parent_port, axes, m.ports
+                    generation=0,
+                    index=m.index,
+                    module_id=m.module_id,
+                    kind=m.kind,
+                    parent_id=m.parent_id,
+                    parent_port=m.parent_port,
+                    axes=axes,
+                    ports=m.ports,
                 )
             )
             offset += len(m.axes)
@@ -234,12 +327,12 @@ class FakeArmature:
                 sequence = self.sequence_fn(self._produced) & 0xFFFFFFFF
             self._produced += 1
             msg = SampleMessage(
-                sequence,
-                self._now_us(),
-                self.generation,
-                0,
-                self.counts(),
-                tuple(i == 0 for i in range(c)),
+                sequence=sequence,
+                device_time_us=self._now_us(),
+                topology_generation=self.generation,
+                flags=0,
+                counts=self.counts(),
+                faults=tuple(i == 0 for i in range(c)),
             )
             self.sent_samples.append(msg)
             self._emit(msg)
@@ -268,7 +361,7 @@ class FakeArmature:
         """`count` LOG messages (a flood, for count in the thousands)."""
         with self._cond:
             for _ in range(count):
-                self._emit(Log(level, text))
+                self._emit(Log(level=level, text=text))
 
     def announce(
         self, serial_number: str | None = None, protocol: tuple[int, int] | None = None
@@ -304,13 +397,26 @@ class FakeArmature:
             insert_at = parent_index + 1
             self.modules[insert_at:insert_at] = subtree
             self.modules = [
-                ModuleInfo(0, i, m.module_id, m.kind, m.parent_id, m.parent_port, m.axes, m.ports)
+                ModuleInfo(
+                    generation=0,
+                    index=i,
+                    module_id=m.module_id,
+                    kind=m.kind,
+                    parent_id=m.parent_id,
+                    parent_port=m.parent_port,
+                    axes=m.axes,
+                    ports=m.ports,
+                )
                 for i, m in enumerate(self.modules)
             ]
             self.generation = (self.generation + 1) & 0xFFFF
             self._emit(
                 Attached(
-                    self.generation, root.module_id, root.parent_id, root.parent_port, len(subtree)
+                    generation=self.generation,
+                    module_id=root.module_id,
+                    parent_id=root.parent_id,
+                    parent_port=root.parent_port,
+                    subtree_size=len(subtree),
                 )
             )
             self._emit_topology()
@@ -319,14 +425,27 @@ class FakeArmature:
         with self._cond:
             removed = [m for m in self.modules if m.module_id in module_ids]
             self.modules = [
-                ModuleInfo(0, i, m.module_id, m.kind, m.parent_id, m.parent_port, m.axes, m.ports)
+                ModuleInfo(
+                    generation=0,
+                    index=i,
+                    module_id=m.module_id,
+                    kind=m.kind,
+                    parent_id=m.parent_id,
+                    parent_port=m.parent_port,
+                    axes=m.axes,
+                    ports=m.ports,
+                )
                 for i, m in enumerate(m for m in self.modules if m.module_id not in module_ids)
             ]
             self.generation = (self.generation + 1) & 0xFFFF
             root = removed[0]
             self._emit(
                 Detached(
-                    self.generation, root.module_id, root.parent_id, root.parent_port, len(removed)
+                    generation=self.generation,
+                    module_id=root.module_id,
+                    parent_id=root.parent_id,
+                    parent_port=root.parent_port,
+                    subtree_size=len(removed),
                 )
             )
             self._emit_topology()

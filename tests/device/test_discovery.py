@@ -17,8 +17,9 @@ from device.discovery import (
     list_devices,
     open_transport,
 )
-from device.driver import Connected, Disconnected, Driver, Reconnected
+from device.driver import Driver
 from device.errors import PortNotFoundError
+from device.events import Connected, Disconnected, Reconnected
 from device.transport import HidTransport, SerialTransport
 
 from .fakes import FakeArmature, PtyBridge

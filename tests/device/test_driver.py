@@ -8,15 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from device.driver import (
-    Connected,
-    Disconnected,
-    Driver,
-    Reconnected,
-    Sample,
-    TopologyChanged,
-)
+from device.driver import Driver
 from device.errors import DeviceError, HandshakeError, PortNotFoundError, ProtocolVersionError
+from device.events import Connected, Disconnected, Reconnected, TopologyChanged
 from device.framing import encode_frame
 from device.messages import (
     MessageType,
@@ -27,6 +21,7 @@ from device.messages import (
     decode_message,
     encode_message,
 )
+from device.records import Sample
 
 from .fakes import FakeArmature, arm_subtree, known_counts
 
@@ -124,6 +119,8 @@ def test_listeners_see_frames_and_samples(device: FakeArmature) -> None:
 def test_unplug_replug_reconnects_and_reports_gap(device: FakeArmature) -> None:
     with Driver(device.transport, rate_hz=500) as driver:
         next_event(driver, Connected)
+        sequences: list[int] = []
+        driver.add_sample_listener(lambda s: sequences.append(s.sequence))
         wait_for(lambda: driver.stats().samples > 20, what="samples")
         device.unplug()
         gone = next_event(driver, Disconnected)
@@ -132,11 +129,17 @@ def test_unplug_replug_reconnects_and_reports_gap(device: FakeArmature) -> None:
         device.replug()
         back = next_event(driver, Reconnected)
         assert 0.25 < back.gap_s < 3.0
-        assert back.lost_samples >= 0
         before = driver.stats().samples
         wait_for(lambda: driver.stats().samples > before + 20, what="samples after reconnect")
         stats = driver.stats()
         assert stats.reconnects == 1 and stats.connected
+    # The fake keeps its sequence across the replug (the same boot) and streams nothing while
+    # unplugged, so the loss is exact: what the unplug cut off in flight, the jump (if any) in
+    # the sequence of what arrived.
+    jumps = [(a, b) for a, b in zip(sequences, sequences[1:], strict=False) if b != a + 1]
+    assert len(jumps) <= 1
+    assert back.lost_samples == sum(b - a - 1 for a, b in jumps)
+    assert stats.lost_in_reconnects == back.lost_samples
 
 
 def test_hot_plug_reports_topology_change(device: FakeArmature) -> None:
@@ -182,7 +185,13 @@ def test_resynchronises_after_garbage(device: FakeArmature) -> None:
 def test_stale_samples_are_counted_not_delivered(device: FakeArmature) -> None:
     with Driver(device.transport, rate_hz=100) as driver:
         wait_for(lambda: driver.stats().samples > 2)
-        bogus = SampleMessage(123, 1, 99, 0, (1, 2, 3, 4, 5, 6))
+        bogus = SampleMessage(
+            sequence=123,
+            device_time_us=1,
+            topology_generation=99,
+            flags=0,
+            counts=(1, 2, 3, 4, 5, 6),
+        )
         device.inject(encode_frame(encode_message(bogus)))
         wait_for(lambda: driver.stats().stale >= 1, what="stale")
         assert all(s.sequence != 123 for s in [driver.latest()])
@@ -323,3 +332,42 @@ def test_paused_decoding_loses_nothing_and_keeps_arrival_times(device: FakeArmat
         assert all(decoded >= stamped for _, stamped, decoded in during)
         assert max(decoded - stamped for _, stamped, decoded in during) > 0.5 * PAUSE_MAX_S * 1e9
         assert driver.stats().dropped == 0
+
+
+def test_a_failing_listener_is_counted_logged_once_and_keeps_being_called(
+    device: FakeArmature, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A listener that raises must not freeze anything silently: every failure is counted in
+    LinkStats.listener_errors, its first traceback logged (once per listener), and samples
+    keep flowing to it, to the other listeners and to latest()."""
+    calls = {"sample": 0, "frame": 0}
+    good: list[Sample] = []
+
+    def bad_sample(sample: Sample) -> None:
+        calls["sample"] += 1
+        raise ValueError("sample listener bug")
+
+    def bad_frame(frame: bytes, host_time_ns: int) -> None:
+        calls["frame"] += 1
+        raise RuntimeError("frame listener bug")
+
+    with Driver(device.transport, rate_hz=500) as driver:
+        next_event(driver, Connected)
+        driver.add_sample_listener(bad_sample)
+        driver.add_frame_listener(bad_frame)
+        driver.add_sample_listener(good.append)
+        wait_for(lambda: len(good) > 50, what="samples past the failing listeners")
+        latest = driver.latest()
+    stats = driver.stats()  # stopped: no listener call is in flight any more
+    assert calls["sample"] > 50 and calls["frame"] > 50
+    assert stats.listener_errors == calls["sample"] + calls["frame"]
+    assert stats.to_json()["listener_errors"] == stats.listener_errors
+    logged = [r for r in caplog.records if "listener" in r.getMessage()]
+    assert len(logged) == 2  # the first failure of each listener, with its traceback
+    assert {r.exc_info[0] for r in logged if r.exc_info} == {ValueError, RuntimeError}
+    assert any(s is latest for s in good)  # latest() kept moving, the good listener too
+
+
+def test_records_are_keyword_only() -> None:
+    with pytest.raises(TypeError, match="positional"):
+        Sample(1, 2, 3, 4, None, None, None, 0)  # type: ignore[misc]

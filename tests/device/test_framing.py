@@ -214,12 +214,12 @@ def test_feed_batch_decodes_samples_in_bulk() -> None:
     rng = np.random.default_rng(5)
     msgs = [
         SampleMessage(
-            i,
-            1000 * i,
-            3,
-            i % 8,
-            tuple(int(x) for x in rng.integers(0, 16384, 48)),
-            tuple(bool(x) for x in rng.random(48) < 0.1),
+            sequence=i,
+            device_time_us=1000 * i,
+            topology_generation=3,
+            flags=i % 8,
+            counts=tuple(int(x) for x in rng.integers(0, 16384, 48)),
+            faults=tuple(bool(x) for x in rng.random(48) < 0.1),
         )
         for i in range(300)
     ]

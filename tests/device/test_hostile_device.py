@@ -14,28 +14,31 @@ import queue
 import random
 import threading
 import time
+from dataclasses import replace
 
 import pytest
 
-from device.driver import (
+from device.driver import Driver
+from device.errors import DeviceBusyError, HandshakeError, ProtocolVersionError
+from device.events import (
     EVENT_QUEUE_MAX,
-    LOG_LINES_PER_S,
     Connected,
     DeviceLog,
     Disconnected,
-    Driver,
     EventQueue,
     Reconnected,
     TopologyChanged,
 )
-from device.errors import DeviceBusyError, HandshakeError, ProtocolVersionError
+from device.link_stats import LOG_LINES_PER_S
 from device.messages import (
-    SAMPLE_HEAD,
     AckStatus,
     AxisInfo,
     MessageType,
     ModuleInfo,
+    SampleMessage,
     StartStream,
+    decode_message,
+    encode_message,
 )
 from device.transport import HidTransport
 
@@ -100,30 +103,76 @@ def test_topology_flood_without_a_consumer_stays_bounded() -> None:
 
 def _dangling(mods: list[ModuleInfo]) -> None:
     m = mods[2]
-    mods[2] = ModuleInfo(0, 2, 0x202, m.kind, 0x999, 0, m.axes, m.ports)
+    mods[2] = ModuleInfo(
+        generation=0,
+        index=2,
+        module_id=0x202,
+        kind=m.kind,
+        parent_id=0x999,
+        parent_port=0,
+        axes=m.axes,
+        ports=m.ports,
+    )
 
 
 def _cycle(mods: list[ModuleInfo]) -> None:
     a, b = mods[1], mods[2]  # twist 0x201 -> bend 0x202 -> twist 0x201
-    mods[1] = ModuleInfo(0, 1, 0x201, a.kind, 0x202, 0, a.axes, a.ports)
-    mods[2] = ModuleInfo(0, 2, 0x202, b.kind, 0x201, 0, b.axes, b.ports)
+    mods[1] = ModuleInfo(
+        generation=0,
+        index=1,
+        module_id=0x201,
+        kind=a.kind,
+        parent_id=0x202,
+        parent_port=0,
+        axes=a.axes,
+        ports=a.ports,
+    )
+    mods[2] = ModuleInfo(
+        generation=0,
+        index=2,
+        module_id=0x202,
+        kind=b.kind,
+        parent_id=0x201,
+        parent_port=0,
+        axes=b.axes,
+        ports=b.ports,
+    )
 
 
 def _duplicate(mods: list[ModuleInfo]) -> None:
     m = mods[4]
-    mods[4] = ModuleInfo(0, 4, 0x201, m.kind, 0x100, 1, m.axes, m.ports)
+    mods[4] = ModuleInfo(
+        generation=0,
+        index=4,
+        module_id=0x201,
+        kind=m.kind,
+        parent_id=0x100,
+        parent_port=1,
+        axes=m.axes,
+        ports=m.ports,
+    )
 
 
 def _bend_with_three_axes(mods: list[ModuleInfo]) -> None:
     m = mods[2]
-    mods[2] = ModuleInfo(0, 2, 0x202, m.kind, 0x201, 0, (AxisInfo(0, 12, 0, 1),) * 3, m.ports)
+    mods[2] = ModuleInfo(
+        generation=0,
+        index=2,
+        module_id=0x202,
+        kind=m.kind,
+        parent_id=0x201,
+        parent_port=0,
+        axes=(AxisInfo(axis=0, resolution_bits=12, zero_counts=0, polarity=1),) * 3,
+        ports=m.ports,
+    )
 
 
 def _nine_axes(payload: bytes) -> bytes:
     """MODULE index 1 announcing 9 axes (axis_count is byte 14): it passes the CRC, since the
     device framed it so, and the decoder refuses it."""
-    if payload[0] == MessageType.MODULE and payload[3] == 1:
-        return payload[:14] + b"\x09" + payload[15:]
+    msg = decode_message(payload)
+    if isinstance(msg, ModuleInfo) and msg.index == 1:
+        return payload[:14] + b"\x09" + payload[15:]  # no codec writes it: by hand
     return payload
 
 
@@ -331,11 +380,10 @@ def test_impossible_latencies_are_rejected(shift_s: float) -> None:
     shift_us = int(shift_s * 1e6)
 
     def shift(payload: bytes) -> bytes:
-        if payload[0] != MessageType.SAMPLE:
+        msg = decode_message(payload)
+        if not isinstance(msg, SampleMessage):
             return payload
-        head = list(SAMPLE_HEAD.unpack_from(payload))
-        head[2] += shift_us
-        return SAMPLE_HEAD.pack(*head) + payload[SAMPLE_HEAD.size :]
+        return encode_message(replace(msg, device_time_us=msg.device_time_us + shift_us))
 
     device.payload_filter = shift
     with Driver(device.transport, rate_hz=1000) as driver:

@@ -37,10 +37,15 @@ from device.messages import (
     TopologyEnd,
     ZeroCalibrate,
     decode_message,
+    decode_sample_batch,
     decode_sample_fields,
+    decode_sample_payloads,
+    decode_samples_of_layout,
     encode_message,
     message_from_json,
     message_to_json,
+    message_type,
+    message_types,
     sample_payload_size,
 )
 
@@ -62,59 +67,92 @@ def text(max_bytes: int) -> st.SearchStrategy[str]:
 def axes(draw: st.DrawFn) -> AxisInfo:
     bits = draw(st.integers(10, 16))
     return AxisInfo(
-        draw(st.integers(0, 2)),
-        bits,
-        draw(st.integers(0, (1 << bits) - 1)),
-        draw(st.sampled_from([1, -1])),
+        axis=draw(st.integers(0, 2)),
+        resolution_bits=bits,
+        zero_counts=draw(st.integers(0, (1 << bits) - 1)),
+        polarity=draw(st.sampled_from([1, -1])),
     )
 
 
-ports = st.builds(PortInfo, st.tuples(i16, i16, i16, i16), st.tuples(i16, i16, i16))
+ports = st.builds(
+    PortInfo, rotation_q14=st.tuples(i16, i16, i16, i16), offset_mm=st.tuples(i16, i16, i16)
+)
 
 
 @st.composite
 def samples(draw: st.DrawFn) -> SampleMessage:
     c = draw(st.integers(1, 128))
     return SampleMessage(
-        draw(u32),
-        draw(u64),
-        draw(u16),
-        draw(st.integers(0, 7)),
-        tuple(draw(st.lists(u16, min_size=c, max_size=c))),
-        tuple(draw(st.lists(st.booleans(), min_size=c, max_size=c))),
+        sequence=draw(u32),
+        device_time_us=draw(u64),
+        topology_generation=draw(u16),
+        flags=draw(st.integers(0, 7)),
+        counts=tuple(draw(st.lists(u16, min_size=c, max_size=c))),
+        faults=tuple(draw(st.lists(st.booleans(), min_size=c, max_size=c))),
     )
 
 
 host_types = st.sampled_from([int(t) for t in MessageType if t >= 0x80])
 
 messages = st.one_of(
-    st.builds(Hello, u8, u8, u8, u8, u8, u32, u16, st.integers(0, 1), text(32), text(32)),
-    st.builds(TopologyBegin, u16, st.integers(1, 64), st.integers(0, 128)),
+    st.builds(
+        Hello,
+        protocol_major=u8,
+        protocol_minor=u8,
+        firmware_major=u8,
+        firmware_minor=u8,
+        firmware_patch=u8,
+        hub_id=u32,
+        max_rate_hz=u16,
+        transport=st.integers(0, 1),
+        serial_number=text(32),
+        device_name=text(32),
+    ),
+    st.builds(
+        TopologyBegin,
+        generation=u16,
+        module_count=st.integers(1, 64),
+        channel_count=st.integers(0, 128),
+    ),
     st.builds(
         ModuleInfo,
-        u16,
-        st.integers(0, 63),
-        module_id,
-        st.integers(0, 7),
-        u32,
-        u8,
-        st.lists(axes(), max_size=4).map(tuple),
-        st.lists(ports, max_size=5).map(tuple),
+        generation=u16,
+        index=st.integers(0, 63),
+        module_id=module_id,
+        kind=st.integers(0, 7),
+        parent_id=u32,
+        parent_port=u8,
+        axes=st.lists(axes(), max_size=4).map(tuple),
+        ports=st.lists(ports, max_size=5).map(tuple),
     ),
-    st.builds(TopologyEnd, u16, st.integers(1, 64)),
+    st.builds(TopologyEnd, generation=u16, module_count=st.integers(1, 64)),
     samples(),
-    st.builds(Attached, u16, module_id, u32, u8, st.integers(1, 64)),
-    st.builds(Detached, u16, module_id, u32, u8, st.integers(1, 64)),
-    st.builds(Pong, u32, u64),
-    st.builds(Ack, host_types, u16, st.integers(0, 4)),
-    st.builds(Log, st.integers(0, 3), text(200)),
-    st.builds(HelloRequest, u16, u8, u8),
-    st.builds(StartStream, u16, u16),
-    st.builds(StopStream, u16),
-    st.builds(SetRate, u16, u16),
-    st.builds(RequestTopology, u16),
-    st.builds(ZeroCalibrate, u16, u32),
-    st.builds(Ping, u16, u32),
+    st.builds(
+        Attached,
+        generation=u16,
+        module_id=module_id,
+        parent_id=u32,
+        parent_port=u8,
+        subtree_size=st.integers(1, 64),
+    ),
+    st.builds(
+        Detached,
+        generation=u16,
+        module_id=module_id,
+        parent_id=u32,
+        parent_port=u8,
+        subtree_size=st.integers(1, 64),
+    ),
+    st.builds(Pong, token=u32, device_time_us=u64),
+    st.builds(Ack, command_type=host_types, token=u16, status=st.integers(0, 4)),
+    st.builds(Log, level=st.integers(0, 3), text=text(200)),
+    st.builds(HelloRequest, token=u16, host_protocol_major=u8, host_protocol_minor=u8),
+    st.builds(StartStream, token=u16, rate_hz=u16),
+    st.builds(StopStream, token=u16),
+    st.builds(SetRate, token=u16, rate_hz=u16),
+    st.builds(RequestTopology, token=u16),
+    st.builds(ZeroCalibrate, token=u16, module_id=u32),
+    st.builds(Ping, token=u16, ping_token=u32),
 )
 
 
@@ -205,7 +243,7 @@ def test_vector_files_are_up_to_date() -> None:
 
 
 def test_invalid_frames_are_dropped() -> None:
-    good = encode_frame(encode_message(Ping(1, 2)))
+    good = encode_frame(encode_message(Ping(token=1, ping_token=2)))
     for v in _vectors("invalid_frames.json"):
         d = FrameDecoder()
         payloads = d.feed(bytes.fromhex(v["frame_hex"]) + good)
@@ -215,7 +253,7 @@ def test_invalid_frames_are_dropped() -> None:
                 delivered.append(decode_message(p))
             except ProtocolError:
                 pass
-        assert delivered == [Ping(1, 2)], v["name"]
+        assert delivered == [Ping(token=1, ping_token=2)], v["name"]
 
 
 @pytest.mark.parametrize(
@@ -251,8 +289,8 @@ def _module(**changes) -> bytes:
         kind=1,
         parent_id=0,
         parent_port=0xFF,
-        axes=(AxisInfo(1, 14, 0, 1),),
-        ports=(PortInfo((0, 0, 0, 16384), (0, 1, 0)),),
+        axes=(AxisInfo(axis=1, resolution_bits=14, zero_counts=0, polarity=1),),
+        ports=(PortInfo(rotation_q14=(0, 0, 0, 16384), offset_mm=(0, 1, 0)),),
     )
     fields.update(changes)
     return encode_message(ModuleInfo(**fields))
@@ -277,10 +315,36 @@ def test_malformed_module(mutate, words: str) -> None:
 
 
 def test_hello_limits() -> None:
-    good = encode_message(Hello(1, 0, 0, 1, 0, 1, 1000, 0, "S" * 32, "N" * 32))
+    good = encode_message(
+        Hello(
+            protocol_major=1,
+            protocol_minor=0,
+            firmware_major=0,
+            firmware_minor=1,
+            firmware_patch=0,
+            hub_id=1,
+            max_rate_hz=1000,
+            transport=0,
+            serial_number="S" * 32,
+            device_name="N" * 32,
+        )
+    )
     assert decode_message(good).serial_number == "S" * 32
     with pytest.raises(ProtocolError, match="at most 32"):
-        encode_message(Hello(1, 0, 0, 1, 0, 1, 1000, 0, "S" * 33, ""))
+        encode_message(
+            Hello(
+                protocol_major=1,
+                protocol_minor=0,
+                firmware_major=0,
+                firmware_minor=1,
+                firmware_patch=0,
+                hub_id=1,
+                max_rate_hz=1000,
+                transport=0,
+                serial_number="S" * 33,
+                device_name="",
+            )
+        )
     with pytest.raises(ProtocolError, match="transport 2"):
         decode_message(good[:12] + b"\x02" + good[13:])
     with pytest.raises(ProtocolError, match="after device_name"):
@@ -289,9 +353,17 @@ def test_hello_limits() -> None:
 
 def test_encode_rejects_out_of_range_fields() -> None:
     with pytest.raises(ProtocolError):
-        encode_message(Ping(70000, 1))
+        encode_message(Ping(token=70000, ping_token=1))
     with pytest.raises(ProtocolError, match="1..128"):
-        encode_message(SampleMessage(0, 0, 0, 0, tuple(range(129))))
+        encode_message(
+            SampleMessage(
+                sequence=0,
+                device_time_us=0,
+                topology_generation=0,
+                flags=0,
+                counts=tuple(range(129)),
+            )
+        )
 
 
 @given(st.binary(min_size=0, max_size=600))
@@ -316,3 +388,97 @@ def test_mutated_bodies_decode_consistently(msg, data) -> None:
             decode_message(payload[:cut])
     with pytest.raises(ProtocolError):
         decode_message(payload + data.draw(st.binary(min_size=1, max_size=8)))
+
+
+# ---------------------------------------------------------------------------------------------
+# The two SAMPLE decoders: one scalar (the driver's reader), one batch (takes, catching up).
+
+
+def _scalar(payload: bytes) -> tuple | str:
+    """decode_sample_fields as comparable values, or "error" when it refuses the payload."""
+    try:
+        seq, t_us, gen, flags, counts, faults = decode_sample_fields(payload)
+    except ProtocolError:
+        return "error"
+    return (seq, t_us, gen, flags, counts.tolist(), faults.tolist())
+
+
+def _rows(arrays, i: int) -> tuple:
+    return (
+        int(arrays.sequence[i]),
+        int(arrays.device_time_us[i]),
+        int(arrays.topology_generation[i]),
+        int(arrays.flags[i]),
+        arrays.counts[i].tolist(),
+        arrays.faults[i].tolist(),
+    )
+
+
+@st.composite
+def sample_batches(draw: st.DrawFn) -> list[bytes]:
+    """Random SAMPLE payloads of one channel count, now and then one byte corrupted (the
+    channel count, the type byte, or any other byte), as a hostile device might send them."""
+    c = draw(st.integers(1, 128))
+    n = draw(st.integers(1, 12))
+    out = []
+    for _ in range(n):
+        msg = SampleMessage(
+            sequence=draw(u32),
+            device_time_us=draw(u64),
+            topology_generation=draw(st.integers(0, 3)),
+            flags=draw(u8),
+            counts=tuple(draw(st.lists(u16, min_size=c, max_size=c))),
+            faults=tuple(draw(st.lists(st.booleans(), min_size=c, max_size=c))),
+        )
+        payload = bytearray(encode_message(msg))
+        if draw(st.integers(0, 9)) == 0:
+            at = draw(st.sampled_from([0, 15, draw(st.integers(0, len(payload) - 1))]))
+            payload[at] = draw(u8)
+        out.append(bytes(payload))
+    return out
+
+
+@given(sample_batches())
+@settings(max_examples=100, deadline=None)
+def test_batch_and_scalar_sample_decoders_agree(payloads: list[bytes]) -> None:
+    """On random frames: decode_sample_rows takes a batch exactly when the scalar decoder takes
+    every payload of it, and then gives the same fields; decode_samples_of_layout keeps exactly
+    the payloads the scalar decoder takes whose layout fits, and decode_sample_batch (from a
+    framed stream) agrees with it."""
+    scalar = [_scalar(p) for p in payloads]
+    if "error" in scalar:
+        with pytest.raises(ProtocolError):
+            decode_sample_payloads(payloads)
+    else:
+        arrays = decode_sample_payloads(payloads)
+        assert [_rows(arrays, i) for i in range(len(arrays))] == scalar
+        assert arrays.index.tolist() == list(range(len(payloads)))
+    c = (len(payloads[0]) - 17) * 8 // 17  # the channel count the length of payload 0 means
+    generation = 1
+    fits = [
+        i for i, v in enumerate(scalar) if v != "error" and len(v[4]) == c and v[2] == generation
+    ]
+    kept = decode_samples_of_layout(payloads, c, generation)
+    assert kept.index.tolist() == fits
+    assert [_rows(kept, i) for i in range(len(kept))] == [scalar[i] for i in fits]
+    if 1 <= c <= 128:
+        stream = b"".join(encode_frame(p) for p in payloads)
+        batch = decode_sample_batch(FrameDecoder().feed_batch(stream), c)
+        taken = [i for i, v in enumerate(scalar) if v != "error" and len(v[4]) == c]
+        assert batch.index.tolist() == taken
+        assert [_rows(batch, i) for i in range(len(batch))] == [scalar[i] for i in taken]
+
+
+def test_message_types_is_message_type_of_each() -> None:
+    payloads = [encode_message(Ping(token=1, ping_token=2)), b"", b"\x10\x00", b"\xff"]
+    assert message_types(payloads).tolist() == [message_type(p) for p in payloads]
+    assert message_types([]).tolist() == []
+
+
+@pytest.mark.parametrize(
+    "cls",
+    [Hello, TopologyBegin, ModuleInfo, AxisInfo, PortInfo, SampleMessage, Ack, Ping],
+)
+def test_messages_are_keyword_only(cls: type) -> None:
+    with pytest.raises(TypeError, match="positional"):
+        cls(1, 2)

@@ -8,7 +8,7 @@ import logging
 import threading
 import time
 
-from device.driver import DeviceLog
+from device.events import DeviceLog
 from rig.cli import main
 from rig.commands.monitor import _event_text
 

@@ -8,7 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from device.driver import Connected, Disconnected, Driver, Reconnected, Sample, TopologyChanged
+from device.driver import Driver
+from device.events import Connected, Disconnected, Reconnected, TopologyChanged
+from device.records import Sample
 from device.sim import SimulatedArmature
 from device.transport import HidTransport
 
@@ -47,12 +49,14 @@ def test_unplug_replug_reconnects_on_the_new_port(sim) -> None:
         assert new_port is not None
         back = next_event(driver, Reconnected, timeout=10.0)
         assert back.gap_s >= 0.3
-        assert back.lost_samples >= 0
+        # The firmware rebooted (its sequence restarted): the loss is estimated from the gap.
+        assert back.lost_samples == round(back.gap_s * 500) - 1
         assert driver.info.path == new_port
         before = driver.stats().samples
         wait_for(lambda: driver.stats().samples > before + 50, 5.0, "samples after replug")
         assert driver.stats().reconnects == 1
-        assert old_port  # the old path is gone with the old pty
+        assert driver.stats().lost_in_reconnects == back.lost_samples
+        assert new_port != old_port  # a replugged hub shows up on a new path
 
 
 def test_hot_plug_subtree_is_reported_within_1_5_s(sim) -> None:

@@ -31,8 +31,8 @@ import pytest
 
 from device.driver import Driver
 from device.sim import SimulatedArmature, load_assembly
-from device.sim.armature import SimulationError, find_micropython
 from device.sim.assembly import AssemblyError, check_motion
+from device.sim.process import SimulationError, find_micropython
 
 HUMANOID = load_assembly("humanoid").to_json()
 

@@ -3,25 +3,33 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from device.errors import TopologyError
-from device.messages import AxisInfo, ModuleInfo, PortInfo, TopologyBegin, TopologyEnd
-from device.topology import ModuleKind, Topology, TopologyAssembler
+from device.messages import AxisInfo, ModuleInfo, ModuleKind, PortInfo, TopologyBegin, TopologyEnd
+from device.topology import Topology, TopologyAssembler
 
 from .fakes import small_tree
 
 
 def messages(modules: list[ModuleInfo], generation: int = 1, channels: int | None = None):
     c = sum(len(m.axes) for m in modules) if channels is None else channels
-    yield TopologyBegin(generation, len(modules), c)
+    yield TopologyBegin(generation=generation, module_count=len(modules), channel_count=c)
     for i, m in enumerate(modules):
         yield ModuleInfo(
-            generation, i, m.module_id, m.kind, m.parent_id, m.parent_port, m.axes, m.ports
+            generation=generation,
+            index=i,
+            module_id=m.module_id,
+            kind=m.kind,
+            parent_id=m.parent_id,
+            parent_port=m.parent_port,
+            axes=m.axes,
+            ports=m.ports,
         )
-    yield TopologyEnd(generation, len(modules))
+    yield TopologyEnd(generation=generation, module_count=len(modules))
 
 
 def assemble(modules: list[ModuleInfo], **kw) -> Topology:
@@ -105,14 +113,14 @@ def test_channel_count_must_match() -> None:
 @pytest.mark.parametrize(
     "change, words",
     [
-        (lambda m: m.__setitem__(2, ModuleInfo(0, 2, 0x202, 2, 0x999, 0, m[2].axes, m[2].ports)), "not an earlier"),
-        (lambda m: m.__setitem__(4, ModuleInfo(0, 4, 0x401, 4, 0x100, 0, m[4].axes, m[4].ports)), "already in use"),
-        (lambda m: m.__setitem__(4, ModuleInfo(0, 4, 0x401, 4, 0x100, 7, m[4].axes, m[4].ports)), "has 2 ports"),
-        (lambda m: m.__setitem__(4, ModuleInfo(0, 4, 0x201, 4, 0x100, 1, m[4].axes, m[4].ports)), "twice"),
-        (lambda m: m.__setitem__(1, ModuleInfo(0, 1, 0x201, 1, 0x100, 0, (), m[1].ports)), "TWIST has 0 axes"),
-        (lambda m: m.__setitem__(0, ModuleInfo(0, 0, 0x100, 5, 0, 0xFF, (), m[0].ports)), "must be the hub"),
+        (lambda m: m.__setitem__(2, replace(m[2], parent_id=0x999)), "not an earlier"),
+        (lambda m: m.__setitem__(4, replace(m[4], parent_port=0)), "already in use"),
+        (lambda m: m.__setitem__(4, replace(m[4], parent_port=7)), "has 2 ports"),
+        (lambda m: m.__setitem__(4, replace(m[4], module_id=0x201)), "twice"),
+        (lambda m: m.__setitem__(1, replace(m[1], axes=())), "TWIST has 0 axes"),
+        (lambda m: m.__setitem__(0, replace(m[0], kind=5)), "must be the hub"),
     ],
-)  # fmt: skip
+)
 def test_invalid_trees(change, words: str) -> None:
     mods = small_tree()
     change(mods)
@@ -139,18 +147,24 @@ def test_assembler_discards_interleaved_generations() -> None:
 def test_port_geometry_conversion() -> None:
     mods = small_tree()
     mods[0] = ModuleInfo(
-        0,
-        0,
-        0x100,
-        0,
-        0,
-        0xFF,
-        (),
-        (PortInfo((0, 0, 11585, 11585), (60, -40, 5)), PortInfo((0, 0, 0, 16384), (0, 0, 0))),
+        generation=0,
+        index=0,
+        module_id=0x100,
+        kind=0,
+        parent_id=0,
+        parent_port=0xFF,
+        axes=(),
+        ports=(
+            PortInfo(rotation_q14=(0, 0, 11585, 11585), offset_mm=(60, -40, 5)),
+            PortInfo(rotation_q14=(0, 0, 0, 16384), offset_mm=(0, 0, 0)),
+        ),
     )
     t = assemble(mods)
     p = t.hub.ports[0]
     assert p.rotation == pytest.approx((0, 0, math.sqrt(0.5), math.sqrt(0.5)))
     assert p.offset == pytest.approx((0.060, -0.040, 0.005))
     assert t.module(0x201).axes[0] == type(t.module(0x201).axes[0])(1, 14, 100, 1)
-    assert AxisInfo(1, 14, 100, 1).zero_counts == t.module(0x201).axes[0].zero_counts
+    assert (
+        AxisInfo(axis=1, resolution_bits=14, zero_counts=100, polarity=1).zero_counts
+        == t.module(0x201).axes[0].zero_counts
+    )

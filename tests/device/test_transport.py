@@ -10,13 +10,14 @@ import tty
 
 import pytest
 
-from device.driver import Connected, Driver
+from device.driver import Driver
 from device.errors import (
     DisconnectedError,
     PortBusyError,
     PortNotFoundError,
     PortPermissionError,
 )
+from device.events import Connected
 from device.framing import FrameDecoder, encode_frame
 from device.transport import HidTransport, SerialTransport, _map_open_error
 

@@ -15,6 +15,7 @@ from typing import Any
 import pytest
 import serial
 
+from device.discovery import USB_PRODUCT_ID, USB_VENDOR_ID
 from device.framing import FrameDecoder, encode_frame
 from device.messages import decode_message, encode_message
 from device.sim import SimulatedArmature
@@ -41,7 +42,7 @@ class WireClient:
             self._serial.reset_input_buffer()
         else:
             self._hid = self.sim.hid_device()
-            self._hid.open(0x2E8A, 0x10E0, self.sim.serial_number)
+            self._hid.open(USB_VENDOR_ID, USB_PRODUCT_ID, self.sim.serial_number)
 
     def close(self) -> None:
         if self._serial is not None:

@@ -9,6 +9,7 @@ import sysconfig
 import pytest
 import serial
 
+from device.discovery import USB_PRODUCT_ID, USB_VENDOR_ID
 from device.messages import (
     Ack,
     Attached,
@@ -179,7 +180,7 @@ def test_hid_unplug_raises_oserror_and_reopens_after_replug(make_sim) -> None:
     dev = sim.hid_device()
     with pytest.raises(ValueError):
         dev.read(64, timeout_ms=10)  # not open yet
-    dev.open(0x2E8A, 0x10E0, sim.serial_number)
+    dev.open(USB_VENDOR_ID, USB_PRODUCT_ID, sim.serial_number)
     assert dev.get_serial_number_string() == sim.serial_number
     assert dev.get_manufacturer_string() == "Tangible Rig"
     # The boot HELLO arrives as one report: length byte, frame bytes, zero padding.
@@ -191,7 +192,7 @@ def test_hid_unplug_raises_oserror_and_reopens_after_replug(make_sim) -> None:
     assert dev.read(64) == []
     dev.set_nonblocking(0)
     with pytest.raises(OSError):
-        sim.hid_device().open(0x2E8A, 0x10E0, "someone-else")
+        sim.hid_device().open(USB_VENDOR_ID, USB_PRODUCT_ID, "someone-else")
     sim.unplug()
     with pytest.raises(OSError):
         dev.read(64, timeout_ms=0)  # would block forever on a live device

@@ -13,22 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from device.topology import Axis, Module, ModuleKind, Port, Topology
+from device.messages import KIND_LAYOUT, ModuleKind
+from device.topology import Axis, Module, Port, Topology
 from rig.skeleton import Skeleton
 from rig.transforms import quat_from_axis_angle, quat_mul, quat_rotate
 
 K = ModuleKind
 IDENT = (0.0, 0.0, 0.0, 1.0)
-KIND_AXES = {
-    K.HUB: (),
-    K.SPLITTER: (),
-    K.TERMINAL: (),
-    K.EXTENSION: (),
-    K.TWIST: (1,),
-    K.BEND: (0,),
-    K.TWIST_BEND_TWIST: (1, 0, 1),
-    K.TWIST_UNIVERSAL_TWIST: (1, 0, 2, 1),
-}
 
 
 def rot_z(deg: float) -> tuple[float, float, float, float]:
@@ -92,7 +83,7 @@ def build_topology(spec=None, generation: int = 1, hub_ports=None) -> tuple[Topo
     modules = []
     offset = 0
     for i, (_name, mid, kind, parent, pport, ports) in enumerate(order):
-        axes = tuple(Axis(a, 14, 0, 1) for a in KIND_AXES[kind])
+        axes = tuple(Axis(a, 14, 0, 1) for a in KIND_LAYOUT[kind].axes)
         pid = by_name[parent][1] if parent else 0
         modules.append(Module(i, mid, kind, pid, pport, axes, tuple(ports), offset))
         offset += len(axes)

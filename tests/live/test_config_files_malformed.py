@@ -22,7 +22,7 @@ from rig.cli import main
 from rig.errors import ConfigError
 from rig.formats import load_character
 from rig.formats.skeleton_file import load_skeleton_file
-from rig.mapping import load_mapping_file
+from rig.mapping_file import load_mapping_file
 
 DEEP_TOML = "a = " + "[" * 5000 + "]" * 5000 + "\n"
 DEEP_JSON = '{"joints": ' + "[" * 100000 + "]" * 100000 + "}"

@@ -1,61 +1,19 @@
-"""LivePipeline with a scripted driver: poses, topology changes, unplug, stalls, pins."""
+"""LivePipeline with a scripted driver (tests/live/fake_driver.py, which hands every sample to
+the pipeline's listener as the real driver does): poses, topology changes, unplug, stalls, pins."""
 
 from __future__ import annotations
-
-import queue
 
 import numpy as np
 import pytest
 from _humanoid import HUMANOID, IDENT, K, build_skeleton, build_topology, port
 
-from device.driver import Disconnected, LinkStats, Reconnected, Sample
+from device.events import Disconnected, Reconnected
 from rig.calibration import Calibration
 from rig.character import Character
-from rig.live import FLOOR, LivePipeline, Pin
+from rig.live import FLOOR, LinkState, LivePipeline, Pin
 from rig.skeleton import forward_kinematics
 from rig.transforms import dq_to_matrix
-
-
-class StrictQueue(queue.SimpleQueue):
-    """An events queue that fails the test if anyone waits on it."""
-
-    def get(self, block=True, timeout=None):
-        if block:
-            raise AssertionError("update() must not block on driver.events")
-        return super().get(block=False)
-
-
-class ScriptedDriver:
-    """The Driver surface the pipeline uses; samples are set by the test."""
-
-    def __init__(self, topology=None):
-        self.topology = topology
-        self.events = StrictQueue()
-        self.connected = topology is not None
-        self.error = None
-        self._latest = None
-        self.seq = 0
-
-    def latest(self):
-        return self._latest
-
-    def samples(self, timeout=None):
-        raise AssertionError("update() must not iterate samples()")
-
-    def push(self, angles, t_us=None):
-        self.seq += 1
-        angles = np.asarray(angles, dtype=np.float64)
-        c = angles.shape[0]
-        self._latest = Sample(
-            self.seq, t_us if t_us is not None else self.seq * 16_667, self.seq,
-            self.topology.generation, np.zeros(c, np.uint16), angles, np.zeros(c, bool), 0,
-        )  # fmt: skip
-
-    def stats(self):
-        return LinkStats(
-            self.connected, self.seq, self.seq, 3, 1, 0, 0, 0, 0, 0, 0, 1000.0, 2.0, 5.0, 0.3,
-            None if self.topology is None else self.topology.generation,
-        )  # fmt: skip
+from tests.live.fake_driver import ScriptedDriver
 
 
 def channel(topo, module_id, axis=0):
@@ -81,6 +39,7 @@ def test_no_driver_gives_the_rest_pose(character):
     live = LivePipeline(character)
     f = live.update()
     assert f.status.state == "no device" and not f.status.connected
+    assert f.status.link_state is LinkState.NO_DEVICE
     assert np.allclose(f.palette, np.eye(4), atol=1e-6)
     assert f.palette.dtype == np.float32 and f.palette_dq.dtype == np.float32
     assert f.palette_dq.shape == (character.skeleton.num_joints, 8)
@@ -91,6 +50,7 @@ def test_driver_without_samples_does_not_block(character):
     for _ in range(3):
         f = live.update()
     assert f.status.state == "connecting" and f.sample is None
+    assert f.status.link_state is LinkState.CONNECTING
     assert np.allclose(f.palette, np.eye(4), atol=1e-6)
 
 
@@ -104,6 +64,7 @@ def test_streaming_pose_palette_and_status(character):
     f = live.update()
     sk = character.skeleton
     assert f.new_sample and f.status.state == "streaming"
+    assert f.status.link_state is LinkState.STREAMING
     assert np.allclose(pos(f, sk, "l_hand"), [0.46, 1.5, 0.26])
     assert np.allclose(f.palette, f.joint_world @ sk.inverse_bind, atol=1e-6)
     assert np.allclose(dq_to_matrix(f.palette_dq.astype(np.float64)), f.palette, atol=1e-5)
@@ -122,8 +83,7 @@ def test_samples_of_another_generation_are_ignored(character):
     live = LivePipeline(character, drv, module_names=names, filter_enabled=False, pins={})
     drv.push(np.zeros(topo.channel_count))
     live.update()
-    drv.push(np.full(topo.channel_count, 0.5))
-    drv._latest = Sample(99, 1, 1, 7, drv._latest.counts, drv._latest.angles, drv._latest.faults, 0)
+    drv.deliver(drv.make_sample(np.full(topo.channel_count, 0.5), generation=7))
     f = live.update()
     assert not f.new_sample
     assert np.allclose(f.local_rotations, character.skeleton.rest_rotations)
@@ -142,12 +102,14 @@ def test_unplug_holds_the_part_and_replug_resumes(character):
     small = [s for s in HUMANOID if s[0] not in ("l_shoulder", "l_elbow", "l_wrist")]
     topo2, _ = build_topology(small, generation=2)
     drv.topology = topo2
+    live.update()  # the frame loop takes the new topology (its samples follow)
     a2 = np.zeros(topo2.channel_count)
     a2[channel(topo2, 0x109)] = np.pi / 2  # the right elbow bends now
     drv.push(a2)
     f = live.update()
     # (the clavicle l_shoulder has no device module: it was at rest, not held)
     assert f.status.state == "streaming - holding last pose for 3 bones"
+    assert f.status.link_state is LinkState.HOLDING
     assert set(f.status.held_bones) == {"l_upper_arm", "l_forearm", "l_hand"}
     assert np.allclose(pos(f, sk, "l_hand"), held_hand)
     assert np.allclose(pos(f, sk, "r_hand"), [-0.46, 1.5, 0.26])
@@ -155,9 +117,11 @@ def test_unplug_holds_the_part_and_replug_resumes(character):
     # plugged back in: the arm follows the device again
     topo3, _ = build_topology(generation=3)
     drv.topology = topo3
+    live.update()  # the frame loop takes the new topology (its samples follow)
     drv.push(np.zeros(topo3.channel_count))
     f = live.update()
     assert f.status.state == "streaming" and f.status.held_bones == ()
+    assert f.status.link_state is LinkState.STREAMING
     assert np.allclose(pos(f, sk, "l_hand"), [0.72, 1.5, 0.0])
 
 
@@ -178,12 +142,14 @@ def test_unplugging_part_of_a_limb_holds_the_bones_it_drove(character):
     small = [s for s in HUMANOID if s[0] not in ("l_elbow", "l_wrist")]
     topo2, _ = build_topology(small, generation=2)
     drv.topology = topo2
+    live.update()  # the frame loop takes the new topology (its samples follow)
     a2 = np.zeros(topo2.channel_count)
     shoulder_twist = channel(topo2, 0x105, axis=3)
     a2[shoulder_twist] = 0.5  # the remaining shoulder module still moves the upper arm
     drv.push(a2)
     f = live.update()
     assert f.status.state == "streaming - holding last pose for 2 bones"
+    assert f.status.link_state is LinkState.HOLDING
     assert f.status.held_bones == ("l_forearm", "l_hand")
     m = live.mapping
     assert not m.driven_bones[sk.index("l_forearm")] and not m.driven_bones[sk.index("l_hand")]
@@ -199,9 +165,11 @@ def test_unplugging_part_of_a_limb_holds_the_bones_it_drove(character):
     # plugged back in: registered afresh, the forearm follows the elbow again
     topo3, _ = build_topology(generation=3)
     drv.topology = topo3
+    live.update()  # the frame loop takes the new topology (its samples follow)
     drv.push(np.zeros(topo3.channel_count))
     f = live.update()
     assert f.status.state == "streaming" and f.status.held_bones == ()
+    assert f.status.link_state is LinkState.STREAMING
     assert np.allclose(pos(f, sk, "l_hand"), [0.72, 1.5, 0.0])
 
 
@@ -218,13 +186,16 @@ def test_disconnect_holds_the_pose_then_resumes(character):
     drv.connected = False
     f = live.update()
     assert f.status.state == "unplugged - holding last pose" and not f.status.connected
+    assert f.status.link_state is LinkState.UNPLUGGED
     assert np.allclose(pos(f, sk, "l_hand"), [0.46, 1.5, 0.26])
     drv.events.put(Reconnected(1.5, 10))
     drv.connected = True
-    assert live.update().status.state == "reconnecting"
+    f = live.update()
+    assert f.status.state == "reconnecting" and f.status.link_state is LinkState.RECONNECTING
     drv.push(np.zeros(topo.channel_count), t_us=5)  # the device rebooted: its clock restarted
     f = live.update()
     assert f.status.state == "streaming"
+    assert f.status.link_state is LinkState.STREAMING
     assert np.allclose(pos(f, sk, "l_hand"), [0.72, 1.5, 0.0])
 
 
@@ -237,8 +208,10 @@ def test_stalled_device_is_reported_and_the_pose_held(character):
     live.update(now_ns=t0)
     f = live.update(now_ns=t0 + 200_000_000)
     assert f.status.state == "streaming"
+    assert f.status.link_state is LinkState.STREAMING
     f = live.update(now_ns=t0 + 900_000_000)
     assert f.status.state == "stalled - holding last pose"
+    assert f.status.link_state is LinkState.STALLED
     assert f.status.sample_age_ms == pytest.approx(900.0)
 
 
@@ -346,7 +319,7 @@ def test_hand_pin_reaches_its_target(character):
     f = live.update()
     assert np.allclose(pos(f, sk, "l_hand"), [0.72, 1.5, 0.0])
     # enabling a pin without a target holds the joint where it is
-    live.pins["r_hand"] = Pin("r_hand", None, False)
+    live.pins["r_hand"] = Pin(joint="r_hand", target=None, enabled=False)
     assert live.toggle_pin("r_hand") is True
     assert np.allclose(live.pins["r_hand"].target, [-0.72, 1.5, 0.0])
     with pytest.raises(Exception, match="no pin"):
@@ -360,9 +333,13 @@ def test_overlapping_pins_are_solved_in_turn(character):
     drv = ScriptedDriver(topo)
     sk = character.skeleton
     pins = {
-        "elbow": Pin("l_forearm", np.array([0.3, 1.4, 0.05])),
-        "hand": Pin("l_hand", np.array([0.45, 1.25, 0.2]), pole=np.array([0.3, 1.5, -1.0])),
-        "r_hand": Pin("r_hand", np.array([-0.5, 1.3, 0.2]), pole=np.array([-0.3, 1.5, -1.0])),
+        "elbow": Pin(joint="l_forearm", target=np.array([0.3, 1.4, 0.05])),
+        "hand": Pin(
+            joint="l_hand", target=np.array([0.45, 1.25, 0.2]), pole=np.array([0.3, 1.5, -1.0])
+        ),
+        "r_hand": Pin(
+            joint="r_hand", target=np.array([-0.5, 1.3, 0.2]), pole=np.array([-0.3, 1.5, -1.0])
+        ),
     }
     live = LivePipeline(character, drv, module_names=names, filter_enabled=False, pins=pins)
     drv.push(np.zeros(topo.channel_count))
@@ -416,28 +393,9 @@ def test_a_mapping_file_that_stops_fitting_falls_back_with_a_warning(character, 
     assert len(logged) == 1 and "mapping file ignored" in logged[0] and "gain" in logged[0]
 
 
-class ListeningDriver(ScriptedDriver):
-    """A driver that, like device.driver.Driver, hands every sample to listeners."""
-
-    def __init__(self, topology=None):
-        super().__init__(topology)
-        self.listeners = []
-
-    def add_sample_listener(self, fn):
-        self.listeners.append(fn)
-
-    def remove_sample_listener(self, fn):
-        self.listeners = [f for f in self.listeners if f is not fn]
-
-    def push(self, angles, t_us=None):
-        super().push(angles, t_us)
-        for fn in self.listeners:
-            fn(self._latest)
-
-
-def test_filter_runs_at_the_device_rate_with_a_listening_driver(character):
+def test_filter_runs_at_the_device_rate(character):
     topo, names = build_topology()
-    drv = ListeningDriver(topo)
+    drv = ScriptedDriver(topo)
     live = LivePipeline(character, drv, module_names=names, pins={})
     assert drv.listeners
     live.update()  # builds the mapping and the reader-side stage
@@ -445,8 +403,8 @@ def test_filter_runs_at_the_device_rate_with_a_listening_driver(character):
     for i in range(600):  # 0.6 s of a noisy constant at 1 kHz between two frames
         drv.push(0.3 + rng.normal(0, 0.01, topo.channel_count), t_us=1000 * (i + 1))
     f = live.update()
-    assert f.new_sample and f.sample is drv._latest
-    assert np.array_equal(f.raw_angles, drv._latest.angles)
+    assert f.new_sample and f.sample is drv.latest()
+    assert np.array_equal(f.raw_angles, drv.latest().angles)
     # every sample went through the filter: far steadier than the last raw reading
     assert np.abs(f.filtered_angles - 0.3).max() < 0.5 * np.abs(f.raw_angles - 0.3).max()
     assert not live.update().new_sample  # nothing new since
@@ -458,9 +416,9 @@ def test_filter_runs_at_the_device_rate_with_a_listening_driver(character):
     assert not drv.listeners
 
 
-def test_listening_pipeline_follows_topology_changes(character):
+def test_the_sample_step_follows_topology_changes(character):
     topo, names = build_topology()
-    drv = ListeningDriver(topo)
+    drv = ScriptedDriver(topo)
     sk = character.skeleton
     live = LivePipeline(character, drv, module_names=names, filter_enabled=False, pins={})
     live.update()
@@ -487,26 +445,26 @@ def test_dls_pins_use_one_prepared_solver_across_frames(character):
     drv = ScriptedDriver(topo)
     sk = character.skeleton
     pins = {
-        "l_hand": Pin("l_hand", np.array([0.45, 1.25, 0.2]), chain_length=3),
-        "r_foot": Pin("r_foot", FLOOR),
+        "l_hand": Pin(joint="l_hand", target=np.array([0.45, 1.25, 0.2]), chain_length=3),
+        "r_foot": Pin(joint="r_foot", target=FLOOR),
     }
     live = LivePipeline(character, drv, module_names=names, filter_enabled=False, pins=pins)
     drv.push(np.zeros(topo.channel_count))
     f = live.update()
     assert np.allclose(pos(f, sk, "l_hand"), [0.45, 1.25, 0.2], atol=1e-3)
-    plan = live._plan
+    plan = live.pin_plan
     assert plan.dls is not None and plan.dls_names == ("l_hand",)
     for x in (0.40, 0.35, 0.30):
         live.set_pin_target("l_hand", [x, 1.2, 0.25])
         f = live.update()
         assert np.allclose(pos(f, sk, "l_hand"), [x, 1.2, 0.25], atol=1e-3)
-        assert live._plan is plan  # same layout: not rebuilt
+        assert live.pin_plan is plan  # same layout: not rebuilt
     # the right leg still follows the device
     assert np.allclose(pos(f, sk, "r_hand"), forward_kinematics(sk, sk.rest_rotations)[
         sk.index("r_hand"), :3, 3])  # fmt: skip
-    live.add_pin("l_hand", Pin("l_hand", np.array([0.4, 1.3, 0.2])))  # now two-bone
+    live.add_pin("l_hand", Pin(joint="l_hand", target=np.array([0.4, 1.3, 0.2])))  # now two-bone
     f = live.update()
-    assert live._plan is not plan and live._plan.dls is None
+    assert live.pin_plan is not plan and live.pin_plan.dls is None
     assert np.allclose(pos(f, sk, "l_hand"), [0.4, 1.3, 0.2], atol=1e-4)
 
 
@@ -524,7 +482,7 @@ def test_two_bone_pins_are_batched_and_floor_pins_only_act_below_the_floor(chara
     angles[channel(topo, 0x10C)] = np.radians(40)  # left knee: the left foot rises
     drv.push(angles)
     f = live.update()
-    plan = live._plan
+    plan = live.pin_plan
     assert plan.independent and len(plan.two_names) == 4 and plan.dls is None
     assert np.allclose(pos(f, sk, "l_hand"), [0.5, 1.3, 0.2], atol=1e-4)
     assert np.allclose(pos(f, sk, "r_hand"), [-0.5, 1.3, 0.2], atol=1e-4)
@@ -556,10 +514,10 @@ def test_a_pin_without_a_chain_is_refused_when_added(character):
     from rig.errors import RigError
 
     with pytest.raises(RigError, match="'spine'.*grandparent"):
-        LivePipeline(character, None, pins={"bad": Pin("spine", np.zeros(3))})
+        LivePipeline(character, None, pins={"bad": Pin(joint="spine", target=np.zeros(3))})
     live = LivePipeline(character, None)
     with pytest.raises(RigError, match="'hips'.*grandparent"):
-        live.add_pin("bad", Pin("hips", np.zeros(3)))
+        live.add_pin("bad", Pin(joint="hips", target=np.zeros(3)))
     assert "bad" not in live.pins
     assert live.update().status.state == "no device"
 
@@ -567,7 +525,7 @@ def test_a_pin_without_a_chain_is_refused_when_added(character):
 def test_the_pipelines_rotation_conversions_match_rig_transforms():
     """The buffered helpers of the hot path agree with rig.transforms, 180 degree turns and
     the identity included."""
-    from rig.live import _palette_dq, _quat_from_rotation, _rotation_from_quat
+    from rig.live.fk import _palette_dq, _quat_from_rotation, _rotation_from_quat
     from rig.transforms import dq_from_matrix, quat_from_matrix, quat_to_matrix
 
     rng = np.random.default_rng(0)

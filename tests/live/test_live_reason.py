@@ -7,6 +7,7 @@ wire, so the reason comes from what the driver itself reports (LinkStats.stale_*
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import pytest
 
@@ -37,10 +38,13 @@ def _rewrite_samples(drop_channels: int = 0, generation_delta: int = 0):
             return payload
         n = len(msg.counts) - drop_channels
         return encode_message(
-            SampleMessage(msg.sequence, msg.device_time_us,
-                          msg.topology_generation + generation_delta, msg.flags,
-                          msg.counts[:n], msg.faults[:n])
-        )  # fmt: skip
+            replace(
+                msg,
+                topology_generation=msg.topology_generation + generation_delta,
+                counts=msg.counts[:n],
+                faults=msg.faults[:n],
+            )
+        )
 
     return rewrite
 

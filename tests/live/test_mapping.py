@@ -18,7 +18,8 @@ from _humanoid import (
 )
 
 from rig.errors import ConfigError
-from rig.mapping import Mapping, load_mapping_file, parse_mapping_text
+from rig.mapping import Mapping
+from rig.mapping_file import load_mapping_file, parse_mapping_text
 from rig.skeleton import Skeleton, forward_kinematics
 from rig.transforms import (
     quat_conjugate,

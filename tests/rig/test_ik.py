@@ -16,33 +16,14 @@ from rig.ik import (
     solve_two_bone_chain,
 )
 from rig.skeleton import Skeleton, apply_limits, forward_kinematics
-
-LINK = 0.2
-
-
-def chain_skeleton(n_moving: int = 7, limits=None) -> Skeleton:
-    """n_moving joints along +Y, 0.2 m apart, and a tip joint."""
-    n = n_moving + 1
-    pos = np.zeros((n, 3))
-    pos[:, 1] = np.arange(n) * LINK
-    names = [f"j{i}" for i in range(n_moving)] + ["tip"]
-    return Skeleton.from_world_positions(names, [-1, *range(n - 1)], pos, limits)
-
-
-def hinge_limits(n: int, axes: list[int]) -> np.ndarray:
-    limits = np.full((n, 3, 2), np.nan)
-    for j, a in enumerate(axes):
-        for k in range(3):
-            if k != a:
-                limits[j, k] = 0.0
-    return limits
-
-
-def reachable_targets(sk: Skeleton, count: int, seed: int, moving: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    q = tf.quat_identity((count, sk.num_joints))
-    q[:, :moving] = tf.quat_from_euler(rng.uniform(-0.8, 0.8, size=(count, moving, 3)))
-    return forward_kinematics(sk, q)[:, -1, :3, 3]
+from tests.support.skeletons import (
+    LINK,
+    chain_skeleton,
+    hinge_limits,
+    leg_skeleton,
+    reachable_targets,
+    y_skeleton,
+)
 
 
 def tip_position(sk: Skeleton, q: np.ndarray, joint: int = -1) -> np.ndarray:
@@ -160,24 +141,6 @@ def test_dls_orientation_target_met():
     # rotation only
     res = solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, rotation=goal_rot), chain_length=3)
     assert res.converged and res.error == 0.0 and res.rotation_error < 1e-3
-
-
-def y_skeleton() -> Skeleton:
-    """A trunk with two 3-joint arms: two effectors sharing the trunk."""
-    names = ["root", "spine", "chest", "l1", "l2", "l3", "r1", "r2", "r3"]
-    parents = [-1, 0, 1, 2, 3, 4, 2, 6, 7]
-    pos = [
-        [0, 0, 0],
-        [0, 0.3, 0],
-        [0, 0.6, 0],
-        [0.2, 0.6, 0],
-        [0.5, 0.6, 0],
-        [0.8, 0.6, 0],
-        [-0.2, 0.6, 0],
-        [-0.5, 0.6, 0],
-        [-0.8, 0.6, 0],
-    ]
-    return Skeleton.from_world_positions(names, parents, pos)
 
 
 def test_dls_two_effectors_share_a_trunk():
@@ -360,12 +323,6 @@ def test_two_bone_batched_and_straight_start():
     assert sol.error.shape == (5,)
 
 
-def leg_skeleton(limits=None) -> Skeleton:
-    names = ["hips", "thigh", "thigh_twist", "shin", "foot"]
-    pos = [[0, 1.0, 0], [0.1, 0.95, 0], [0.1, 0.75, 0.0], [0.1, 0.5, 0.02], [0.1, 0.05, 0]]
-    return Skeleton.from_world_positions(names, [-1, 0, 1, 2, 3], pos, limits)
-
-
 def test_two_bone_chain_on_a_skeleton_with_a_twist_joint():
     sk = leg_skeleton()
     q = tf.quat_identity(5)
@@ -401,23 +358,25 @@ def test_two_bone_chain_limits_clamp_and_report():
 
 
 def test_hot_loop_kernels_match_rig_transforms():
-    from rig.ik import _clamp_rotations, _quat_matrices, _quat_mul_rows, _solve3
+    from rig import kernels
+    from rig.ik.limits import clamp_rotations
+    from rig.ik.scalar import solve3
 
     rng = np.random.default_rng(10)
     q = tf.quat_normalize(rng.normal(size=(6, 4)))
     p = tf.quat_normalize(rng.normal(size=(6, 4)))
-    np.testing.assert_allclose(_quat_matrices(q), tf.quat_to_matrix(q), atol=1e-14)
-    np.testing.assert_allclose(_quat_mul_rows(q, p), tf.quat_mul(q, p), atol=1e-14)
+    np.testing.assert_allclose(kernels.quat_to_matrix(q), tf.quat_to_matrix(q), atol=1e-14)
+    np.testing.assert_allclose(kernels.quat_mul(q, p), tf.quat_mul(q, p), atol=1e-14)
     a = rng.normal(size=(3, 5))
     spd = a @ a.T + 0.1 * np.eye(3)
     b = rng.normal(size=3)
-    np.testing.assert_allclose(_solve3(spd, b), np.linalg.solve(spd, b), rtol=1e-10)
+    np.testing.assert_allclose(solve3(spd, b), np.linalg.solve(spd, b), rtol=1e-10)
     # the IK clamp follows the rule of rig.skeleton.apply_limits
     sk = chain_skeleton(limits=np.tile([[-0.3, 0.2], [-0.1, 0.1], [0.0, 0.5]], (8, 1, 1)))
     pose = tf.quat_from_euler(rng.uniform(-1, 1, size=(8, 3)))
     lo, hi = sk.limits[..., 0], sk.limits[..., 1]
     np.testing.assert_allclose(
-        _clamp_rotations(pose, sk.rest_rotations, lo, hi), apply_limits(sk, pose), atol=1e-12
+        clamp_rotations(pose, sk.rest_rotations, lo, hi), apply_limits(sk, pose), atol=1e-12
     )
 
 
@@ -428,9 +387,9 @@ def _solve_both(sk, targets, start, **kw):
     """The same problem through the Python-float kernel and the numpy loop."""
     solve_kw = {k: kw.pop(k) for k in ("iterations", "tolerance", "rotation_tolerance") if k in kw}
     small = DLSSolver(sk, targets, **kw)
-    big = DLSSolver(sk, targets, **kw)
-    assert small._small
-    big._small = False
+    big = DLSSolver(sk, targets, **kw, loop="numpy")
+    assert small.layout.python_loop
+    assert not big.layout.python_loop
     return small.solve(start, None, **solve_kw), big.solve(start, None, **solve_kw)
 
 
@@ -526,18 +485,18 @@ def test_python_kernel_matches_numpy_loop_scales_and_hinges():
     assert a.converged
 
 
-def test_solve_dls_reuses_a_cached_solver():
-    from rig import ik
+def test_solve_dls_reuses_a_cached_layout():
+    from rig.ik import DLS_LAYOUT_CACHE as cache
 
     sk = chain_skeleton()
     goals = reachable_targets(sk, 3, seed=25, moving=7)
-    ik._SOLVER_CACHE.clear()
+    cache.clear()
     first = solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, goals[0]), chain_length=7)
-    assert len(ik._SOLVER_CACHE) == 1
-    cached = next(iter(ik._SOLVER_CACHE.values()))
+    assert len(cache) == 1
+    cached = cache.layouts()[0]
     for g in goals:
         res = solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, g), chain_length=7)
-        assert next(iter(ik._SOLVER_CACHE.values())) is cached
+        assert cache.layouts()[0] is cached
         fresh = DLSSolver(sk, IKTarget(7, g), chain_length=7).solve(tf.quat_identity(8))
         np.testing.assert_array_equal(res.local_rotations, fresh.local_rotations)
     np.testing.assert_array_equal(
@@ -546,26 +505,26 @@ def test_solve_dls_reuses_a_cached_solver():
             sk, tf.quat_identity(8), None, IKTarget(7, goals[0]), chain_length=7
         ).local_rotations,
     )
-    # another layout (weights, chain, another skeleton) is another solver
+    # another layout (weights, chain, another skeleton) is another entry
     solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, goals[0], weight=2.0), chain_length=7)
     solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, goals[0]), chain_length=6)
     other = chain_skeleton()
     res = solve_dls(other, tf.quat_identity(8), None, IKTarget(7, goals[0]), chain_length=7)
-    assert len(ik._SOLVER_CACHE) == 4
-    assert all(s.skeleton is sk or s.skeleton is other for s in ik._SOLVER_CACHE.values())
+    assert len(cache) == 4
+    assert all(lay.skeleton is sk or lay.skeleton is other for lay in cache.layouts())
     # bounded
-    for n in range(ik._SOLVER_CACHE_SIZE + 5):
+    for n in range(cache.capacity + 5):
         solve_dls(sk, tf.quat_identity(8), None, IKTarget(7, goals[0], weight=1.0 + n))
-    assert len(ik._SOLVER_CACHE) == ik._SOLVER_CACHE_SIZE
-    ik._SOLVER_CACHE.clear()
+    assert len(cache) == cache.capacity
+    cache.clear()
 
 
 @pytest.mark.parametrize("small", [True, False])
 def test_bad_goals_raise_rig_error(small):
     sk = chain_skeleton()
-    solver = DLSSolver(sk, IKTarget(7, [0.2, 1.0, 0.0]), chain_length=7)
-    rot = DLSSolver(sk, IKTarget(7, rotation=[0, 0, 0, 1]), chain_length=3)
-    solver._small = rot._small = small  # both loops check the goals alike
+    loop = "python" if small else "numpy"  # both loops check the goals alike
+    solver = DLSSolver(sk, IKTarget(7, [0.2, 1.0, 0.0]), chain_length=7, loop=loop)
+    rot = DLSSolver(sk, IKTarget(7, rotation=[0, 0, 0, 1]), chain_length=3, loop=loop)
     with pytest.raises(RigError, match="3 finite coordinates"):
         solver.solve(tf.quat_identity(8), None, [IKTarget(7, [0.2, np.nan, 0.0])])
     with pytest.raises(RigError, match="3 finite coordinates"):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -17,33 +19,7 @@ from rig.skeleton import (
     rest_world,
     skinning_palette,
 )
-
-
-def random_skeleton(j: int = 12, seed: int = 0, scales: bool = False) -> Skeleton:
-    rng = np.random.default_rng(seed)
-    parents = [-1] + [int(rng.integers(0, i)) for i in range(1, j)]
-    return Skeleton(
-        names=tuple(f"j{i}" for i in range(j)),
-        parents=np.array(parents),
-        rest_translations=rng.normal(size=(j, 3)) * 0.2,
-        rest_rotations=tf.quat_normalize(rng.normal(size=(j, 4))),
-        rest_scales=rng.uniform(0.5, 1.5, size=(j, 3)) if scales else None,
-        inverse_bind=None,
-    )
-
-
-def naive_fk(sk: Skeleton, q, t=None, s=None) -> np.ndarray:
-    """One joint at a time with explicit 4x4 matrices: the textbook definition."""
-    t = sk.rest_translations if t is None else t
-    s = sk.rest_scales if s is None else s
-    out = np.zeros((sk.num_joints, 4, 4))
-    for j in range(sk.num_joints):
-        local = np.eye(4)
-        local[:3, :3] = tf.quat_to_matrix(q[j]) @ np.diag(s[j])
-        local[:3, 3] = t[j]
-        p = sk.parents[j]
-        out[j] = local if p < 0 else out[p] @ local
-    return out
+from tests.support.skeletons import naive_fk, random_skeleton
 
 
 def test_fk_matches_naive_reference():
@@ -195,6 +171,26 @@ def test_depth_levels_cover_each_joint_once_parents_first():
         for j in level:
             assert sk.parents[j] < 0 or sk.parents[j] in seen
         seen.update(level.tolist())
+
+
+def test_depth_levels_are_linear_on_a_deep_chain():
+    # one joint per level: the old one-pass-per-level grouping was quadratic here (minutes)
+    n = 100_000
+    sk = Skeleton(
+        names=tuple(f"j{i}" for i in range(n)),
+        parents=np.arange(-1, n - 1),
+        rest_translations=None,
+        rest_rotations=None,
+        rest_scales=None,
+        inverse_bind=None,
+    )
+    t0 = time.perf_counter()
+    levels = sk.depth_levels
+    elapsed = time.perf_counter() - t0
+    assert len(levels) == n
+    assert all(level.tolist() == [d] for d, level in enumerate(levels[:100]))
+    assert levels[-1].tolist() == [n - 1] and not levels[-1].flags.writeable
+    assert elapsed < 5.0, elapsed  # about 0.1 s; a quadratic grouping takes minutes
 
 
 def limited_skeleton() -> Skeleton:

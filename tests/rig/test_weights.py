@@ -246,7 +246,7 @@ def test_seams_are_welded_so_split_vertices_get_one_weight():
 
 
 def test_failed_factorization_falls_back_to_inverse_distance(monkeypatch):
-    import rig.weights
+    import rig.weights.heat
 
     va, fa = box([0, 0, 0], subdivisions=1)
     vb, fb = box([3, 0, 0], subdivisions=1)
@@ -259,7 +259,7 @@ def test_failed_factorization_falls_back_to_inverse_distance(monkeypatch):
         calls.append(system.shape[0])
         return None
 
-    monkeypatch.setattr(rig.weights, "_factor_solve", singular)
+    monkeypatch.setattr(rig.weights.heat, "_factor_solve", singular)
     result = bone_heat(vertices, faces, segments, progress=False)
     # one joint attempt, then one per component, then inverse distance for both
     assert calls == [len(vertices), len(va), len(vb)]

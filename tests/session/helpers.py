@@ -88,32 +88,18 @@ class Replay:
 def live_pipeline_positions(take_path: Path, character, fps: float, **pipeline_kwargs):
     """Joint world positions (T, J, 3) a `LivePipeline` shows for a take at `fps`, fed the
     newest recorded SAMPLE at or before each frame time: an oracle for exports that shares
-    no code with rig.session (frames decoded one by one with device.messages, the pipeline
-    polling `latest()` once a frame as with a driver without sample listeners).
+    no code with rig.session (frames decoded one by one with device.messages, one sample a
+    frame handed to the pipeline's sample listener by a scripted driver, then update()).
 
     Returns (positions, size) where size is the extent of all joint positions (metres)."""
     import numpy as np
 
-    from device.driver import Sample
     from device.messages import MessageType, decode_message
     from device.recording import Take
+    from device.records import Sample
     from device.topology import TopologyAssembler
     from rig.live import LivePipeline
-
-    class PollingDriver:
-        events = None
-        error = None
-        connected = True
-
-        def __init__(self, topology) -> None:
-            self.topology = topology
-            self.sample = None
-
-        def latest(self):
-            return self.sample
-
-        def stats(self):
-            return None
+    from tests.live.fake_driver import ScriptedDriver
 
     with Take.open(take_path) as take:
         assembler = TopologyAssembler()
@@ -125,23 +111,29 @@ def live_pipeline_positions(take_path: Path, character, fps: float, **pipeline_k
     times = np.array([t for t, _ in samples], np.int64)
     count = int(np.floor((end - start) / 1e9 * fps + 1e-6)) + 1
     frame_ns = start + np.round(np.arange(count) / fps * 1e9).astype(np.int64)
-    driver = PollingDriver(topology)
-    pipeline = LivePipeline(character, driver, filter_rate="frame", **pipeline_kwargs)
+    driver = ScriptedDriver(topology)
+    pipeline = LivePipeline(character, driver, poll_stats=False, **pipeline_kwargs)
     out = np.empty((count, character.skeleton.num_joints, 3))
+    shown = -1
     for f, t in enumerate(frame_ns):
         i = max(0, int(np.searchsorted(times, t, side="right")) - 1)
-        message = decode_message(samples[i][1])
-        driver.sample = Sample(
-            message.sequence,
-            message.device_time_us,
-            int(times[i]),
-            message.topology_generation,
-            np.array(message.counts, np.uint16),
-            topology.counts_to_radians(np.array(message.counts, np.uint16)[None])[0],
-            np.array(message.faults, bool),
-            message.flags,
-        )
+        if i != shown:  # a new sample for this frame
+            shown = i
+            message = decode_message(samples[i][1])
+            driver.deliver(
+                Sample(
+                    sequence=message.sequence,
+                    device_time_us=message.device_time_us,
+                    host_time_ns=int(times[i]),
+                    topology_generation=message.topology_generation,
+                    counts=np.array(message.counts, np.uint16),
+                    angles=topology.counts_to_radians(np.array(message.counts, np.uint16)[None])[0],
+                    faults=np.array(message.faults, bool),
+                    flags=message.flags,
+                )
+            )
         out[f] = pipeline.update(int(t)).joint_world[:, :3, 3]
+    pipeline.close()
     joints = out.reshape(-1, 3)
     return out, float(np.linalg.norm(joints.max(axis=0) - joints.min(axis=0)))
 

@@ -7,10 +7,12 @@ import math
 import numpy as np
 
 from device.messages import (
+    KIND_LAYOUT,
     AxisInfo,
     Hello,
     MessageType,
     ModuleInfo,
+    ModuleKind,
     PortInfo,
     SampleMessage,
     TopologyBegin,
@@ -19,33 +21,63 @@ from device.messages import (
     sample_dtype,
 )
 
-IDENTITY_PORT = PortInfo((0, 0, 0, 16384), (0, 40, 0))
+IDENTITY_PORT = PortInfo(rotation_q14=(0, 0, 0, 16384), offset_mm=(0, 40, 0))
 
 
 def hello_payload() -> bytes:
-    return encode_message(Hello(1, 0, 1, 2, 3, 0xABCD0001, 1000, 0, "SYNTH-0001", "synthetic hub"))
+    return encode_message(
+        Hello(
+            protocol_major=1,
+            protocol_minor=0,
+            firmware_major=1,
+            firmware_minor=2,
+            firmware_patch=3,
+            hub_id=0xABCD0001,
+            max_rate_hz=1000,
+            transport=0,
+            serial_number="SYNTH-0001",
+            device_name="synthetic hub",
+        )
+    )
 
 
 def topology_payloads(generation: int = 1, joints: int = 3) -> list[bytes]:
     """A hub with a chain of `joints` BEND(X) modules: `joints` channels."""
-    modules = [ModuleInfo(generation, 0, 0x100, 0, 0, 0xFF, (), (IDENTITY_PORT,))]
+    modules = [
+        ModuleInfo(
+            generation=generation,
+            index=0,
+            module_id=0x100,
+            kind=0,
+            parent_id=0,
+            parent_port=0xFF,
+            axes=(),
+            ports=(IDENTITY_PORT,),
+        )
+    ]
     for i in range(joints):
         modules.append(
             ModuleInfo(
-                generation,
-                i + 1,
-                0x200 + i,
-                2,
-                0x100 if i == 0 else 0x200 + i - 1,
-                0,
-                (AxisInfo(0, 14, 8192, 1),),
-                (IDENTITY_PORT,),
+                generation=generation,
+                index=i + 1,
+                module_id=0x200 + i,
+                kind=2,
+                parent_id=0x100 if i == 0 else 0x200 + i - 1,
+                parent_port=0,
+                axes=(AxisInfo(axis=0, resolution_bits=14, zero_counts=8192, polarity=1),),
+                ports=(IDENTITY_PORT,),
             )
         )
     return (
-        [encode_message(TopologyBegin(generation, len(modules), joints))]
+        [
+            encode_message(
+                TopologyBegin(
+                    generation=generation, module_count=len(modules), channel_count=joints
+                )
+            )
+        ]
         + [encode_message(m) for m in modules]
-        + [encode_message(TopologyEnd(generation, len(modules)))]
+        + [encode_message(TopologyEnd(generation=generation, module_count=len(modules)))]
     )
 
 
@@ -54,7 +86,14 @@ def sample_payload(sequence: int, generation: int = 1, channels: int = 3) -> byt
     counts = tuple(int(8192 + 3000 * math.sin(phase * (k + 1))) & 0x3FFF for k in range(channels))
     faults = tuple((sequence + k) % 97 == 0 for k in range(channels))
     return encode_message(
-        SampleMessage(sequence, 1_000_000 + sequence * 1000, generation, 0, counts, faults)
+        SampleMessage(
+            sequence=sequence,
+            device_time_us=1_000_000 + sequence * 1000,
+            topology_generation=generation,
+            flags=0,
+            counts=counts,
+            faults=faults,
+        )
     )
 
 
@@ -87,7 +126,6 @@ _UP = (0, 0, 0, 16384)
 _DOWN = (0, 0, 16384, 0)  # +Y -> -Y (180 degrees about Z)
 _LEFT = (0, 0, -11585, 11585)  # +Y -> +X
 _RIGHT = (0, 0, 11585, 11585)  # +Y -> -X
-_KIND_AXES = {1: (1,), 2: (0,), 3: (1, 0, 1), 4: (1, 0, 2, 1)}
 
 
 def humanoid_topology_payloads(generation: int = 1) -> list[bytes]:
@@ -114,24 +152,33 @@ def humanoid_topology_payloads(generation: int = 1) -> list[bytes]:
     ]
     modules = []
     for index, (kind, parent, port, ports) in enumerate(tree):
-        axes = tuple(AxisInfo(a, 14, 8192, 1) for a in _KIND_AXES.get(kind, ()))
+        axes = tuple(
+            AxisInfo(axis=a, resolution_bits=14, zero_counts=8192, polarity=1)
+            for a in KIND_LAYOUT[ModuleKind(kind)].axes
+        )
         modules.append(
             ModuleInfo(
-                generation,
-                index,
-                0x1000 + index,
-                kind,
-                0 if parent < 0 else 0x1000 + parent,
-                port,
-                axes,
-                tuple(PortInfo(r, o) for r, o in ports),
+                generation=generation,
+                index=index,
+                module_id=0x1000 + index,
+                kind=kind,
+                parent_id=0 if parent < 0 else 0x1000 + parent,
+                parent_port=port,
+                axes=axes,
+                ports=tuple(PortInfo(rotation_q14=r, offset_mm=o) for r, o in ports),
             )
         )
     channels = sum(len(m.axes) for m in modules)
     return (
-        [encode_message(TopologyBegin(generation, len(modules), channels))]
+        [
+            encode_message(
+                TopologyBegin(
+                    generation=generation, module_count=len(modules), channel_count=channels
+                )
+            )
+        ]
         + [encode_message(m) for m in modules]
-        + [encode_message(TopologyEnd(generation, len(modules)))]
+        + [encode_message(TopologyEnd(generation=generation, module_count=len(modules)))]
     )
 
 

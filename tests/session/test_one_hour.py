@@ -74,7 +74,11 @@ def test_seek_anywhere_reads_at_most_two_chunks(hour_take):
 
 def _handshake(transport: ReplayTransport) -> FrameDecoder:
     transport.open()
-    for msg in (HelloRequest(1), RequestTopology(2), StartStream(3, 1000)):
+    for msg in (
+        HelloRequest(token=1),
+        RequestTopology(token=2),
+        StartStream(token=3, rate_hz=1000),
+    ):
         transport.write(encode_frame(encode_message(msg)))
     return FrameDecoder()
 

@@ -17,7 +17,20 @@ REBOOT_NS = T0 + 1_000_000 + PER_BOOT * 1_000_000 + 50_000_000  # 50 ms of silen
 
 
 def _hello(patch: int) -> bytes:
-    return encode_message(Hello(1, 0, 1, 2, patch, 0xABCD0001, 1000, 0, "SYNTH-0001", "hub"))
+    return encode_message(
+        Hello(
+            protocol_major=1,
+            protocol_minor=0,
+            firmware_major=1,
+            firmware_minor=2,
+            firmware_patch=patch,
+            hub_id=0xABCD0001,
+            max_rate_hz=1000,
+            transport=0,
+            serial_number="SYNTH-0001",
+            device_name="hub",
+        )
+    )
 
 
 @pytest.fixture(scope="module")

@@ -244,33 +244,15 @@ def _filtered_pipeline_positions(path: Path, character, filters: dict) -> np.nda
     """Joint world positions (T, J, 3) of a `LivePipeline` fed every sample through its
     sample listener (as the driver's reader thread does live and in `rig play`), with the
     recorded filter, read once per frame."""
-    from device.driver import Sample
+    from device.records import Sample
     from rig.live import LivePipeline
+    from tests.live.fake_driver import ScriptedDriver
 
     topology, host, device_us, angles, start, end = _samples(path)
     with Take.open(path) as take:
         messages = [decode_message(p) for _, p in take.iter_frames() if p[0] == SAMPLE]
 
-    class ListeningDriver:
-        events = error = None
-        connected = True
-
-        def __init__(self) -> None:
-            self.topology, self.sample, self.listeners = topology, None, []
-
-        def latest(self):
-            return self.sample
-
-        def add_sample_listener(self, fn) -> None:
-            self.listeners.append(fn)
-
-        def remove_sample_listener(self, fn) -> None:
-            self.listeners.remove(fn)
-
-        def stats(self):
-            return None
-
-    driver = ListeningDriver()
+    driver = ScriptedDriver(topology)  # deliver(): to the listener, as the driver's reader
     pipeline = LivePipeline(
         character, driver, calibration=False, filter_enabled=True,
         min_cutoff=filters["min_cutoff"], beta=filters["beta"],
@@ -282,12 +264,18 @@ def _filtered_pipeline_positions(path: Path, character, filters: dict) -> np.nda
         stop = max(1, int(np.searchsorted(host, t, side="right")))
         for i in range(delivered, stop):
             m = messages[i]
-            driver.sample = Sample(
-                m.sequence, m.device_time_us, int(host[i]), m.topology_generation,
-                np.array(m.counts, np.uint16), angles[i], np.array(m.faults, bool), m.flags,
-            )  # fmt: skip
-            for fn in driver.listeners:
-                fn(driver.sample)
+            driver.deliver(
+                Sample(
+                    sequence=m.sequence,
+                    device_time_us=m.device_time_us,
+                    host_time_ns=int(host[i]),
+                    topology_generation=m.topology_generation,
+                    counts=np.array(m.counts, np.uint16),
+                    angles=angles[i],
+                    faults=np.array(m.faults, bool),
+                    flags=m.flags,
+                )
+            )
         delivered = max(delivered, stop)
         out[f] = pipeline.update(int(t)).joint_world[:, :3, 3]
     pipeline.close()

@@ -1,7 +1,8 @@
-"""Generate tests/vectors/protocol.json (and invalid_frames.json) from the host codec.
+"""Generate tests/vectors/protocol.json, invalid_frames.json and constants.json from the host
+codec and tables (device.messages, device.discovery).
 
-    python tests/vectors/make_vectors.py           write both files
-    python tests/vectors/make_vectors.py --check   exit 1 if the files differ from the codec
+    python tests/vectors/make_vectors.py           write the files
+    python tests/vectors/make_vectors.py --check   exit 1 if a file differs from the code
 
 The format is described in tests/vectors/README.md. A few vectors were checked by hand against
 PROTOCOL.md (the CRC check value, HELLO, a MODULE, a SAMPLE and the COBS 254-byte block cases).
@@ -17,8 +18,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from device.discovery import HID_USAGE, HID_USAGE_PAGE, USB_PRODUCT_ID, USB_VENDOR_ID  # noqa: E402
 from device.framing import cobs_encode, crc32, encode_frame  # noqa: E402
 from device.messages import (  # noqa: E402
+    AXIS_NAMES,
+    KIND_LAYOUT,
     Ack,
     Attached,
     AxisInfo,
@@ -72,7 +76,7 @@ def _sample_254_tail() -> SampleMessage:
 
 def vectors() -> list[tuple[str, Message]]:
     hub_ports = tuple(
-        PortInfo(q, o)
+        PortInfo(rotation_q14=q, offset_mm=o)
         for q, o in [
             (IDENTITY, (0, 40, 0)),
             ((0, 0, 16384, 0), (0, -40, 0)),
@@ -82,10 +86,10 @@ def vectors() -> list[tuple[str, Message]]:
         ]
     )
     tut_axes = (
-        AxisInfo(1, 14, 8192, 1),
-        AxisInfo(0, 14, 0, -1),
-        AxisInfo(2, 14, 16383, 1),
-        AxisInfo(1, 14, 100, -1),
+        AxisInfo(axis=1, resolution_bits=14, zero_counts=8192, polarity=1),
+        AxisInfo(axis=0, resolution_bits=14, zero_counts=0, polarity=-1),
+        AxisInfo(axis=2, resolution_bits=14, zero_counts=16383, polarity=1),
+        AxisInfo(axis=1, resolution_bits=14, zero_counts=100, polarity=-1),
     )
     counts48 = tuple((i * 341 + 7) % 16384 for i in range(48))
     faults48 = tuple(i in (0, 7, 8, 47) for i in range(48))
@@ -93,12 +97,79 @@ def vectors() -> list[tuple[str, Message]]:
         # --- device -> host
         (
             "hello_basic",
-            Hello(1, 0, 0, 1, 0, 0x12345678, 1000, 0, "TR-0001", "Tangible Rig hub"),
+            Hello(
+                protocol_major=1,
+                protocol_minor=0,
+                firmware_major=0,
+                firmware_minor=1,
+                firmware_patch=0,
+                hub_id=0x12345678,
+                max_rate_hz=1000,
+                transport=0,
+                serial_number="TR-0001",
+                device_name="Tangible Rig hub",
+            ),
         ),
-        ("hello_hid_empty_strings", Hello(1, 0, 2, 3, 4, 0xFFFFFFFE, 453, 1, "", "")),
-        ("hello_max_strings", Hello(1, 0, 255, 255, 255, 1, 65535, 0, "S" * 32, "N" * 32)),
-        ("hello_utf8", Hello(1, 0, 0, 1, 0, 0xA5A5A5A5, 1000, 0, "ÄÖÜ-0007", "Rig ñ 日本")),
-        ("hello_future_major", Hello(2, 3, 1, 0, 0, 0x00000001, 1000, 0, "TR-0002", "next")),
+        (
+            "hello_hid_empty_strings",
+            Hello(
+                protocol_major=1,
+                protocol_minor=0,
+                firmware_major=2,
+                firmware_minor=3,
+                firmware_patch=4,
+                hub_id=0xFFFFFFFE,
+                max_rate_hz=453,
+                transport=1,
+                serial_number="",
+                device_name="",
+            ),
+        ),
+        (
+            "hello_max_strings",
+            Hello(
+                protocol_major=1,
+                protocol_minor=0,
+                firmware_major=255,
+                firmware_minor=255,
+                firmware_patch=255,
+                hub_id=1,
+                max_rate_hz=65535,
+                transport=0,
+                serial_number="S" * 32,
+                device_name="N" * 32,
+            ),
+        ),
+        (
+            "hello_utf8",
+            Hello(
+                protocol_major=1,
+                protocol_minor=0,
+                firmware_major=0,
+                firmware_minor=1,
+                firmware_patch=0,
+                hub_id=0xA5A5A5A5,
+                max_rate_hz=1000,
+                transport=0,
+                serial_number="ÄÖÜ-0007",
+                device_name="Rig ñ 日本",
+            ),
+        ),
+        (
+            "hello_future_major",
+            Hello(
+                protocol_major=2,
+                protocol_minor=3,
+                firmware_major=1,
+                firmware_minor=0,
+                firmware_patch=0,
+                hub_id=0x00000001,
+                max_rate_hz=1000,
+                transport=0,
+                serial_number="TR-0002",
+                device_name="next",
+            ),
+        ),
         ("topology_begin_basic", TopologyBegin(generation=1, module_count=17, channel_count=31)),
         (
             "topology_begin_max",
@@ -112,119 +183,249 @@ def vectors() -> list[tuple[str, Message]]:
         ("topology_end_max", TopologyEnd(generation=0xFFFF, module_count=64)),
         (
             "module_hub_5_ports",
-            ModuleInfo(1, 0, 0x00000100, 0, 0, 0xFF, (), hub_ports),
+            ModuleInfo(
+                generation=1,
+                index=0,
+                module_id=0x00000100,
+                kind=0,
+                parent_id=0,
+                parent_port=0xFF,
+                axes=(),
+                ports=hub_ports,
+            ),
         ),
         (
             "module_twist",
-            ModuleInfo(1, 1, 0x00000201, 1, 0x100, 0, (AxisInfo(1, 14, 1234, 1),), hub_ports[:1]),
+            ModuleInfo(
+                generation=1,
+                index=1,
+                module_id=0x00000201,
+                kind=1,
+                parent_id=0x100,
+                parent_port=0,
+                axes=(AxisInfo(axis=1, resolution_bits=14, zero_counts=1234, polarity=1),),
+                ports=hub_ports[:1],
+            ),
         ),
         (
             "module_bend_z_12bit_negative_polarity",
-            ModuleInfo(7, 2, 0x0A0B0C0D, 2, 0x201, 0, (AxisInfo(2, 12, 4095, -1),), hub_ports[:1]),
+            ModuleInfo(
+                generation=7,
+                index=2,
+                module_id=0x0A0B0C0D,
+                kind=2,
+                parent_id=0x201,
+                parent_port=0,
+                axes=(AxisInfo(axis=2, resolution_bits=12, zero_counts=4095, polarity=-1),),
+                ports=hub_ports[:1],
+            ),
         ),
         (
             "module_twist_bend_twist",
             ModuleInfo(
-                1,
-                3,
-                0x00000302,
-                3,
-                0x0A0B0C0D,
-                0,
-                (AxisInfo(1, 14, 0, 1), AxisInfo(0, 16, 65535, -1), AxisInfo(1, 10, 512, 1)),
-                (PortInfo(IDENTITY, (0, 55, 0)),),
+                generation=1,
+                index=3,
+                module_id=0x00000302,
+                kind=3,
+                parent_id=0x0A0B0C0D,
+                parent_port=0,
+                axes=(
+                    AxisInfo(axis=1, resolution_bits=14, zero_counts=0, polarity=1),
+                    AxisInfo(axis=0, resolution_bits=16, zero_counts=65535, polarity=-1),
+                    AxisInfo(axis=1, resolution_bits=10, zero_counts=512, polarity=1),
+                ),
+                ports=(PortInfo(rotation_q14=IDENTITY, offset_mm=(0, 55, 0)),),
             ),
         ),
         (
             "module_twist_universal_twist",
             ModuleInfo(
-                0xFFFF, 63, 0xFFFFFFFE, 4, 0x302, 0, tut_axes, (PortInfo(IDENTITY, (0, 80, 0)),)
+                generation=0xFFFF,
+                index=63,
+                module_id=0xFFFFFFFE,
+                kind=4,
+                parent_id=0x302,
+                parent_port=0,
+                axes=tut_axes,
+                ports=(PortInfo(rotation_q14=IDENTITY, offset_mm=(0, 80, 0)),),
             ),
         ),
-        ("module_splitter_5_ports", ModuleInfo(1, 4, 0x00000500, 5, 0x302, 0, (), hub_ports)),
-        ("module_terminal", ModuleInfo(1, 5, 0x00000600, 6, 0x500, 4, (), ())),
+        (
+            "module_splitter_5_ports",
+            ModuleInfo(
+                generation=1,
+                index=4,
+                module_id=0x00000500,
+                kind=5,
+                parent_id=0x302,
+                parent_port=0,
+                axes=(),
+                ports=hub_ports,
+            ),
+        ),
+        (
+            "module_terminal",
+            ModuleInfo(
+                generation=1,
+                index=5,
+                module_id=0x00000600,
+                kind=6,
+                parent_id=0x500,
+                parent_port=4,
+                axes=(),
+                ports=(),
+            ),
+        ),
         (
             "module_extension",
-            ModuleInfo(1, 6, 0x00000700, 7, 0x500, 1, (), (PortInfo(IDENTITY, (0, 100, 0)),)),
+            ModuleInfo(
+                generation=1,
+                index=6,
+                module_id=0x00000700,
+                kind=7,
+                parent_id=0x500,
+                parent_port=1,
+                axes=(),
+                ports=(PortInfo(rotation_q14=IDENTITY, offset_mm=(0, 100, 0)),),
+            ),
         ),
-        ("sample_1_channel", SampleMessage(0, 0, 1, 0, (8192,), (False,))),
+        (
+            "sample_1_channel",
+            SampleMessage(
+                sequence=0,
+                device_time_us=0,
+                topology_generation=1,
+                flags=0,
+                counts=(8192,),
+                faults=(False,),
+            ),
+        ),
         (
             "sample_31_channels",
             SampleMessage(
-                1000, 1_000_000, 1, 0, tuple(8192 + 100 * i for i in range(31)), (False,) * 31
+                sequence=1000,
+                device_time_us=1_000_000,
+                topology_generation=1,
+                flags=0,
+                counts=tuple(8192 + 100 * i for i in range(31)),
+                faults=(False,) * 31,
             ),
         ),
         (
             "sample_48_channels_faults",
-            SampleMessage(0x12345678, 0x0000_0123_4567_89AB, 42, 0x01, counts48, faults48),
+            SampleMessage(
+                sequence=0x12345678,
+                device_time_us=0x0000_0123_4567_89AB,
+                topology_generation=42,
+                flags=0x01,
+                counts=counts48,
+                faults=faults48,
+            ),
         ),
         (
             "sample_zero_bytes",
-            SampleMessage(0, 0, 0, 0, (0,) * 16, (False,) * 16),
+            SampleMessage(
+                sequence=0,
+                device_time_us=0,
+                topology_generation=0,
+                flags=0,
+                counts=(0,) * 16,
+                faults=(False,) * 16,
+            ),
         ),
         (
             "sample_flags_all_and_wrap",
             SampleMessage(
-                0xFFFFFFFF,
-                0xFFFFFFFFFFFFFFFF,
-                0xFFFF,
-                0x07,
-                (0xFFFF, 0, 0x00FF, 0xFF00, 1),
-                (True,) * 5,
+                sequence=0xFFFFFFFF,
+                device_time_us=0xFFFFFFFFFFFFFFFF,
+                topology_generation=0xFFFF,
+                flags=0x07,
+                counts=(0xFFFF, 0, 0x00FF, 0xFF00, 1),
+                faults=(True,) * 5,
             ),
         ),
         (
             "sample_128_channels",
             SampleMessage(
-                77,
-                123_456_789,
-                3,
-                0x02,
-                tuple((i * 613 + 1) % 16384 for i in range(128)),
-                tuple(i % 3 == 0 for i in range(128)),
+                sequence=77,
+                device_time_us=123_456_789,
+                topology_generation=3,
+                flags=0x02,
+                counts=tuple((i * 613 + 1) % 16384 for i in range(128)),
+                faults=tuple(i % 3 == 0 for i in range(128)),
             ),
         ),
         (
             "sample_128_channels_no_zeros",
             SampleMessage(
-                0x01010101,
-                0x0101010101010101,
-                0x0101,
-                0x01,
-                tuple(0x0101 + (i % 200) * 0x0101 % 0xFE00 or 0x0202 for i in range(128)),
-                (True,) * 128,
+                sequence=0x01010101,
+                device_time_us=0x0101010101010101,
+                topology_generation=0x0101,
+                flags=0x01,
+                counts=tuple(0x0101 + (i % 200) * 0x0101 % 0xFE00 or 0x0202 for i in range(128)),
+                faults=(True,) * 128,
             ),
         ),
         ("sample_128_cobs_final_254_block", _sample_254_tail()),
-        ("attached", Attached(2, 0x00000800, 0x00000500, 3, 4)),
-        ("attached_wrapping_generation", Attached(0, 0xFFFFFFFE, 0x00000100, 4, 64)),
-        ("detached", Detached(3, 0x00000800, 0x00000500, 3, 4)),
-        ("pong", Pong(0xDEADBEEF, 1_234_567_890_123)),
-        ("pong_zero", Pong(0, 0)),
-        ("ack_ok_start_stream", Ack(0x81, 0x0001, 0)),
-        ("ack_bad_argument_set_rate", Ack(0x83, 0xFFFF, 1)),
-        ("ack_unknown_module", Ack(0x85, 0x1234, 2)),
-        ("ack_unsupported", Ack(0x82, 7, 3)),
-        ("ack_busy", Ack(0x84, 8, 4)),
-        ("ack_hello_request", Ack(0x80, 9, 0)),
-        ("ack_ping", Ack(0x86, 10, 0)),
-        ("log_debug_empty", Log(0, "")),
-        ("log_info", Log(1, "bus scan: 17 modules")),
-        ("log_warning_utf8", Log(2, "magnet weak: module 0x0302 axis 1 — 12 %")),
-        ("log_error_max_text", Log(3, ("E" * 199) + "!")),
+        (
+            "attached",
+            Attached(
+                generation=2,
+                module_id=0x00000800,
+                parent_id=0x00000500,
+                parent_port=3,
+                subtree_size=4,
+            ),
+        ),
+        (
+            "attached_wrapping_generation",
+            Attached(
+                generation=0,
+                module_id=0xFFFFFFFE,
+                parent_id=0x00000100,
+                parent_port=4,
+                subtree_size=64,
+            ),
+        ),
+        (
+            "detached",
+            Detached(
+                generation=3,
+                module_id=0x00000800,
+                parent_id=0x00000500,
+                parent_port=3,
+                subtree_size=4,
+            ),
+        ),
+        ("pong", Pong(token=0xDEADBEEF, device_time_us=1_234_567_890_123)),
+        ("pong_zero", Pong(token=0, device_time_us=0)),
+        ("ack_ok_start_stream", Ack(command_type=0x81, token=0x0001, status=0)),
+        ("ack_bad_argument_set_rate", Ack(command_type=0x83, token=0xFFFF, status=1)),
+        ("ack_unknown_module", Ack(command_type=0x85, token=0x1234, status=2)),
+        ("ack_unsupported", Ack(command_type=0x82, token=7, status=3)),
+        ("ack_busy", Ack(command_type=0x84, token=8, status=4)),
+        ("ack_hello_request", Ack(command_type=0x80, token=9, status=0)),
+        ("ack_ping", Ack(command_type=0x86, token=10, status=0)),
+        ("log_debug_empty", Log(level=0, text="")),
+        ("log_info", Log(level=1, text="bus scan: 17 modules")),
+        ("log_warning_utf8", Log(level=2, text="magnet weak: module 0x0302 axis 1 — 12 %")),
+        ("log_error_max_text", Log(level=3, text=("E" * 199) + "!")),
         # --- host -> device
-        ("hello_request", HelloRequest(1, 1, 0)),
-        ("hello_request_token_max", HelloRequest(0xFFFF, 1, 0)),
-        ("start_stream_1000", StartStream(2, 1000)),
-        ("start_stream_out_of_range", StartStream(3, 0)),
-        ("stop_stream", StopStream(4)),
-        ("set_rate_250", SetRate(5, 250)),
-        ("set_rate_max_u16", SetRate(6, 65535)),
-        ("request_topology", RequestTopology(7)),
-        ("zero_calibrate_all", ZeroCalibrate(8, 0xFFFFFFFF)),
-        ("zero_calibrate_one", ZeroCalibrate(9, 0x00000302)),
-        ("ping", Ping(10, 0x01020304)),
-        ("ping_zero_token", Ping(0, 0)),
+        ("hello_request", HelloRequest(token=1, host_protocol_major=1, host_protocol_minor=0)),
+        (
+            "hello_request_token_max",
+            HelloRequest(token=0xFFFF, host_protocol_major=1, host_protocol_minor=0),
+        ),
+        ("start_stream_1000", StartStream(token=2, rate_hz=1000)),
+        ("start_stream_out_of_range", StartStream(token=3, rate_hz=0)),
+        ("stop_stream", StopStream(token=4)),
+        ("set_rate_250", SetRate(token=5, rate_hz=250)),
+        ("set_rate_max_u16", SetRate(token=6, rate_hz=65535)),
+        ("request_topology", RequestTopology(token=7)),
+        ("zero_calibrate_all", ZeroCalibrate(token=8, module_id=0xFFFFFFFF)),
+        ("zero_calibrate_one", ZeroCalibrate(token=9, module_id=0x00000302)),
+        ("ping", Ping(token=10, ping_token=0x01020304)),
+        ("ping_zero_token", Ping(token=0, ping_token=0)),
     ]
 
 
@@ -251,13 +452,46 @@ def _raw_frame(payload: bytes, crc: int | None = None) -> str:
 
 def build_invalid() -> list[dict]:
     """Frames a receiver must drop (and count): {"name", "frame_hex", "reason"}."""
-    ping = encode_message(Ping(10, 0x01020304))
+    ping = encode_message(Ping(token=10, ping_token=0x01020304))
     good = encode_frame(ping)
     flipped = bytearray(good)
     flipped[3] ^= 0x10
-    hello = encode_message(Hello(1, 0, 0, 1, 0, 0x12345678, 1000, 0, "TR-0001", "hub"))
-    module = encode_message(ModuleInfo(1, 0, 0x100, 0, 0, 0xFF, (), ()))
-    sample = encode_message(SampleMessage(1, 2, 3, 0, (1, 2, 3), (False,) * 3))
+    hello = encode_message(
+        Hello(
+            protocol_major=1,
+            protocol_minor=0,
+            firmware_major=0,
+            firmware_minor=1,
+            firmware_patch=0,
+            hub_id=0x12345678,
+            max_rate_hz=1000,
+            transport=0,
+            serial_number="TR-0001",
+            device_name="hub",
+        )
+    )
+    module = encode_message(
+        ModuleInfo(
+            generation=1,
+            index=0,
+            module_id=0x100,
+            kind=0,
+            parent_id=0,
+            parent_port=0xFF,
+            axes=(),
+            ports=(),
+        )
+    )
+    sample = encode_message(
+        SampleMessage(
+            sequence=1,
+            device_time_us=2,
+            topology_generation=3,
+            flags=0,
+            counts=(1, 2, 3),
+            faults=(False,) * 3,
+        )
+    )
     return [
         {"name": "crc_mismatch", "frame_hex": _raw_frame(ping, crc32(ping) ^ 1), "reason": "crc"},
         {"name": "bit_flip", "frame_hex": bytes(flipped).hex(), "reason": "crc"},
@@ -313,10 +547,33 @@ def build_invalid() -> list[dict]:
     ]
 
 
+def build_constants() -> dict:
+    """The facts every copy (host, firmware, simulator, udev rule, READMEs) must agree on: the
+    hub's USB IDs and the module-kind table of PROTOCOL.md section 5."""
+    return {
+        "usb": {
+            "vendor_id": USB_VENDOR_ID,
+            "product_id": USB_PRODUCT_ID,
+            "hid_usage_page": HID_USAGE_PAGE,
+            "hid_usage": HID_USAGE,
+        },
+        "module_kinds": [
+            {
+                "kind": int(kind),
+                "name": kind.name,
+                "axes": [AXIS_NAMES[a] for a in layout.axes],
+                "ports": list(layout.ports),
+            }
+            for kind, layout in sorted(KIND_LAYOUT.items())
+        ],
+    }
+
+
 def main() -> int:
     files = {
         HERE / "protocol.json": build_valid(),
         HERE / "invalid_frames.json": build_invalid(),
+        HERE / "constants.json": build_constants(),
     }
     check = "--check" in sys.argv[1:]
     status = 0
@@ -328,7 +585,7 @@ def main() -> int:
                 status = 1
         else:
             path.write_text(text, encoding="utf-8")
-            print(f"wrote {path} ({len(data)} vectors)")
+            print(f"wrote {path}")
     return status
 
 

@@ -39,7 +39,7 @@ def test_timeline_click_drag_and_playback_keys(gl, simple):
     source = AnimationSource(simple, simple.animations[0])
     viewer, fbo = make_viewer(gl, simple, source, playback=source)
     try:
-        tx, ty, tw, th = viewer._timeline_rect()
+        tx, ty, tw, th = viewer.timeline_rect()
         duration = source.duration_s
         assert duration > 0
         viewer.mouse_press(tx + tw * 0.5, ty + th / 2, 1)
@@ -106,9 +106,9 @@ def test_keys_drive_the_live_pipeline(gl, humanoid):
         viewer.handle_key("1")
         assert pipeline.pins[first].enabled is not was
         viewer.handle_key("c")  # no device: a message on the HUD, not an exception
-        assert "no device" in viewer._message
+        assert "no device" in viewer.message
         viewer.handle_key("r")
-        assert "not available" in viewer._message
+        assert "not available" in viewer.message
         viewer.handle_key("k")
         assert viewer.show_skeleton
         viewer.draw()
@@ -122,10 +122,11 @@ def test_keys_drive_the_live_pipeline(gl, humanoid):
 
 @dataclass
 class Recorder:
-    """The recorder hook's interface (rig.session provides the real one)."""
+    """A `rig.view.contracts.Recorder` (device.recording.SessionRecorder is the real one)."""
 
     recording: bool = False
     markers: list | None = None
+    current_path: Path | None = None
 
     def toggle(self) -> None:
         self.recording = not self.recording
@@ -227,7 +228,7 @@ def test_r_key_starts_and_saves_a_take_and_announces_it(gl, simple, tmp_path):
         viewer.handle_key("r")
         assert not recorder.recording
         assert said == [f"take saved: {tmp_path / 'take-0.mcap'}"]
-        assert "take saved" in viewer._message
+        assert "take saved" in viewer.message
         with Take.open(tmp_path / "take-0.mcap") as take:
             assert take.recovery.complete
             assert [m.label for m in take.markers()] == ["marker 0"]
@@ -240,11 +241,6 @@ def test_r_key_starts_and_saves_a_take_and_announces_it(gl, simple, tmp_path):
 
 def test_help_lists_each_key_once(gl, simple):
     source = AnimationSource(simple, simple.animations[0])
-
-    class Recorder:
-        recording = False
-        current_path = None
-
     viewer, fbo = make_viewer(gl, simple, source, playback=source, recorder=Recorder())
     try:
         viewer.show_help = True
@@ -274,18 +270,16 @@ def test_hud_shows_mapping_warnings(gl, humanoid):
 
     from rig.live import LivePipeline
 
-    pipeline = LivePipeline(humanoid, None, calibration=False)
     long_warning = "mapping file ignored: my.toml:3 (joints.l_elbow.gain): " + "x" * 200
 
-    class WarningSource:
+    class WarningPipeline(LivePipeline):
+        """The live pipeline, its frames' status carrying one long warning."""
+
         def update(self, now_ns=None):
-            frame = pipeline.update(now_ns)
+            frame = super().update(now_ns)
             return replace(frame, status=replace(frame.status, warnings=(long_warning,)))
 
-        def __getattr__(self, name):
-            return getattr(pipeline, name)
-
-    viewer, fbo = make_viewer(gl, humanoid, WarningSource())
+    viewer, fbo = make_viewer(gl, humanoid, WarningPipeline(humanoid, None, calibration=False))
     try:
         viewer.draw()
         warnings = [t for t, _ in viewer.status_lines() if t.startswith("warning:")]

@@ -9,14 +9,14 @@ import time
 
 import numpy as np
 import pytest
-from test_renderer import cpu_skin, diagonal, render_mask
 
 from rig.formats import default_character
-from rig.live import LivePipeline, close_device, open_device, sim_module_names
+from rig.live import LinkState, LivePipeline, close_device, open_device, sim_module_names
 from rig.skeleton import forward_kinematics, skinning_palette
 from rig.transforms import dq_from_matrix, quat_from_axis_angle
 from rig.view.camera import OrbitCamera
 from rig.view.renderer import Renderer
+from tests.view.test_renderer import cpu_skin, diagonal, render_mask
 
 ELBOW = 1.2  # rad on the left elbow module
 KNEE = 0.9  # rad on the right knee module
@@ -75,7 +75,7 @@ def live_frame_when_settled(character, tolerance_m: float, timeout_s: float = 10
             ):
                 break
             time.sleep(0.01)
-        state = frame.status.state
+        state = frame.status.link_state
         return frame.copy(), state
     finally:
         close_device(driver, sim)
@@ -86,7 +86,7 @@ def test_puppet_pose_reaches_the_gpu_skinned_frame(gl, mode):
     character = default_character()
     expected = expected_frame(character)
     frame, state = live_frame_when_settled(character, tolerance_m=1e-3)
-    assert state == "streaming"
+    assert state is LinkState.STREAMING
 
     renderer = Renderer(gl, character, skinning=mode)
     try:

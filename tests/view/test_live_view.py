@@ -9,10 +9,12 @@ from argparse import Namespace
 import numpy as np
 
 from rig.commands import view as view_command
+from rig.live import LinkState
 from rig.view.app import ViewOptions
 from rig.view.offscreen import run_offscreen
 
-UNPLUGGED = "unplugged - holding last pose"
+UNPLUGGED = LinkState.UNPLUGGED
+UNPLUGGED_TEXT = "unplugged - holding last pose"  # what the HUD says
 
 
 def test_unplug_replug_and_hot_plug_during_an_offscreen_mock_run(gl):
@@ -36,7 +38,7 @@ def test_unplug_replug_and_hot_plug_during_an_offscreen_mock_run(gl):
         if frame is not None:
             lines = [text for text, _ in viewer.status_lines()]
             records.append(
-                (frame.status.state, frame.status.num_modules, frame.palette.copy(), lines)
+                (frame.status.link_state, frame.status.num_modules, frame.palette.copy(), lines)
             )
         # Done once the arm is back and has streamed a while (a loaded machine boots the
         # firmware slower: no fixed end time).
@@ -56,22 +58,22 @@ def test_unplug_replug_and_hot_plug_during_an_offscreen_mock_run(gl):
         for fn in reversed(cleanup):
             fn()
 
-    states = [state for state, _ in stats["states"]]
+    states = [state for state, _ in stats["states"]]  # LinkState values
     assert UNPLUGGED in states, states
-    assert "streaming" in states[: states.index(UNPLUGGED)], states
-    assert "streaming" in states[states.index(UNPLUGGED) + 1 :], "the stream came back"
-    assert stats["state"].startswith("streaming") and stats["connected"]
+    assert LinkState.STREAMING in states[: states.index(UNPLUGGED)], states
+    assert LinkState.STREAMING in states[states.index(UNPLUGGED) + 1 :], "the stream came back"
+    assert stats["state"] in (LinkState.STREAMING, LinkState.HOLDING) and stats["connected"]
 
     # while unplugged the pose is held, and the HUD says so
     held = [r for r in records if r[0] == UNPLUGGED]
     assert len(held) >= 5
     for r in held[1:]:
         np.testing.assert_array_equal(r[2], held[0][2])
-    assert any(f"device: {UNPLUGGED}" in r[3] for r in held)
+    assert any(f"device: {UNPLUGGED_TEXT}" in r[3] for r in held)
 
     # after the replug the pose moves again (the simulated motion resumes)
     last_held = max(i for i, r in enumerate(records) if r[0] == UNPLUGGED)
-    after = [r for r in records[last_held + 1 :] if r[0] == "streaming"][:30]
+    after = [r for r in records[last_held + 1 :] if r[0] is LinkState.STREAMING][:30]
     assert len(after) >= 10
     assert any(not np.array_equal(a[2], b[2]) for a, b in zip(after, after[1:], strict=False))
 

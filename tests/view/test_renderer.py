@@ -10,7 +10,8 @@ from rig.skeleton import forward_kinematics, skinning_palette
 from rig.skinning import DualQuaternionSkinner, LinearBlendSkinner
 from rig.transforms import dq_from_matrix, quat_from_axis_angle, quat_mul, quat_normalize
 from rig.view.camera import OrbitCamera
-from rig.view.renderer import Renderer, pack_vertices
+from rig.view.geometry import pack_vertices
+from rig.view.renderer import Renderer
 
 SAMPLES = [
     "gltf/CesiumMan/glTF-Binary/CesiumMan.glb",
@@ -291,15 +292,10 @@ def test_base_color_texture_is_sampled(gl, assets):
 
 
 def _gltf_builder():
-    """The hand-built glTF helpers of the loader tests (tests/rig/formats)."""
-    import importlib
-    import sys
-    from pathlib import Path
+    """The hand-built glTF helpers the loader tests use too."""
+    from tests.support import gltf_build
 
-    folder = str(Path(__file__).resolve().parents[1] / "rig" / "formats")
-    if folder not in sys.path:
-        sys.path.insert(0, folder)
-    return importlib.import_module("_formats_gltf_build")
+    return gltf_build
 
 
 def _rest_frame(character):

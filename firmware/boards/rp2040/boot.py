@@ -25,11 +25,12 @@ if Pin(22, Pin.IN, Pin.PULL_UP).value():
             # 1.23+; without it the board shows MicroPython's own 2E8A:0005).
             try:
                 import usb.device
+                from usb_ids import PRODUCT_ID, VENDOR_ID
 
                 usb.device.get().init(
                     builtin_driver=True,
-                    id_vendor=0x2E8A,
-                    id_product=0x10E0,
+                    id_vendor=VENDOR_ID,
+                    id_product=PRODUCT_ID,
                     manufacturer_str="Tangible Rig",
                     product_str="Tangible Rig hub",
                     serial_str=_serial,

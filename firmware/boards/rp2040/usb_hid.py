@@ -5,9 +5,7 @@
 
 import usb.device
 from usb.device.hid import HIDInterface
-
-VENDOR_ID = 0x2E8A  # Raspberry Pi; PRODUCT_ID is a placeholder, see firmware/README.md
-PRODUCT_ID = 0x10E0
+from usb_ids import PRODUCT_ID, VENDOR_ID
 
 _REPORT_DESCRIPTOR = bytes(
     [

@@ -10,8 +10,7 @@
 import struct
 
 from armature import bus
-
-_KIND_AXES = {0: 0, 1: 1, 2: 1, 3: 3, 4: 4, 5: 0, 6: 0, 7: 0}
+from armature.protocol import KIND_AXES
 
 
 class ConfigError(ValueError):
@@ -33,12 +32,12 @@ def check_config(cfg):
         raise ConfigError("module flash record is malformed: %r" % (exc,))
     if module_id <= 0 or module_id >= 0xFFFFFFFF:
         raise ConfigError("module id %d must be in 1..0xFFFFFFFE" % module_id)
-    if kind not in _KIND_AXES:
+    if kind not in KIND_AXES:
         raise ConfigError("module %d: unknown kind %d" % (module_id, kind))
-    if len(axes) != _KIND_AXES[kind]:
+    if len(axes) != len(KIND_AXES[kind]):
         raise ConfigError(
             "module %d: kind %d needs %d axes, flash has %d"
-            % (module_id, kind, _KIND_AXES[kind], len(axes))
+            % (module_id, kind, len(KIND_AXES[kind]), len(axes))
         )
     for a in axes:
         if len(a) != 4 or a[0] not in (0, 1, 2) or not 10 <= a[1] <= 16 or a[3] not in (1, -1):

@@ -71,6 +71,31 @@ KIND_SPLITTER = 5
 KIND_TERMINAL = 6
 KIND_EXTENSION = 7
 
+# What a module of each kind has (PROTOCOL.md section 5): its axes in order (0 X, 1 Y, 2 Z; a
+# BEND may bend about Z instead of X) and its (fewest, most) child ports. The firmware's one
+# copy of the table; tests/firmware/test_constants.py checks it against
+# tests/vectors/constants.json, like the host's.
+KIND_AXES = {
+    KIND_HUB: (),
+    KIND_TWIST: (1,),
+    KIND_BEND: (0,),
+    KIND_TWIST_BEND_TWIST: (1, 0, 1),
+    KIND_TWIST_UNIVERSAL_TWIST: (1, 0, 2, 1),
+    KIND_SPLITTER: (),
+    KIND_TERMINAL: (),
+    KIND_EXTENSION: (),
+}
+KIND_PORTS = {
+    KIND_HUB: (1, MAX_PORTS),
+    KIND_TWIST: (1, 1),
+    KIND_BEND: (1, 1),
+    KIND_TWIST_BEND_TWIST: (1, 1),
+    KIND_TWIST_UNIVERSAL_TWIST: (1, 1),
+    KIND_SPLITTER: (2, MAX_PORTS),
+    KIND_TERMINAL: (0, 0),
+    KIND_EXTENSION: (1, 1),
+}
+
 
 def pack_axes_ports(parts, axes, ports):
     """Append the axis (5 bytes) and port (14 bytes) records of PROTOCOL.md section 5 to parts.

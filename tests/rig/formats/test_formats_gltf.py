@@ -8,7 +8,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _formats_gltf_build import (
+
+from rig.animation import Animation, Channel
+from rig.errors import FormatError
+from rig.formats.gltf import load_gltf, save_gltf
+from rig.skeleton import bind_pose_world, forward_kinematics, skinning_palette
+from rig.skinning import LinearBlendSkinner
+from rig.transforms import quat_from_axis_angle
+from tests.support.gltf_build import (
     BYTE,
     FLOAT,
     POSITIONS,
@@ -22,13 +29,6 @@ from _formats_gltf_build import (
     write_gltf_data_uri,
     write_gltf_external,
 )
-
-from rig.animation import Animation, Channel
-from rig.errors import FormatError
-from rig.formats.gltf import load_gltf, save_gltf
-from rig.skeleton import bind_pose_world, forward_kinematics, skinning_palette
-from rig.skinning import LinearBlendSkinner
-from rig.transforms import quat_from_axis_angle
 
 SAMPLES = {
     "RiggedSimple": ("gltf/RiggedSimple/glTF-Binary/RiggedSimple.glb", 2),

@@ -12,7 +12,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _formats_gltf_build import (
+
+from rig.errors import FormatError
+from rig.formats.gltf import load_gltf, save_gltf
+from tests.support.gltf_build import (
     FLOAT,
     UBYTE,
     USHORT,
@@ -24,9 +27,6 @@ from _formats_gltf_build import (
     two_bone_strip,
     write_glb,
 )
-
-from rig.errors import FormatError
-from rig.formats.gltf import load_gltf, save_gltf
 
 ROOT = Path(__file__).resolve().parents[3]
 BENCH = ROOT / "bench"
@@ -134,7 +134,7 @@ def test_non_normalized_integer_colors_are_refused(tmp_path):
 
 def test_bounds_come_from_the_skinned_rest_pose(tmp_path):
     from rig.formats.summary import summarize
-    from rig.view.renderer import character_bounds
+    from rig.view.geometry import character_bounds
 
     path = write_glb(tmp_path / "crowd.glb", *one_mesh_many_skins())
     c = load_gltf(path)
@@ -205,7 +205,7 @@ def _chain_glb(n: int, mesh_node: int = 0) -> bytes:
 
 
 def test_node_worlds_of_a_100k_deep_chain_are_iterative():
-    from rig.formats.gltf import _node_worlds
+    from rig.formats.gltf.nodes import _node_worlds
     from rig.transforms import trs_to_matrix
 
     n = 100_000
@@ -263,13 +263,15 @@ def test_loading_keeps_pace_with_trimesh(tmp_path):
     """The bench's 80-skin crowd (1,041 nodes) and a 20k-node forest load within a few times
     trimesh.load (which reads no skins or animations). The bench measures the target (3x) on
     a quiet machine; this guards against falling back to per-object JSON decoding (40x)."""
+    import importlib.util
+
     import trimesh
 
-    sys.path.insert(0, str(BENCH))
-    try:
-        import bench_gltf_load as bench
-    finally:
-        sys.path.remove(str(BENCH))
+    # the bench's builders, loaded from its file (bench/ is no package, and sys.path stays)
+    spec = importlib.util.spec_from_file_location("bench_gltf_load", BENCH / "bench_gltf_load.py")
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
     crowd = tmp_path / "crowd.glb"
     crowd.write_bytes(bench.crowd_gltf())
     forest = tmp_path / "forest.glb"

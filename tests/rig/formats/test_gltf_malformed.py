@@ -15,7 +15,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _formats_gltf_build import (
+
+from rig.errors import FormatError
+from rig.formats.gltf import load_gltf, load_gltf_bytes, read_document
+from tests.support.gltf_build import (
     FLOAT,
     append_accessor,
     append_view,
@@ -25,9 +28,6 @@ from _formats_gltf_build import (
     write_glb,
     write_gltf_external,
 )
-
-from rig.errors import FormatError
-from rig.formats.gltf import load_gltf, load_gltf_bytes, read_document
 
 
 def _error(path: Path, *words: str, **kwargs) -> str:

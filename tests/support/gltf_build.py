@@ -1,4 +1,5 @@
-"""Tiny hand-built glTF files for the loader tests (independent of rig.formats.gltf.save_gltf).
+"""Tiny hand-built glTF files for the loader and renderer tests (independent of
+`rig.formats.gltf.save_gltf`).
 
 `two_bone_strip(...)` is a 2-joint skinned strip of 2 x 3 vertices (a vertical ribbon from
 y = 0 to y = 2) whose JOINTS/WEIGHTS accessors use the requested component types.

@@ -1,0 +1,310 @@
+"""Writing a `Character` and its animation clips as binary glTF (.glb) with pygltflib, valid
+for the Khronos validator: joint influences merged, sorted and renormalised in float32, unit
+quaternions and normals in float32, no empty arrays or nulls in the JSON.
+
+pygltflib is imported when saving only (loading reads the JSON itself, see `.document`).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import struct
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig.animation import Animation
+from rig.character import Character, SkinnedMesh
+from rig.errors import FormatError
+from rig.formats.gltf.accessors import COMPONENT_DTYPES
+from rig.formats.gltf.container import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC
+
+
+class _BinWriter:
+    """Accumulates bufferViews and accessors of one GLB buffer (every view 4-byte aligned)."""
+
+    def __init__(self, gltf) -> None:
+        self.gltf = gltf
+        self.blob = bytearray()
+
+    def view(self, data: bytes, target: int | None = None) -> int:
+        import pygltflib
+
+        offset = len(self.blob)
+        self.blob += data
+        self.blob += b"\0" * ((4 - len(self.blob) % 4) % 4)
+        self.gltf.bufferViews.append(
+            pygltflib.BufferView(buffer=0, byteOffset=offset, byteLength=len(data), target=target)
+        )
+        return len(self.gltf.bufferViews) - 1
+
+    def accessor(
+        self,
+        array: np.ndarray,
+        kind: str,
+        component: int,
+        target: int | None = None,
+        bounds: bool = False,
+        normalized: bool = False,
+    ) -> int:
+        import pygltflib
+
+        arr = np.ascontiguousarray(array, dtype=COMPONENT_DTYPES[component])
+        count = len(arr)
+        flat = arr.reshape(count, -1)
+        view = self.view(arr.tobytes(), target)
+        acc = pygltflib.Accessor(
+            bufferView=view,
+            byteOffset=0,
+            componentType=component,
+            count=count,
+            type=kind,
+            normalized=True if normalized else None,
+        )
+        if bounds:
+            acc.min = [float(v) if component == 5126 else int(v) for v in flat.min(axis=0)]
+            acc.max = [float(v) if component == 5126 else int(v) for v in flat.max(axis=0)]
+        self.gltf.accessors.append(acc)
+        return len(self.gltf.accessors) - 1
+
+
+def _unit_f32(v: np.ndarray, fallback) -> np.ndarray:
+    """Unit vectors as float32 whose float32 length is 1 to the validator's tolerance."""
+    v = np.asarray(v, dtype=np.float64)
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    out = np.where(n > 1e-12, v / np.where(n > 1e-12, n, 1.0), fallback)
+    return out.astype(np.float32)
+
+
+def _export_influences(joints: np.ndarray, weights: np.ndarray, sets: int):
+    """Merge duplicate joints, sort by weight, pad/truncate to 4 * sets slots, renormalise so
+    the float32 sum is 1 and zero-weight slots have joint 0 (glTF validator rules)."""
+    v, k = joints.shape
+    slots = 4 * sets
+    j = joints.astype(np.int64)
+    w = np.where(np.isfinite(weights) & (weights > 0), weights.astype(np.float64), 0.0)
+    # merge duplicates: add a later slot's weight into the first slot with the same joint
+    for a in range(k):
+        for b in range(a + 1, k):
+            same = (j[:, a] == j[:, b]) & (w[:, b] > 0)
+            w[same, a] += w[same, b]
+            w[same, b] = 0.0
+    order = np.argsort(-w, axis=1, kind="stable")
+    j = np.take_along_axis(j, order, axis=1)
+    w = np.take_along_axis(w, order, axis=1)
+    if k < slots:
+        j = np.concatenate([j, np.zeros((v, slots - k), np.int64)], axis=1)
+        w = np.concatenate([w, np.zeros((v, slots - k))], axis=1)
+    j, w = j[:, :slots], w[:, :slots]
+    total = w.sum(axis=1, keepdims=True)
+    w = np.where(total > 0, w / np.where(total > 0, total, 1.0), 0.0)
+    w[total[:, 0] <= 0, 0] = 1.0
+    w32 = w.astype(np.float32)
+    # put the float32 rounding error on the largest weight
+    w32[:, 0] += (np.float32(1.0) - w32.sum(axis=1, dtype=np.float32)).astype(np.float32)
+    j = np.where(w32 > 0, j, 0)
+    return j.astype(np.uint16), w32
+
+
+def save_gltf(
+    path: str | Path,
+    character: Character,
+    animations: list[Animation] | None = None,
+    embed_texture: bool = True,
+) -> Path:
+    """Write `character` (skeleton, skinned meshes, materials) and its animation clips
+    (`animations`, or the character's own) as a binary glTF (.glb). Returns the path."""
+    import pygltflib
+
+    path = Path(path)
+    if path.suffix.lower() != ".glb":
+        raise FormatError(f"{path}: save_gltf writes binary glTF; use a .glb file name")
+    anims = character.animations if animations is None else animations
+    g = pygltflib.GLTF2(
+        asset=pygltflib.Asset(version="2.0", generator="tangible-rig"),
+        scene=0,
+        scenes=[],
+        nodes=[],
+        meshes=[],
+        skins=[],
+        accessors=[],
+        bufferViews=[],
+        buffers=[],
+        materials=[],
+        animations=[],
+    )
+    w = _BinWriter(g)
+    roots = _write_skeleton(g, w, character)
+    primitives = [
+        _write_primitive(g, w, mi, mesh, embed_texture) for mi, mesh in enumerate(character.meshes)
+    ]
+    if primitives:
+        mesh_name = character.meshes[0].name if len(character.meshes) == 1 else character.name
+        g.meshes.append(pygltflib.Mesh(name=mesh_name, primitives=primitives))
+        g.nodes.append(pygltflib.Node(name=character.name, mesh=0, skin=0))
+        roots = roots + [len(g.nodes) - 1]
+    g.scenes.append(pygltflib.Scene(nodes=roots))
+    for anim in anims:
+        _write_animation(g, w, path, character, anim)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(_glb(g, bytes(w.blob)))
+    return path
+
+
+def _write_skeleton(g: Any, w: _BinWriter, character: Character) -> list[int]:
+    """One node per joint (rest TRS, children) and the skin of them all (inverse binds);
+    returns the root joints' nodes."""
+    import pygltflib
+
+    sk = character.skeleton
+    j_count = sk.num_joints
+    rot = _unit_f32(sk.rest_rotations, [0.0, 0.0, 0.0, 1.0])
+    for j in range(j_count):
+        node = pygltflib.Node(name=sk.names[j])
+        children = sk.children(j)
+        if children:
+            node.children = children
+        t = sk.rest_translations[j]
+        if np.any(t != 0):
+            node.translation = [float(x) for x in t]
+        if np.any(rot[j] != np.array([0, 0, 0, 1], dtype=np.float32)):
+            node.rotation = [float(x) for x in rot[j]]
+        s = sk.rest_scales[j]
+        if np.any(s != 1):
+            node.scale = [float(x) for x in s]
+        g.nodes.append(node)
+    roots = [j for j in range(j_count) if sk.parents[j] < 0]
+    ibm = np.swapaxes(sk.inverse_bind, -1, -2).astype(np.float32).copy()  # column-major
+    ibm[:, :3, 3] = 0.0
+    ibm[:, 3, 3] = 1.0
+    ibm_acc = w.accessor(ibm.reshape(j_count, 16), "MAT4", 5126)
+    skin = pygltflib.Skin(joints=list(range(j_count)), inverseBindMatrices=ibm_acc)
+    if len(roots) == 1:
+        skin.skeleton = roots[0]
+    g.skins.append(skin)
+    return roots
+
+
+def _write_primitive(g: Any, w: _BinWriter, mi: int, mesh: SkinnedMesh, embed_texture: bool) -> Any:
+    """Mesh `mi` as a primitive with its own material (and its texture, embedded as PNG)."""
+    import pygltflib
+
+    pos = np.asarray(mesh.positions, dtype=np.float32)
+    attrs = pygltflib.Attributes()
+    attrs.POSITION = w.accessor(pos, "VEC3", 5126, 34962, bounds=True)
+    attrs.NORMAL = w.accessor(_unit_f32(mesh.normals, [0.0, 1.0, 0.0]), "VEC3", 5126, 34962)
+    if mesh.uvs is not None:
+        attrs.TEXCOORD_0 = w.accessor(np.asarray(mesh.uvs, np.float32), "VEC2", 5126, 34962)
+    if mesh.colors is not None:
+        colors = np.clip(np.asarray(mesh.colors, np.float32), 0.0, 1.0)
+        attrs.COLOR_0 = w.accessor(colors, "VEC4", 5126, 34962)
+    sets = 1 if mesh.joints.shape[1] <= 4 else 2
+    jj, ww = _export_influences(mesh.joints, mesh.weights, sets)
+    attrs.JOINTS_0 = w.accessor(jj[:, :4], "VEC4", 5123, 34962)
+    attrs.WEIGHTS_0 = w.accessor(ww[:, :4], "VEC4", 5126, 34962)
+    if sets == 2:
+        attrs.JOINTS_1 = w.accessor(jj[:, 4:], "VEC4", 5123, 34962)
+        attrs.WEIGHTS_1 = w.accessor(ww[:, 4:], "VEC4", 5126, 34962)
+    faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1)
+    itype = 5123 if len(pos) <= 65535 else 5125
+    indices = w.accessor(faces, "SCALAR", itype, 34963)
+    pbr = pygltflib.PbrMetallicRoughness(
+        baseColorFactor=[float(x) for x in np.clip(mesh.base_color, 0.0, 1.0)],
+        metallicFactor=0.0,
+        roughnessFactor=0.8,
+    )
+    if embed_texture and mesh.base_color_texture is not None and mesh.uvs is not None:
+        from PIL import Image
+
+        png = io.BytesIO()
+        Image.fromarray(np.asarray(mesh.base_color_texture, np.uint8)).save(png, "PNG")
+        if not g.images:
+            g.images, g.textures, g.samplers = [], [], [pygltflib.Sampler()]
+        g.images.append(pygltflib.Image(bufferView=w.view(png.getvalue()), mimeType="image/png"))
+        g.textures.append(pygltflib.Texture(source=len(g.images) - 1, sampler=0))
+        pbr.baseColorTexture = pygltflib.TextureInfo(index=len(g.textures) - 1)
+    g.materials.append(pygltflib.Material(name=mesh.name, pbrMetallicRoughness=pbr))
+    return pygltflib.Primitive(attributes=attrs, indices=indices, material=mi, mode=4)
+
+
+def _write_animation(
+    g: Any, w: _BinWriter, path: Path, character: Character, anim: Animation
+) -> None:
+    """Clip `anim` (its channels on joints the skeleton has) as a glTF animation; FormatError
+    when its key times collapse in float32."""
+    import pygltflib
+
+    sk = character.skeleton
+    j_count = sk.num_joints
+    index = {n: i for i, n in enumerate(sk.names)}
+    samplers, channels = [], []
+    for ch in anim.channels:
+        j = ch.joint if isinstance(ch.joint, (int, np.integer)) else index.get(ch.joint)
+        if j is None or not 0 <= int(j) < j_count:
+            continue
+        times = ch.times.astype(np.float32)
+        if len(times) > 1 and not np.all(np.diff(times) > 0):
+            raise FormatError(
+                f"{path}: animation {anim.name!r} channel {ch.joint}/{ch.path}: key times "
+                "collapse in float32; resample the clip at a lower rate"
+            )
+        values = ch.values
+        if ch.path == "rotation":
+            values = _unit_f32(values, [0.0, 0.0, 0.0, 1.0])
+        k = values.shape[-1]
+        out = np.asarray(values, np.float32).reshape(-1, k)
+        inp = w.accessor(times, "SCALAR", 5126, bounds=True)
+        outp = w.accessor(out, "VEC4" if k == 4 else "VEC3", 5126)
+        samplers.append(
+            pygltflib.AnimationSampler(input=inp, output=outp, interpolation=ch.interpolation)
+        )
+        channels.append(
+            pygltflib.AnimationChannel(
+                sampler=len(samplers) - 1,
+                target=pygltflib.AnimationChannelTarget(node=int(j), path=ch.path),
+            )
+        )
+    if channels:
+        g.animations.append(
+            pygltflib.Animation(name=anim.name, samplers=samplers, channels=channels)
+        )
+
+
+def _glb(g: Any, blob: bytes) -> bytes:
+    """The GLB container of glTF `g` (its one buffer declared here) with the BIN chunk `blob`."""
+    import pygltflib
+
+    g.buffers.append(pygltflib.Buffer(byteLength=len(blob)))
+    json_bytes = _clean_json(g).encode("utf-8")
+    json_bytes += b" " * ((4 - len(json_bytes) % 4) % 4)
+    total = 12 + 8 + len(json_bytes) + (8 + len(blob) if blob else 0)
+    out = io.BytesIO()
+    out.write(struct.pack("<4sII", GLB_MAGIC, 2, total))
+    out.write(struct.pack("<II", len(json_bytes), CHUNK_JSON))
+    out.write(json_bytes)
+    if blob:
+        out.write(struct.pack("<II", len(blob), CHUNK_BIN))
+        out.write(blob)
+    return out.getvalue()
+
+
+def _clean_json(g) -> str:
+    """The glTF JSON without nulls, empty arrays/objects (the schema rejects empty arrays)."""
+
+    def clean(x):
+        if isinstance(x, dict):
+            out = {}
+            for k, v in x.items():
+                v = clean(v)
+                if v is None or v == [] or v == {}:
+                    continue
+                out[k] = v
+            return out
+        if isinstance(x, list):
+            return [clean(v) for v in x]
+        return x
+
+    data = clean(json.loads(g.to_json()))
+    return json.dumps(data, separators=(",", ":"))

@@ -1,0 +1,95 @@
+"""What the live pipeline needs from a driver, as a type.
+
+`LiveDriver` is exactly the part of `device.driver.Driver` that `rig.live.LivePipeline` (and
+`rig.calibration.capture_angles`, which `LivePipeline.calibrate` calls) uses: no method here is
+optional, so the pipeline calls them directly and a fake driver in a test must provide all of
+them, sample listeners included (tests/live/fake_driver.py is one), so that tests take the
+path production takes. The real `Driver` is checked against it by mypy (below) and by
+tests/live/test_contracts.py.
+
+Threads: `add_sample_listener` callbacks run on the driver's reader thread; everything else
+is called from the thread that runs `LivePipeline.update()` (the frame loop), except
+`latest()` and `topology`, which `LivePipeline.calibrate` may also read from a worker thread
+(both are one reference read in the real driver).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+if TYPE_CHECKING:
+    from device.events import DeviceEvent
+    from device.records import LinkStats, Sample
+    from device.topology import Topology
+
+__all__ = ["EventSource", "LiveDriver", "SampleListener"]
+
+SampleListener = Callable[["Sample"], None]
+
+
+class EventSource(Protocol):
+    """The consumer side of `Driver.events` the pipeline uses: never blocks."""
+
+    def get_nowait(self) -> DeviceEvent:
+        """The oldest event; raises `queue.Empty` when there is none."""
+        ...
+
+
+@runtime_checkable
+class LiveDriver(Protocol):
+    """The driver surface of the live pipeline (see the module docstring)."""
+
+    @property
+    def topology(self) -> Topology | None:
+        """The topology in force (None before the first complete one)."""
+        ...
+
+    @property
+    def connected(self) -> bool:
+        """True while the link is up."""
+        ...
+
+    @property
+    def error(self) -> BaseException | None:
+        """Why the reader gave up for good, else None."""
+        ...
+
+    @property
+    def events(self) -> EventSource:
+        """`Connected`, `TopologyChanged`, `Disconnected`, `Reconnected`, `DeviceLog`."""
+        ...
+
+    def latest(self) -> Sample | None:
+        """The newest sample; never blocks."""
+        ...
+
+    def add_sample_listener(self, fn: SampleListener) -> None:
+        """Call `fn(sample)` on the reader thread for every sample from now on."""
+        ...
+
+    def remove_sample_listener(self, fn: SampleListener) -> None:
+        """Stop calling `fn` (the same object that was added)."""
+        ...
+
+    def pause_decoding(self) -> None:
+        """Leave arriving samples undecoded (stamped with their arrival time) until
+        `resume_decoding()`: the frame loop's update() runs without the reader's per-sample
+        Python taking the GIL in the middle of it."""
+        ...
+
+    def resume_decoding(self) -> None:
+        """End `pause_decoding()`."""
+        ...
+
+    def stats(self) -> LinkStats:
+        """Counters, rate and latency percentiles (a few hundred microseconds: the pipeline
+        calls it off the frame loop, see `LivePipeline`)."""
+        ...
+
+
+if TYPE_CHECKING:
+    from device.driver import Driver
+
+    def _driver_is_a_live_driver(driver: Driver) -> LiveDriver:
+        return driver  # mypy: the real driver has every member of the protocol

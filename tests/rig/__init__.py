@@ -1,0 +1,1 @@
+"""Rig core: transforms, skeleton, IK, skinning, weights; formats in tests/rig/formats."""

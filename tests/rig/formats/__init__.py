@@ -1,0 +1,1 @@
+"""Character and motion files: glTF, BVH, plain meshes, retargeting, the default character."""

@@ -1,0 +1,1 @@
+"""Shared fakes and builders of the test suite (import them as `tests.support.<module>`)."""

@@ -1,0 +1,1 @@
+"""The viewer: renderer, camera, HUD, keys, playback, offscreen and window runs."""
