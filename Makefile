@@ -1,8 +1,9 @@
 # Developer tasks. `make help` lists them; CONTRIBUTING.md says what each needs.
 PYTHON ?= python3
 PYTEST = $(PYTHON) -m pytest -p no:cacheprovider
-# what the type check covers (the armature link and the modules split out in the restructure)
-TYPED = device rig/ik rig/kernels.py rig/skeleton.py rig/transforms.py rig/live rig/pins.py \
+# What the type check covers: the armature link and the modules split out in the restructure
+# (a path that no longer exists is an error, not silently skipped).
+TYPED = device rig/ik rig/kernels.py rig/skeleton.py rig/transforms.py rig/live \
         rig/mapping.py rig/mapping_file.py rig/correspondence.py rig/session \
         rig/formats rig/weights rig/view rig/fileio.py
 
@@ -22,15 +23,15 @@ install:
 	$(PYTHON) -m pip install -e '.[test,bench,video]'
 
 lint:
-	ruff check .
-	ruff format --check .
+	$(PYTHON) -m ruff check .
+	$(PYTHON) -m ruff format --check .
 
 format:
-	ruff format .
-	ruff check --fix .
+	$(PYTHON) -m ruff format .
+	$(PYTHON) -m ruff check --fix .
 
 typecheck:
-	$(PYTHON) -m mypy $(wildcard $(TYPED))
+	$(PYTHON) -m mypy $(TYPED)
 
 test-fast:
 	$(PYTEST) -q -m "not slow"

@@ -25,71 +25,32 @@ import struct
 import sys
 import time
 import zlib
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from device.framing import FrameDecoder, encode_frame  # noqa: E402
-from device.messages import (  # noqa: E402
-    AxisInfo,
-    ModuleInfo,
-    PortInfo,
+from device.framing import FrameDecoder, encode_frame
+from device.messages import (
+    ModuleKind,
     SampleMessage,
-    TopologyBegin,
-    TopologyEnd,
     decode_sample_batch,
     decode_sample_fields,
     encode_message,
 )
-from device.records import Sample  # noqa: E402
-from device.topology import Topology  # noqa: E402
+from device.records import Sample
+from device.topology import Axis, Module, Port, Topology
 
 CHANNELS = 48
 
 
 def topology_48() -> Topology:
     """hub -> 12 twist-universal-twist modules in a chain: 48 channels of 14 bits."""
-    port = PortInfo(rotation_q14=(0, 0, 0, 16384), offset_mm=(0, 60, 0))
-    mods = [
-        ModuleInfo(
-            generation=1,
-            index=0,
-            module_id=0x100,
-            kind=0,
-            parent_id=0,
-            parent_port=0xFF,
-            axes=(),
-            ports=(port,),
-        )
-    ]
+    port = (Port(rotation=(0.0, 0.0, 0.0, 1.0), offset=(0.0, 0.06, 0.0)),)
+    modules = [Module(0, 0x100, ModuleKind.HUB, 0, 0xFF, (), port, 0)]
     for k in range(12):
-        parent = mods[-1].module_id
-        axes = tuple(
-            AxisInfo(
-                axis=a, resolution_bits=14, zero_counts=1000 * k + a, polarity=1 if a % 2 else -1
-            )
-            for a in (1, 0, 2, 1)
-        )
-        mods.append(
-            ModuleInfo(
-                generation=1,
-                index=k + 1,
-                module_id=0x200 + k,
-                kind=4,
-                parent_id=parent,
-                parent_port=0,
-                axes=axes,
-                ports=(port,),
-            )
-        )
-    return Topology.from_messages(
-        TopologyBegin(generation=1, module_count=len(mods), channel_count=CHANNELS),
-        mods,
-        TopologyEnd(generation=1, module_count=len(mods)),
-    )
+        axes = tuple(Axis(a, 14, 1000 * k + a, 1 if a % 2 else -1) for a in (1, 0, 2, 1))
+        modules.append(Module(k + 1, 0x200 + k, ModuleKind.TWIST_UNIVERSAL_TWIST,
+                              modules[-1].module_id, 0, axes, port, 4 * k))  # fmt: skip
+    return Topology.from_modules(1, modules, CHANNELS)
 
 
 def make_stream(n: int, seed: int = 0) -> bytes:

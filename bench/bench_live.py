@@ -23,20 +23,14 @@ import argparse
 import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
+from armature_data import humanoid_topology
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests" / "live"))
-
-from _humanoid import topology_from_assembly  # noqa: E402
-
-from device.records import LinkStats, Sample  # noqa: E402
-from rig.calibration import Calibration  # noqa: E402
-from rig.formats import default_character  # noqa: E402
-from rig.live import LivePipeline, Pin  # noqa: E402
+from device.records import LinkStats, Sample
+from rig.calibration import Calibration
+from rig.formats import default_character
+from rig.live import LivePipeline, Pin
 
 
 class ScriptedDriver:
@@ -152,7 +146,7 @@ def main() -> int:
     args = ap.parse_args()
     os.environ.setdefault("RIG_CONFIG_DIR", "/tmp/rig-bench-config")
     character = default_character()
-    topo, names = topology_from_assembly()
+    topo, names = humanoid_topology()
     rows = []
 
     def pipeline(pins):

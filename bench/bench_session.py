@@ -15,29 +15,25 @@ import argparse
 import os
 import random
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import numpy as np  # noqa: E402
-
-from device.recording import ReplayTransport, SessionRecorder, Take  # noqa: E402
-from tests.session.synth import (  # noqa: E402
+import numpy as np
+from armature_data import (
     hello_payload,
-    humanoid_sample_block,
     humanoid_topology_payloads,
+    motion_rows,
     write_humanoid_take,
 )
+
+from device.recording import ReplayTransport, SessionRecorder, Take
 
 
 def feed(seconds: float, on_frame) -> tuple[int, float]:
     """Call on_frame(payload, t) at 1 kHz for `seconds`; returns (frames, seconds of listener
     time on the feeding thread)."""
-    block = humanoid_sample_block(0, int(seconds * 1000) + 10)
+    block = motion_rows(0, int(seconds * 1000) + 10)
     payloads = [row.tobytes() for row in block]
     spent = 0
     period = 1_000_000

@@ -19,9 +19,8 @@ import sys
 import tempfile
 import threading
 import tty
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from firmware import FIRMWARE_DIR
 
 SCRIPT = r"""
 import sys, time, gc
@@ -80,7 +79,7 @@ def main() -> int:
     for motion in ("static", "idle", "wave"):
         with tempfile.TemporaryDirectory() as flash:
             code = SCRIPT.format(
-                fw=ROOT / "firmware", flash=flash, link=os.ttyname(slave), n=n, motion=motion
+                fw=FIRMWARE_DIR, flash=flash, link=os.ttyname(slave), n=n, motion=motion
             )
             out = subprocess.run([mp, "-c", code], capture_output=True, text=True, timeout=300)
             if out.returncode:
@@ -101,7 +100,6 @@ def peer_table(n: int) -> str:
     firmware under MicroPython (viper COBS) vs the host codec under CPython."""
     import time
 
-    sys.path.insert(0, str(ROOT))
     from device.framing import encode_frame
     from device.messages import SampleMessage, encode_message
 
@@ -119,7 +117,7 @@ def peer_table(n: int) -> str:
     host_us = (time.perf_counter() - t0) / n * 1e6
     code = (
         "import sys, time\n"
-        f"sys.path.insert(0, {str(ROOT / 'firmware' / 'lib')!r})\n"
+        f"sys.path.insert(0, {str(FIRMWARE_DIR / 'lib')!r})\n"
         "from armature import protocol as P\n"
         "buf = bytearray(P.sample_payload(1, 2, 3, list(range(100, 131)), [0] * 31, 0))\n"
         "enc = P.FrameEncoder()\n"

@@ -14,14 +14,11 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from device.discovery import USB_PRODUCT_ID, USB_VENDOR_ID  # noqa: E402
-from device.driver import Driver  # noqa: E402
-from device.sim import SimulatedArmature  # noqa: E402
-from device.transport import HidTransport, SerialTransport  # noqa: E402
+from device.discovery import USB_PRODUCT_ID, USB_VENDOR_ID
+from device.driver import Driver
+from device.sim import SimulatedArmature
+from device.transport import HidTransport, SerialTransport
 
 
 def run(usb: str, rate: int, seconds: float) -> tuple:

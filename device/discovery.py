@@ -66,10 +66,8 @@ def hid_module() -> tuple[Any | None, str | None]:
 
 
 def _serial_devices() -> list[DeviceInfo]:
-    try:
-        from serial.tools import list_ports
-    except ImportError:
-        return []
+    from serial.tools import list_ports  # pyserial: a dependency (imported when listing)
+
     out = []
     for port in list_ports.comports():
         if port.vid == USB_VENDOR_ID and port.pid == USB_PRODUCT_ID:
@@ -113,7 +111,7 @@ def _sim_devices() -> list[DeviceInfo]:
     try:
         from device.sim.registry import list_registered
     except ImportError:
-        return []  # the simulator is not part of this installation
+        return []  # device.sim needs a Unix (pseudo-terminals, `tty`): none elsewhere
     out = []
     try:
         entries = list_registered()

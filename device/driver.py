@@ -69,6 +69,7 @@ from device.messages import (
     ALL_MODULES,
     PROTOCOL_MAJOR,
     PROTOCOL_MINOR,
+    TOPOLOGY_TYPE_BYTES,
     Ack,
     AckStatus,
     Attached,
@@ -101,7 +102,6 @@ log = logging.getLogger("device.driver")
 
 _SAMPLE = int(MessageType.SAMPLE)
 _TOPOLOGY_TYPES = (TopologyBegin, ModuleInfo, TopologyEnd)
-_TOPOLOGY_TYPE_BYTES = frozenset(int(t.TYPE) for t in _TOPOLOGY_TYPES)
 # Longest the reader leaves received bytes undecoded while decoding is paused (a frame's
 # update takes ~1 ms; the cap keeps the link alive if the pausing thread never resumes).
 PAUSE_MAX_S = 0.004
@@ -840,7 +840,7 @@ class Driver:
         except ProtocolError as exc:
             self._counters.protocol_errors += 1
             log.debug("dropped a malformed frame: %s", exc)
-            if message_type(payload) in _TOPOLOGY_TYPE_BYTES:
+            if message_type(payload) in TOPOLOGY_TYPE_BYTES:
                 # It passed the CRC: the device sent it so (e.g. a MODULE with 9 axes). The
                 # topology it belongs to can never complete; the handshake error says why.
                 self._topology_problem = str(exc)

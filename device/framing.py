@@ -76,6 +76,13 @@ def cobs_decode(encoded: bytes | bytearray | memoryview) -> bytes:
         raise CobsError("empty COBS frame")
     if b"\x00" in data:
         raise CobsError("0x00 inside a COBS frame")
+    return _cobs_blocks(data)
+
+
+def _cobs_blocks(data: bytes) -> bytes:
+    """The COBS block walk (any length, 0xFF blocks included) of `data`, which is not empty
+    and holds no 0x00; raises CobsError when a code points past the end."""
+    n = len(data)
     out = bytearray()
     i = 0
     while i < n:
@@ -119,18 +126,10 @@ def _cobs_decode_fast(data: bytes) -> bytes | None:
         if i != n:
             return None
         return bytes(out[1:])
-    out = bytearray()
-    i = 0
-    while i < n:
-        code = data[i]
-        j = i + code
-        if j > n:
-            return None
-        out += data[i + 1 : j]
-        i = j
-        if code != 0xFF and i < n:
-            out.append(0)
-    return bytes(out)
+    try:
+        return _cobs_blocks(data)
+    except CobsError:
+        return None
 
 
 def decode_frame(encoded: bytes) -> bytes | None:

@@ -58,7 +58,7 @@ class Transport(Protocol):
 
 def _map_open_error(path: str, exc: BaseException) -> DeviceError:
     """Turn an OS/pyserial error from opening `path` into the DeviceError a user can act on."""
-    code = getattr(exc, "errno", None)
+    code = exc.errno if isinstance(exc, OSError) else None
     text = str(exc)
     lower = text.lower()
     if code == errno.ENOENT or "no such file" in lower or "errno 2]" in lower:
@@ -143,7 +143,7 @@ class SerialTransport:
         except BlockingIOError:
             return b""
         except (OSError, ValueError) as exc:
-            if isinstance(exc, ValueError) or getattr(exc, "errno", None) in _GONE_ERRNOS:
+            if isinstance(exc, ValueError) or exc.errno in _GONE_ERRNOS:
                 raise DisconnectedError(f"{self.path}: the device went away ({exc})") from None
             raise DisconnectedError(f"{self.path}: read failed: {exc}") from None
         if not data:
@@ -214,7 +214,7 @@ class HidTransport:
                 self._device.open_path(self._path)
             except (OSError, ValueError) as exc:
                 text = str(exc).lower()
-                if "permission" in text or getattr(exc, "errno", None) == errno.EACCES:
+                if "permission" in text or (isinstance(exc, OSError) and exc.errno == errno.EACCES):
                     raise PortPermissionError(
                         f"{self._label}: permission denied opening the HID device; install the "
                         "udev rule (see firmware/README.md, 'Linux permissions')"

@@ -120,15 +120,13 @@ class Character:
 
 
 def rest_palette(skeleton: Skeleton) -> np.ndarray:
-    """The bone palette (J, 4, 4) of the rest pose: rest joint_world @ inverse_bind, the world
-    composed joint by joint (parents come first), so it is linear in J for any depth."""
+    """The bone palette (J, 4, 4) of the rest pose: rest joint_world @ inverse_bind, composed
+    by the FK kernel (linear in J for any depth)."""
+    from rig import kernels
     from rig.skeleton import local_matrices
 
     local = local_matrices(skeleton, skeleton.rest_rotations)
-    world = local.copy()
-    for j, p in enumerate(skeleton.parents.tolist()):
-        if p >= 0:
-            np.matmul(world[p], local[j], out=world[j])
+    world = kernels.compose(skeleton.fk_plan, local, np.empty_like(local))
     return world @ skeleton.inverse_bind
 
 

@@ -34,9 +34,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import tomli_w
 
+from rig import kernels
 from rig.correspondence import DeviceNode, auto_correspondence, device_tree, skeleton_rest_world
 from rig.errors import ConfigError
-from rig.mapping_file import AXIS_NAMES, MappingOverrides, module_key
+from rig.mapping_file import AXIS_NAMES, MappingOverrides, module_key, override_bones
 from rig.skeleton import Skeleton
 from rig.transforms import quat_to_matrix
 
@@ -249,21 +250,7 @@ class Mapping:
                 continue
             current = by_module.get(mi, [])
             if o.bones is not None:
-                bones = []
-                for b in o.bones:
-                    if b not in sk.names:
-                        raise ConfigError(
-                            f"{ov.where(o, 'chain' if len(o.bones) > 1 else 'target')}: the "
-                            f"character has no bone {b!r}; bones: {', '.join(sk.names)}"
-                        )
-                    bones.append(sk.names.index(b))
-                for x, y in zip(bones, bones[1:], strict=False):
-                    if int(sk.parents[y]) != x:
-                        raise ConfigError(
-                            f"{ov.where(o, 'chain')}: {sk.names[y]!r} is not a child of "
-                            f"{sk.names[x]!r}; a chain lists bones parent first, each the child "
-                            "of the one before"
-                        )
+                bones = override_bones(ov, o, sk)
                 weights = list(o.weights) if o.weights else [1.0 / len(bones)] * len(bones)
                 total = sum(weights)
                 weights = [w / total for w in weights]
@@ -419,17 +406,17 @@ class Mapping:
         s = self._slots
         q = qc[s[:, 0]]
         for i in range(1, s.shape[1]):
-            q = _qmul(q, qc[s[:, i]])
+            q = kernels.quat_mul(q, qc[s[:, i]])
         # per entry: rotation vector of the module, scaled by the share, in the bone's frame
-        rv = _rotation_vector(q)[self._entry_joint]
+        rv = kernels.quat_to_rotation_vector(q)[self._entry_joint]
         rv = np.einsum("eij,ej->ei", self._entry_mat, rv)
-        _quat_from_rv(rv, out=self._q_entry[:-1])
+        kernels.quat_from_rotation_vector(rv, out=self._q_entry[:-1])
         bs = self._bone_slots
         qe = self._q_entry
         qb = qe[bs[:, 0]]
         for i in range(1, bs.shape[1]):
-            qb = _qmul(qb, qe[bs[:, i]])
-        out_local_rotations[self._bones] = _qmul(self._bone_rest, qb)
+            qb = kernels.quat_mul(qb, qe[bs[:, i]])
+        out_local_rotations[self._bones] = kernels.quat_mul(self._bone_rest, qb)
         return out_local_rotations
 
     def describe(self) -> list[str]:
@@ -493,52 +480,6 @@ def _survivors(previous: Mapping, topology: Topology) -> dict[int, int] | None:
 def _ro(a: np.ndarray) -> np.ndarray:
     a.setflags(write=False)
     return a
-
-
-def _hamilton_tensor() -> np.ndarray:
-    """(4, 16): row i = the (4, 4) matrix M_i with (a after b)_k = sum_ij a_i b_j M_i[j, k]."""
-    t = np.zeros((4, 4, 4))
-    x, y, z, w = range(4)
-    for (i, j), (k, sign) in {
-        (w, x): (x, 1), (x, w): (x, 1), (y, z): (x, 1), (z, y): (x, -1),
-        (w, y): (y, 1), (x, z): (y, -1), (y, w): (y, 1), (z, x): (y, 1),
-        (w, z): (z, 1), (x, y): (z, 1), (y, x): (z, -1), (z, w): (z, 1),
-        (w, w): (w, 1), (x, x): (w, -1), (y, y): (w, -1), (z, z): (w, -1),
-    }.items():  # fmt: skip
-        t[i, j, k] = sign
-    return t.reshape(4, 16)
-
-
-_HAMILTON = _hamilton_tensor()
-
-
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (N, 4) arrays (a after b), without the dtype checks of quat_mul.
-    Two matmuls with a constant tensor rather than ~20 small ufunc calls: this runs several
-    times per displayed frame, where each numpy call's overhead is most of its cost."""
-    m = (a @ _HAMILTON).reshape(-1, 4, 4)
-    return (b[:, None, :] @ m)[:, 0]
-
-
-def _rotation_vector(q: np.ndarray) -> np.ndarray:
-    """(N, 4) unit quaternions -> (N, 3) axis * angle, angle in [0, pi]."""
-    w = q[:, 3]
-    flip = np.where(w < 0, -1.0, 1.0)
-    v = q[:, :3] * flip[:, None]
-    s = np.sqrt(np.einsum("ij,ij->i", v, v))
-    angle = 2.0 * np.arctan2(s, w * flip)
-    scale = np.where(s > 1e-12, angle / np.maximum(s, 1e-300), 2.0)
-    return v * scale[:, None]
-
-
-def _quat_from_rv(rv: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """(N, 3) rotation vectors -> (N, 4) unit quaternions written into `out`."""
-    a = np.sqrt(np.einsum("ij,ij->i", rv, rv))
-    half = 0.5 * a
-    scale = np.where(a > 1e-12, np.sin(half) / np.maximum(a, 1e-300), 0.5)
-    np.multiply(rv, scale[:, None], out=out[:, :3])
-    np.cos(half, out=out[:, 3])
-    return out
 
 
 def _axes_names(basis: np.ndarray) -> tuple[str, str, str] | None:

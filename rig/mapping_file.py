@@ -51,6 +51,7 @@ __all__ = [
     "check_overrides",
     "load_mapping_file",
     "module_key",
+    "override_bones",
     "parse_mapping_text",
 ]
 
@@ -102,23 +103,34 @@ def check_overrides(overrides: MappingOverrides, skeleton: Skeleton) -> None:
     """The checks of a mapping file that need only the skeleton (bone names, chains), so a
     bad file is reported when it is loaded rather than at the first topology."""
     for o in overrides.joints:
-        if o.bones is None:
-            continue
-        key = "chain" if len(o.bones) > 1 else "target"
-        for b in o.bones:
-            if b not in skeleton.names:
-                raise ConfigError(
-                    f"{overrides.where(o, key)}: the character has no bone {b!r}; bones: "
-                    f"{', '.join(skeleton.names)}"
-                )
-        idx = [skeleton.names.index(b) for b in o.bones]
-        for x, y in zip(idx, idx[1:], strict=False):
-            if int(skeleton.parents[y]) != x:
-                raise ConfigError(
-                    f"{overrides.where(o, 'chain')}: {skeleton.names[y]!r} is not a child of "
-                    f"{skeleton.names[x]!r}; a chain lists bones parent first, each the child of "
-                    "the one before"
-                )
+        if o.bones is not None:
+            override_bones(overrides, o, skeleton)
+
+
+def override_bones(
+    overrides: MappingOverrides, override: JointOverride, skeleton: Skeleton
+) -> list[int]:
+    """The skeleton indices of `override.bones` (a target, or a chain parent first), which
+    must not be None; ConfigError naming the file, line and key when the character has no
+    such bone or a chain's bone is not the child of the one before."""
+    assert override.bones is not None
+    names = skeleton.names
+    key = "chain" if len(override.bones) > 1 else "target"
+    for b in override.bones:
+        if b not in names:
+            raise ConfigError(
+                f"{overrides.where(override, key)}: the character has no bone {b!r}; bones: "
+                f"{', '.join(names)}"
+            )
+    bones = [names.index(b) for b in override.bones]
+    for x, y in zip(bones, bones[1:], strict=False):
+        if int(skeleton.parents[y]) != x:
+            raise ConfigError(
+                f"{overrides.where(override, 'chain')}: {names[y]!r} is not a child of "
+                f"{names[x]!r}; a chain lists bones parent first, each the child of the one "
+                "before"
+            )
+    return bones
 
 
 def load_mapping_file(path: str | Path) -> MappingOverrides:

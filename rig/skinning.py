@@ -159,6 +159,21 @@ def _write_rows(out: np.ndarray, rows: np.ndarray) -> None:
 class _SparseBlend:
     """y (n, C) = W[rows] @ rhs (columns, C) for chunks of rows of a CSR matrix, into buffers."""
 
+    @classmethod
+    def of_influences(
+        cls, weights: np.ndarray, columns: np.ndarray, num_columns: int, width: int
+    ) -> _SparseBlend:
+        """The blend of W (V, num_columns) with W[v, columns[v, k]] = the sum of the
+        weights[v, k] (V, K) that share a column (zero weights dropped), for C = width."""
+        v, k = weights.shape
+        w = sp.csr_matrix(
+            (weights.ravel(), columns.ravel(), np.arange(0, v * k + 1, k)),
+            shape=(v, num_columns),
+        )
+        w.sum_duplicates()
+        w.eliminate_zeros()
+        return cls(w, width)
+
     def __init__(self, matrix: sp.csr_matrix, width: int) -> None:
         self.matrix = matrix
         self.width = width
@@ -242,6 +257,18 @@ class _Skinner:
     def _skin(self, palette: np.ndarray, positions: np.ndarray, normals) -> None:
         raise NotImplementedError
 
+    def _bind(
+        self, joints, weights, num_joints: int, rest_positions, rest_normals
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The checked influences and bind pose of `_prepare_influences` (errors named by
+        `_what`); sets `num_vertices` and `num_joints`."""
+        prepared = _prepare_influences(
+            joints, weights, num_joints, rest_positions, rest_normals, self._what
+        )
+        self.num_vertices = len(prepared[0])
+        self.num_joints = int(num_joints)
+        return prepared
+
 
 class LinearBlendSkinner(_Skinner):
     """Linear blend skinning p' = sum_k w_k M_{j_k} p for one mesh; built once, called per frame.
@@ -259,19 +286,11 @@ class LinearBlendSkinner(_Skinner):
         rest_normals,
         chunk_size: int = _CHUNK,
     ) -> None:
-        joints, weights, positions, normals = _prepare_influences(
-            joints, weights, num_joints, rest_positions, rest_normals, "linear blend skinning"
+        joints, weights, positions, normals = self._bind(
+            joints, weights, num_joints, rest_positions, rest_normals
         )
-        v, k = joints.shape
-        self.num_vertices = v
-        self.num_joints = int(num_joints)
-        w = sp.csr_matrix(
-            (weights.ravel(), joints.ravel(), np.arange(0, v * k + 1, k)),
-            shape=(v, self.num_joints + 1),
-        )
-        w.sum_duplicates()
-        w.eliminate_zeros()
-        self._blend = _SparseBlend(w, 12)
+        v = self.num_vertices
+        self._blend = _SparseBlend.of_influences(weights, joints, self.num_joints + 1, 12)
         # bind positions and normals, (3 coordinates, 2 = position/normal, V)
         self._rest = np.ascontiguousarray(np.stack([positions.T, normals.T], axis=1))
         self._chunk = max(1, min(int(chunk_size), v)) if v else 1
@@ -340,25 +359,19 @@ class DualQuaternionSkinner(_Skinner):
         rest_normals,
         chunk_size: int = _CHUNK,
     ) -> None:
-        joints, weights, positions, normals = _prepare_influences(
-            joints, weights, num_joints, rest_positions, rest_normals, "dual quaternion skinning"
+        joints, weights, positions, normals = self._bind(
+            joints, weights, num_joints, rest_positions, rest_normals
         )
-        v, k = joints.shape
-        self.num_vertices = v
-        self.num_joints = int(num_joints)
+        v = self.num_vertices
         pivot = joints[np.arange(v), np.argmax(weights, axis=1)] if v else joints[:, 0]
         # columns are the distinct (pivot joint, influence joint) pairs
         key = pivot[:, None] * (self.num_joints + 1) + joints
         pairs, column = np.unique(key.ravel(), return_inverse=True)
         self._pair_pivot = (pairs // (self.num_joints + 1)).astype(np.intp)
         self._pair_joint = (pairs % (self.num_joints + 1)).astype(np.intp)
-        w = sp.csr_matrix(
-            (weights.ravel(), column.ravel(), np.arange(0, v * k + 1, k)),
-            shape=(v, len(pairs)),
+        self._blend = _SparseBlend.of_influences(
+            weights, column.reshape(weights.shape), len(pairs), 8
         )
-        w.sum_duplicates()
-        w.eliminate_zeros()
-        self._blend = _SparseBlend(w, 8)
         # bind positions and normals stacked, (2, 5, V), rows x y z x y
         self._rest = np.stack([_rows5(positions), _rows5(normals)])
         self._chunk = max(1, min(int(chunk_size), v)) if v else 1

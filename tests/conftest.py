@@ -7,8 +7,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-ASSETS = (ROOT / ".." / "shared" / "assets").resolve()
+from tests.support.paths import ASSETS
 
 
 @pytest.fixture(scope="session")
@@ -19,6 +18,15 @@ def assets() -> Path:
             f"test assets not found at {ASSETS}: the project expects ../shared/assets beside it"
         )
     return ASSETS
+
+
+@pytest.fixture
+def cfg(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """An empty user config folder for this test (RIG_CONFIG_DIR; not created): a developer's
+    stored calibration or mapping never reaches a test. tests/live and tests/view use it for
+    every test."""
+    monkeypatch.setenv("RIG_CONFIG_DIR", str(tmp_path / "cfg"))
+    return tmp_path / "cfg"
 
 
 @pytest.hookimpl(hookwrapper=True)

@@ -342,3 +342,8 @@ MESSAGE_CLASSES: dict[MessageType, type[Message]] = {
 DEVICE_TO_HOST = frozenset(t for t in MessageType if t < 0x80)
 HOST_TO_DEVICE = frozenset(t for t in MessageType if t >= 0x80)
 HOST_COMMANDS = HOST_TO_DEVICE
+# The type bytes (plain ints, compared with a payload's first byte) of the three messages that
+# carry a topology, PROTOCOL.md section 5: TOPOLOGY_BEGIN, one MODULE per module, TOPOLOGY_END.
+TOPOLOGY_TYPE_BYTES = frozenset(
+    int(t) for t in (MessageType.TOPOLOGY_BEGIN, MessageType.MODULE, MessageType.TOPOLOGY_END)
+)

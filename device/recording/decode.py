@@ -20,6 +20,7 @@ import numpy as np
 
 from device.errors import DeviceError, ProtocolError
 from device.messages import (
+    TOPOLOGY_TYPE_BYTES,
     Attached,
     Detached,
     MessageType,
@@ -40,7 +41,6 @@ from device.topology import Topology, TopologyAssembler, topology_from_payloads
 _SAMPLE = int(MessageType.SAMPLE)
 _HELLO = int(MessageType.HELLO)
 _EVENT_TYPES = (int(MessageType.ATTACHED), int(MessageType.DETACHED))
-_TOPOLOGY_TYPES = range(int(MessageType.TOPOLOGY_BEGIN), int(MessageType.TOPOLOGY_END) + 1)
 _PROGRESS_FRAMES = 0x4000  # progress() about every this many frames
 
 
@@ -223,7 +223,7 @@ class TakeDecoder:
                 yield from self._close_segment()
                 self.reboots.append(t)
             return
-        if kind not in _TOPOLOGY_TYPES and kind not in _EVENT_TYPES:
+        if kind not in TOPOLOGY_TYPE_BYTES and kind not in _EVENT_TYPES:
             return  # replies, LOG: nothing of the pose
         try:
             message = decode_message(payload)

@@ -42,6 +42,13 @@ _REPLIES = (int(MessageType.ACK), int(MessageType.PONG))  # answers to the recor
 _COMMANDS = (HelloRequest, StartStream, StopStream, SetRate, RequestTopology, ZeroCalibrate, Ping)
 
 
+def _take_front(buffer: bytearray, max_bytes: int) -> bytes:
+    """The first `max_bytes` bytes of `buffer` (all when shorter), removed from it."""
+    out = bytes(buffer[:max_bytes])
+    del buffer[:max_bytes]
+    return out
+
+
 @dataclass
 class _ReplayState:
     streaming: bool = False
@@ -132,17 +139,11 @@ class ReplayTransport:
         deadline = time.monotonic() + max(0.0, timeout_s)
         with self._cond:
             while True:
-                replies = self._state.replies
-                if replies:
-                    out = bytes(replies[:max_bytes])
-                    del replies[:max_bytes]
-                    return out
+                if self._state.replies:
+                    return _take_front(self._state.replies, max_bytes)
                 self._emit_due_locked(max_bytes)
-                pending = self._state.pending
-                if pending:
-                    out = bytes(pending[:max_bytes])
-                    del pending[:max_bytes]
-                    return out
+                if self._state.pending:
+                    return _take_front(self._state.pending, max_bytes)
                 now = time.monotonic()
                 remaining = deadline - now
                 if remaining <= 0:

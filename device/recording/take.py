@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from device.errors import DeviceError
-from device.messages import MessageType, message_type
+from device.messages import TOPOLOGY_TYPE_BYTES, MessageType, message_type
 from device.recording.layout import (
     FRAMES_TOPIC,
     MARKERS_TOPIC,
@@ -45,7 +45,6 @@ from device.topology import TopologyAssembler
 
 _SAMPLE = int(MessageType.SAMPLE)
 _HELLO = int(MessageType.HELLO)
-_TOPOLOGY_TYPES = range(int(MessageType.TOPOLOGY_BEGIN), int(MessageType.TOPOLOGY_END) + 1)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -323,7 +322,7 @@ class Take:
             kind = message_type(payload)
             if kind == _HELLO and self.hello_frame is None:
                 self.hello_frame = payload
-            elif kind in _TOPOLOGY_TYPES:
+            elif kind in TOPOLOGY_TYPE_BYTES:
                 try:
                     topology = assembler.feed_payload(payload)
                 except DeviceError:
@@ -370,17 +369,21 @@ class Take:
             i -= 1
         return i
 
+    def _chunks_in(self, start_ns: int | None, end_ns: int | None) -> Iterator[ChunkMessages]:
+        """The chunks that may hold messages from `start_ns` (inclusive) to `end_ns`
+        (exclusive), parsed, in file order; one at a time (the reader keeps only the last)."""
+        first = 0 if start_ns is None else self._first_chunk_at(start_ns)
+        for i in range(first, len(self.chunks)):
+            if end_ns is not None and self.chunks[i].start_ns >= end_ns:
+                return
+            yield self._chunk_messages(i)
+
     def iter_messages(
         self, start_ns: int | None = None, end_ns: int | None = None
     ) -> Iterator[tuple[int, int, bytes]]:
         """(channel_id, host_time_ns, data) in file order, from `start_ns` (inclusive) to
         `end_ns` (exclusive), reading only the chunks that may hold them."""
-        first = 0 if start_ns is None else self._first_chunk_at(start_ns)
-        for i in range(first, len(self.chunks)):
-            ref = self.chunks[i]
-            if end_ns is not None and ref.start_ns >= end_ns:
-                return
-            chunk = self._chunk_messages(i)
+        for chunk in self._chunks_in(start_ns, end_ns):
             for message in zip(chunk.channels, chunk.times, chunk.data, strict=True):
                 t = message[1]
                 if start_ns is not None and t < start_ns:
@@ -403,12 +406,7 @@ class Take:
         lists of equal length (never empty, not to be modified), in file order; only one
         chunk is in memory at a time."""
         channel = self.frames_channel
-        first = 0 if start_ns is None else self._first_chunk_at(start_ns)
-        for i in range(first, len(self.chunks)):
-            ref = self.chunks[i]
-            if end_ns is not None and ref.start_ns >= end_ns:
-                return
-            chunk = self._chunk_messages(i)
+        for chunk in self._chunks_in(start_ns, end_ns):
             if not chunk.times:
                 continue
             lo = -1 if start_ns is None else start_ns

@@ -24,6 +24,7 @@ import numpy as np
 
 from device.errors import DeviceError
 from device.messages import (
+    TOPOLOGY_TYPE_BYTES,
     Hello,
     MessageType,
     decode_message,
@@ -45,7 +46,6 @@ from device.recording.layout import (
 from device.topology import Topology, TopologyAssembler
 
 _HELLO = int(MessageType.HELLO)
-_TOPOLOGY_TYPES = range(int(MessageType.TOPOLOGY_BEGIN), int(MessageType.TOPOLOGY_END) + 1)
 
 
 class FrameSource(Protocol):
@@ -181,7 +181,7 @@ class SessionWriter:
             name = "hello.json" if not self._have_hello else f"hello-{host_time_ns}.json"
             self._have_hello = True
             self.add_attachment(name, "application/json", json.dumps(fields).encode(), host_time_ns)
-        elif kind in _TOPOLOGY_TYPES:
+        elif kind in TOPOLOGY_TYPE_BYTES:
             topology = _feed_topology(self._topology, payload)
             if topology is not None:
                 self._write_topology(topology, self._topology.frames, host_time_ns)
@@ -382,7 +382,7 @@ class SessionRecorder:
         kind = message_type(frame)
         if kind == _HELLO:
             self._hello = (bytes(frame), host_time_ns)
-        elif kind in _TOPOLOGY_TYPES:
+        elif kind in TOPOLOGY_TYPE_BYTES:
             if _feed_topology(self._topology, bytes(frame)) is not None:
                 self._topology_time_ns = host_time_ns
 

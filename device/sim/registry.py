@@ -3,7 +3,8 @@
 One JSON file per serial number in `platformdirs.user_runtime_dir("tangible-rig")/sims/`:
 `{"serial": str, "port": str | None, "usb": "cdc" | "hid", "pid": int}`. `pid` is the process
 that owns the simulation's pseudo-terminals; entries whose process is dead are dropped when
-listed. Stdlib only apart from platformdirs (with a temp-dir fallback).
+listed. Stdlib only apart from platformdirs (with a temp-dir fallback when it refuses the
+runtime folder).
 
 The folders are 0700 and the files 0600 whatever the umask: without XDG_RUNTIME_DIR the
 registry lives in the shared temp folder, where another user could otherwise plant entries,
@@ -17,8 +18,11 @@ import os
 import re
 import stat
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
+
+from platformdirs import user_runtime_dir
 
 from device.errors import DeviceError
 
@@ -29,16 +33,12 @@ APP = "tangible-rig"
 
 def _runtime_base() -> Path | None:
     """platformdirs' runtime folder for the app (its parent exists or is ours to create), or
-    None when platformdirs is missing or rejects the runtime folder (e.g. world-writable)."""
+    None when platformdirs rejects the runtime folder (e.g. world-writable)."""
     try:
-        import warnings
-
-        from platformdirs import user_runtime_dir
-
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # XDG_RUNTIME_DIR unset: platformdirs picks /tmp
             return Path(user_runtime_dir(APP))
-    except (ImportError, OSError):
+    except OSError:
         return None
 
 

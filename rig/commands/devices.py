@@ -7,7 +7,10 @@ import contextlib
 import json
 import sys
 from collections.abc import Iterator
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from device.sim import SimulatedArmature
 
 HELP = "list connected armatures (serial, HID and simulated)"
 
@@ -20,29 +23,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 @contextlib.contextmanager
-def start_mock(**kwargs: Any) -> Iterator[Any]:
+def start_mock(**kwargs: Any) -> Iterator[SimulatedArmature]:
     """A running SimulatedArmature (the real firmware under MicroPython behind a pty)."""
     from device.errors import DeviceError
 
     try:
-        from device.sim import SimulatedArmature  # type: ignore[attr-defined]
-    except ImportError as exc:
+        from device.sim import SimulatedArmature
+    except ImportError as exc:  # device.sim needs a Unix (pseudo-terminals)
         raise DeviceError(
             f"the simulated armature is not available ({exc}); install Tangible Rig with its "
             "simulator (pip install -e .) and MicroPython's unix port"
         ) from None
-    sim = SimulatedArmature(**kwargs)
-    start = getattr(sim, "start", None)
-    if callable(start):
-        start()
-    try:
+    with SimulatedArmature(**kwargs) as sim:  # started; stopped when the caller is done
         yield sim
-    finally:
-        for name in ("stop", "close"):
-            fn = getattr(sim, name, None)
-            if callable(fn):
-                fn()
-                break
 
 
 def run(args: argparse.Namespace) -> int:

@@ -157,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
 
             sim = stack.enter_context(start_mock())
             source = sim.port
+            assert source is not None  # a started CDC simulation has its pty
         else:
             source = args.port
         driver = Driver(source, rate_hz=args.rate)

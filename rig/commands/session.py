@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     repair, 2 when it cannot be done."""
     import sys
 
-    command = getattr(args, "session_command", None)
+    command = args.session_command  # None without an action (add_subparsers dest)
     if command == "info":
         return _info(args)
     if command == "repair":

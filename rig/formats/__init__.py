@@ -11,6 +11,7 @@ Every loader raises `FormatError` (a `RigError`) naming the file on malformed in
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -64,6 +65,24 @@ def _is_default(path: str | Path) -> bool:
     return str(path) == "default"
 
 
+def _input_file(
+    path: str | Path, what: str, suffixes: Sequence[str], also: str
+) -> tuple[Path, str]:
+    """`path` and its lower-case suffix, checked: FormatError naming `what` ("character") when
+    the suffix is not one of `suffixes` (the message offers them, then `also`),
+    FileNotFoundError when there is no such file."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in suffixes:
+        raise FormatError(
+            f"{path}: unknown {what} format {suffix or '(no extension)'!r}; "
+            f"use one of {', '.join(suffixes)}{also}"
+        )
+    if not path.exists():
+        raise FileNotFoundError(2, "No such file or directory", str(path))
+    return path, suffix
+
+
 def load_character(path: str | Path, skeleton: Skeleton | str | Path | None = None) -> Character:
     """A character from `path`, chosen by its extension.
 
@@ -74,15 +93,7 @@ def load_character(path: str | Path, skeleton: Skeleton | str | Path | None = No
     "default"   the packaged default character"""
     if _is_default(path):
         return default_character()
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in CHARACTER_SUFFIXES:
-        raise FormatError(
-            f"{path}: unknown character format {suffix or '(no extension)'!r}; "
-            f"use one of {', '.join(CHARACTER_SUFFIXES)} or 'default'"
-        )
-    if not path.exists():
-        raise FileNotFoundError(2, "No such file or directory", str(path))
+    path, suffix = _input_file(path, "character", CHARACTER_SUFFIXES, " or 'default'")
     if suffix in (".glb", ".gltf"):
         return load_gltf(path)
     if suffix == ".bvh":
@@ -101,15 +112,7 @@ def load_motion(path: str | Path) -> Motion:
     if _is_default(path):
         c = default_character()
         return Motion(c.skeleton, c.animations, None, c.source)
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in MOTION_SUFFIXES:
-        raise FormatError(
-            f"{path}: unknown motion format {suffix or '(no extension)'!r}; "
-            f"use one of {', '.join(MOTION_SUFFIXES)}"
-        )
-    if not path.exists():
-        raise FileNotFoundError(2, "No such file or directory", str(path))
+    path, suffix = _input_file(path, "motion", MOTION_SUFFIXES, "")
     if suffix == ".bvh":
         sk, anim, fps = load_bvh(path)
         return Motion(sk, [anim], fps, path)

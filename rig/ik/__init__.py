@@ -18,7 +18,8 @@ The package (this module is its API; import from `rig.ik`):
                 TwoBoneChains + solve_two_bone_batch (several chains of one pose at once)
     ccd         solve_ccd
     dls         DLSSolver, solve_dls, solve_layout; dls_layout: DLSLayout (immutable) and
-                DLSScratch (a solve's buffers); dls_scalar: the small problems' loop
+                DLSScratch (a solve's buffers); dls_scalar: the small problems' loop;
+                dls_schedule: the damping schedule both loops follow
     limits      the limit clamp and classification inside the solvers
     scalar      the Python-float kernels of the small chains (the numpy ones: rig.kernels)
 """

@@ -7,7 +7,8 @@ Three pieces, so that what is shared is read-only and what is written is owned:
 - `DLSScratch`: the buffers one solve writes; one per caller (thread).
 - `solve_layout(layout, scratch, pose, goals)`: the solve. Small problems (a limb, a 7-joint
   chain) run the loop in Python floats (rig.ik.dls_scalar), larger ones the numpy loop below;
-  both take the same steps (tests check that they agree).
+  both follow one damping schedule (rig.ik.dls_schedule) and take the same steps (tests check
+  that they agree).
 
 `DLSSolver` is a layout with its own scratch (one thread at a time), the object to keep when
 solving the same effectors every frame (the live pipeline's pins). `solve_dls` is the one-call
@@ -27,8 +28,9 @@ import numpy as np
 
 from rig import kernels
 from rig.errors import RigError
-from rig.ik.dls_layout import LAMBDA2_DOWN, LAMBDA2_FLOOR, DLSLayout, DLSLoop, DLSScratch
+from rig.ik.dls_layout import DLSLayout, DLSLoop, DLSScratch
 from rig.ik.dls_scalar import solve_scalar
+from rig.ik.dls_schedule import KEEP, REVERT, STOP, DampingSchedule
 from rig.ik.limits import clamp_rotations
 from rig.ik.scalar import goal_position, goal_rotation_rows, solve3
 from rig.ik.targets import IKResult, IKTarget, checked_pose, rotation_error
@@ -60,18 +62,11 @@ def solve_layout(
         for g, s in zip(goals, layout.targets, strict=True)
     ):
         raise RigError("IK: solve() targets must match the solver's targets (joints and kinds)")
+    schedule = DampingSchedule(
+        layout.lam2, iterations, tolerance, rotation_tolerance, layout.dofs.n_dof > 0
+    )
     if layout.python_loop:
-        return solve_scalar(
-            layout,
-            scratch,
-            q,
-            t,
-            local_translations is None,
-            goals,
-            iterations,
-            tolerance,
-            rotation_tolerance,
-        )
+        return solve_scalar(layout, scratch, q, t, local_translations is None, goals, schedule)
     rows = layout.rows
     pos_goal = np.array([goal_position(goals[i].position) for i in rows.pos_t]).reshape(-1, 3)
     rot_goal = None
@@ -84,18 +79,8 @@ def solve_layout(
     if slots.base_fk is not None:
         scratch.world[slots.n_slots :] = scratch.place_bases(layout, q, t)
     scratch.fk.local[:, :3, 3] = t[slots.joints]
-    best_q, it, (perr, rerr) = _numpy_loop(
-        layout, scratch, q_p, pos_goal, rot_goal, iterations, tolerance, rotation_tolerance
-    )
-    out = q.copy()
-    out[slots.joints] = best_q
-    return IKResult(
-        local_rotations=out,
-        error=perr,
-        iterations=it,
-        converged=bool(perr <= tolerance and rerr <= rotation_tolerance),
-        rotation_error=rerr,
-    )
+    best_q = _numpy_loop(layout, scratch, q_p, pos_goal, rot_goal, schedule)
+    return schedule.result(q, slots.joints, best_q)
 
 
 def _project_start(layout: DLSLayout, q_p: np.ndarray) -> None:
@@ -121,14 +106,12 @@ def _numpy_loop(
     q_p: np.ndarray,
     pos_goal: np.ndarray,
     rot_goal: np.ndarray | None,
-    iterations: int,
-    tolerance: float,
-    rotation_tolerance: float,
-) -> tuple[np.ndarray, int, tuple[float, float]]:
+    schedule: DampingSchedule,
+) -> np.ndarray:
     """The loop over numpy arrays: q_p (P, 4) the slots' start rotations (inside the limits,
     overwritten), pos_goal (n_pos, 3), rot_goal (n_rot, 3, 3) or None. Per iteration: a chain
-    FK, the errors, and (unless done) one damped step. Returns (the best rotations (P, 4), the
-    iterations, (position error, rotation error) of the best pose)."""
+    FK, the errors, and what `schedule` says (keep, undo, stop or one damped step). Returns
+    the best rotations (P, 4) (their errors and the iterations are in `schedule`)."""
     world, local, plan = scratch.world, scratch.fk.local, layout.slots.fk
     local_rot, scales = local[:, :3, :3], plan.scales
     lim, dofs = layout.limits, layout.dofs
@@ -136,13 +119,7 @@ def _numpy_loop(
     dquat = scratch.dquat
     dquat[:, :3] = 0.0
     half_omega = dquat[:, :3]
-    lam2 = layout.lam2
-    lam2_min = lam2 * LAMBDA2_FLOOR
     best_q = q_p.copy()
-    best_score = math.inf
-    best = (math.inf, math.inf)
-    rejected = stall = it = 0
-    reverted = False
     while True:
         # chain forward kinematics of the touched joints (their translations are set)
         rot = kernels.quat_to_matrix(q_p, local_rot)
@@ -150,32 +127,15 @@ def _numpy_loop(
             rot *= scales
         kernels.compose(plan, local, world)
         score, perr, rerr, e_pos, e_rot = _errors(layout, scratch, pos_goal, rot_goal)
-        if reverted:
-            reverted = False  # back at the best pose: take a new, more damped step
-        elif score < best_score:
-            # accepted: trust the linear model a little more (Levenberg-Marquardt)
-            # progress counts in metres: the change of the root of the score
-            gain = math.sqrt(best_score) - math.sqrt(score) if best_score < math.inf else math.inf
-            stall = stall + 1 if gain < 1e-3 * tolerance else 0
-            best_score, best = score, (perr, rerr)
+        verdict = schedule.judge(score, perr, rerr)
+        if verdict & KEEP:
             best_q[:] = q_p
-            lam2 = max(lam2 * LAMBDA2_DOWN, lam2_min)
-            rejected = 0
-        else:
-            # the step overshot: back to the best pose, damp harder, try again
-            rejected += 1
-            if rejected >= 8 or it >= iterations:
-                break
+        if verdict & STOP:
+            break
+        if verdict & REVERT:
             q_p[:] = best_q
-            lam2 *= 16.0  # lambda x 4
-            reverted = True
             continue
-        if (perr <= tolerance and rerr <= rotation_tolerance) or it >= iterations:
-            break
-        if stall >= 4 or dofs.n_dof == 0:
-            break
-        it += 1
-        step = _damped_step(layout, scratch, e_pos, e_rot, lam2)
+        step = _damped_step(layout, scratch, e_pos, e_rot, schedule.lam2)
         # update q <- q * (omega / 2, 1), normalized: the Cayley retraction of the rotation
         # by omega (same direction, angle 2 atan(|omega| / 2)); cheaper than exp and exact
         # in the limit the solver converges in
@@ -189,7 +149,7 @@ def _numpy_loop(
             q_p[ranged_slot] = clamp_rotations(
                 q_p[ranged_slot], lim.ranged_rest, lim.ranged_lo, lim.ranged_hi
             )
-    return best_q, it, best
+    return best_q
 
 
 def _errors(
@@ -459,7 +419,8 @@ def solve_dls(
     `max_step` radians per axis, applied as q <- q (omega / 2, 1) normalized, then the limits.
     A step that increases the weighted error is undone and lambda raised (x4 per step; lambda^2
     x LAMBDA2_DOWN after a good one, down to LAMBDA2_FLOOR of its start, so the last steps are
-    nearly Gauss-Newton). chain_length: one value for every target or one per target.
+    nearly Gauss-Newton: rig.ik.dls_schedule). chain_length: one value for every target or one
+    per target.
     Stops when every target is within tolerance (metres) and rotation_tolerance (radians), when
     the error stops improving (unreachable targets end stretched toward them), or after
     `iterations` steps. Returns the best pose seen; `error` is the worst target's distance.

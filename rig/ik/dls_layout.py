@@ -30,18 +30,9 @@ from rig.ik.limits import CONJ, limit_bounds
 from rig.ik.targets import IKTarget, chain_above, joint_index, locked_joints
 from rig.skeleton import Skeleton
 
-__all__ = ["DLSLayout", "DLSScratch", "DLSLoop", "ScalarLayout", "LAMBDA2_FLOOR", "LAMBDA2_DOWN"]
+__all__ = ["DLSLayout", "DLSScratch", "DLSLoop", "ScalarLayout"]
 
 DLSLoop = Literal["auto", "python", "numpy"]
-
-# The damping schedule of both loops: lambda^2 is multiplied by LAMBDA2_DOWN after each accepted
-# step, down to LAMBDA2_FLOOR times its start value (damping * reach)^2: near the solution the
-# step becomes nearly Gauss-Newton (fast final convergence), while the start value still damps
-# the first steps from singular poses such as a straight chain (measured: 6.0 -> 5.8 iterations
-# on bench/bench_ik.py, and the worst case of 200 random targets 22 -> 13; other values within
-# +-0.1 iteration). A rejected step multiplies it by 16 (lambda x 4).
-LAMBDA2_FLOOR = 1e-2
-LAMBDA2_DOWN = 0.25
 
 # The Python-float loop runs problems up to this much J J^T work (m_rows^2 * n_dof flops) and
 # this many touched joints (measured on bench/bench_ik.py: even at about 12 joints)
@@ -192,9 +183,9 @@ class DLSLayout:
     Build it with `DLSLayout.build`; solve it with rig.ik.dls.solve_layout (or a DLSSolver).
 
     skeleton, targets (the default goals), effectors (their joints), max_step (radians per
-    axis and step), lam2 (the start value of lambda^2, (damping * reach)^2), python_loop (the
-    small problems' Python-float loop, else numpy), and the parts described in the module
-    docstring.
+    axis and step), lam2 (the start value of lambda^2, (damping * reach)^2; its schedule:
+    rig.ik.dls_schedule), python_loop (the small problems' Python-float loop, else numpy),
+    and the parts described in the module docstring.
     """
 
     skeleton: Skeleton

@@ -15,7 +15,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from rig import kernels
-from rig.ik.dls_layout import LAMBDA2_DOWN, LAMBDA2_FLOOR, DLSLayout, DLSScratch, ScalarLayout
+from rig.ik.dls_layout import DLSLayout, DLSScratch, ScalarLayout
+from rig.ik.dls_schedule import KEEP, REVERT, STOP, DampingSchedule
 from rig.ik.limits import clamp_rotations
 from rig.ik.scalar import (
     IDENTITY_ROW,
@@ -30,6 +31,7 @@ from rig.ik.scalar import (
     matrix_row,
     rotation_error_row,
     solve3_rows,
+    solve3_upper,
     stepped,
     unit_columns,
 )
@@ -45,13 +47,11 @@ def solve_scalar(
     t: np.ndarray,
     rest_translations: bool,
     goals: Sequence[IKTarget],
-    iterations: int,
-    tolerance: float,
-    rotation_tolerance: float,
+    schedule: DampingSchedule,
 ) -> IKResult:
     """rig.ik.dls.solve_layout for a layout with python_loop, after the checks: q (J, 4), t (J, 3)
     the checked pose (rest_translations: t is the skeleton's); goals and the start pose as
-    Python floats (projected into the limits), the loop, the result."""
+    Python floats (projected into the limits), the loop (following `schedule`), the result."""
     sc = layout.scalar
     assert sc is not None  # a python_loop layout always has its scalar layout
     rows, lim, slots = layout.rows, layout.limits, layout.slots
@@ -81,26 +81,16 @@ def solve_scalar(
         if sc.quat_fk:
             base_q = kernels.matrix_to_quat(base_worlds[:, :3, :3]).tolist()
             bases = [(*m, *bq) for m, bq in zip(bases, base_q, strict=True)]
-    best_q, it, (perr, rerr) = _loop(
+    best_q = _loop(
         layout,
         [tuple(r) for r in q_rows],
         sc.rest_t if rest_translations else t[slots.joints].tolist(),
         [*bases, identity],
         pos_goal,
         rot_goal,
-        iterations,
-        tolerance,
-        rotation_tolerance,
+        schedule,
     )
-    out = q.copy()
-    out[slots.pose_index] = best_q
-    return IKResult(
-        local_rotations=out,
-        error=perr,
-        iterations=it,
-        converged=bool(perr <= tolerance and rerr <= rotation_tolerance),
-        rotation_error=rerr,
-    )
+    return schedule.result(q, slots.pose_index, best_q)
 
 
 def _loop(
@@ -110,28 +100,22 @@ def _loop(
     bases: list,
     pos_goal: list,
     rot_goal: list,
-    iterations: int,
-    tolerance: float,
-    rotation_tolerance: float,
-) -> tuple[list, int, tuple[float, float]]:
+    schedule: DampingSchedule,
+) -> list:
     """The loop: qs (P 4-tuples) the slots' start rotations (inside the limits); ts (P
     3-tuples) their translations; bases: the fixed parents' transforms (rows as the chain FK
     writes them) then the model space; pos_goal (3-lists); rot_goal (row-major 9-tuples).
-    Returns (the best rotations (P 4-tuples), iterations, (position error, rotation error))."""
+    Returns the best rotations (P 4-tuples) (their errors and the iterations are in
+    `schedule`)."""
     sc = layout.scalar
     assert sc is not None
     parents, scales, position_only = sc.parents, sc.scales, sc.position_only
     moves, ranged = sc.moves, sc.ranged
     n_dof, max_step, single = layout.dofs.n_dof, layout.max_step, layout.rows.single_pos
-    lam2 = layout.lam2
-    lam2_min = lam2 * LAMBDA2_FLOOR
+    judge = schedule.judge
     quat_fk = sc.quat_fk
     world = [IDENTITY_ROW_Q if quat_fk else IDENTITY_ROW] * len(qs) + bases
     best_q = qs
-    best_score = math.inf
-    best = (math.inf, math.inf)
-    rejected = stall = it = 0
-    reverted = False
     half = None  # the step to apply before the next FK
     if single:
         single_slot = sc.pos[0][0]
@@ -155,33 +139,18 @@ def _loop(
             perr, rerr = math.sqrt(score), 0.0
         else:
             score, perr, rerr, e_pos, e_rot = _errors(sc, world, pos_goal, rot_goal)
-        if reverted:
-            reverted = False  # back at the best pose: take a new, more damped step
-        elif score < best_score:
-            # accepted: trust the linear model a little more (Levenberg-Marquardt)
-            gain = math.sqrt(best_score) - math.sqrt(score) if best_score < math.inf else math.inf
-            stall = stall + 1 if gain < 1e-3 * tolerance else 0
-            best_score, best, best_q = score, (perr, rerr), qs
-            lam2 = max(lam2 * LAMBDA2_DOWN, lam2_min)
-            rejected = 0
-        else:
-            # the step overshot: back to the best pose, damp harder, try again
-            rejected += 1
-            if rejected >= 8 or it >= iterations:
-                break
+        verdict = judge(score, perr, rerr)
+        if verdict & KEEP:
+            best_q = qs
+        if verdict & STOP:
+            break
+        if verdict & REVERT:
             qs = best_q
-            lam2 *= 16.0  # lambda x 4
-            reverted = True
             continue
-        if (perr <= tolerance and rerr <= rotation_tolerance) or it >= iterations:
-            break
-        if stall >= 4 or n_dof == 0:
-            break
-        it += 1
         if single:
-            step = _single_target_step(sc, world, e, lam2)
+            step = _single_target_step(sc, world, e, schedule.lam2)
         else:
-            step = _step(sc, n_dof, world, e_pos, e_rot, lam2)
+            step = _step(sc, n_dof, world, e_pos, e_rot, schedule.lam2)
         biggest = max(map(abs, step))
         if biggest > max_step:
             f = max_step / biggest
@@ -189,7 +158,7 @@ def _loop(
         # q <- q (omega / 2, 1) normalized (see rig.ik.dls), applied with the next FK
         half = [0.5 * v for v in step]
         half.append(0.0)  # the index of a fixed axis
-    return best_q, it, best
+    return best_q
 
 
 def _errors(
@@ -253,18 +222,8 @@ def _single_target_step(sc: ScalarLayout, world: list, e: tuple, lam2: float) ->
             w2 * a00, w2 * a01, w2 * a02, w2 * a11, w2 * a12, w2 * a22
         )  # fmt: skip
         ex, ey, ez = wgt * ex, wgt * ey, wgt * ez
-    # (J J^T + lambda^2 I) y = e by Cramer's rule (as solve3_rows, inlined)
-    a00, a11, a22 = a00 + lam2, a11 + lam2, a22 + lam2
-    c00 = a11 * a22 - a12 * a12
-    c01 = a02 * a12 - a01 * a22
-    c02 = a01 * a12 - a02 * a11
-    c11 = a00 * a22 - a02 * a02
-    c12 = a01 * a02 - a00 * a12
-    c22 = a00 * a11 - a01 * a01
-    inv_det = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
-    y0 = (c00 * ex + c01 * ey + c02 * ez) * inv_det
-    y1 = (c01 * ex + c11 * ey + c12 * ez) * inv_det
-    y2 = (c02 * ex + c12 * ey + c22 * ez) * inv_det
+    # (J J^T + lambda^2 I) y = e
+    y0, y1, y2 = solve3_upper(a00 + lam2, a01, a02, a11 + lam2, a12, a22 + lam2, ex, ey, ez)
     if wgt != 1.0:
         y0, y1, y2 = wgt * y0, wgt * y1, wgt * y2
     return [cx * y0 + cy * y1 + cz * y2 for cx, cy, cz in cols]

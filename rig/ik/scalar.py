@@ -364,8 +364,24 @@ def solve3(a: np.ndarray, b: np.ndarray, diag: float = 0.0) -> np.ndarray:
 def solve3_rows(a: Sequence[Sequence[float]], b: Sequence[float], diag: float = 0.0) -> list[float]:
     """`solve3` on Python lists: a (3 rows of 3), b (3,) -> x (3,)."""
     (a00, a01, a02), (_, a11, a12), (_, _, a22) = a
-    a00, a11, a22 = a00 + diag, a11 + diag, a22 + diag
-    b0, b1, b2 = b
+    return list(solve3_upper(a00 + diag, a01, a02, a11 + diag, a12, a22 + diag, *b))
+
+
+def solve3_upper(
+    a00: float,
+    a01: float,
+    a02: float,
+    a11: float,
+    a12: float,
+    a22: float,
+    b0: float,
+    b1: float,
+    b2: float,
+) -> tuple[float, float, float]:
+    """x with a x = b for the symmetric positive definite 3x3 a given by its upper triangle
+    (a00, a01, a02, a11, a12, a22), by Cramer's rule: the one 3x3 solve of the Python-float
+    loops (`solve3_rows` and rig.ik.dls_scalar's single-target step, which has the triangle
+    in floats already)."""
     c00 = a11 * a22 - a12 * a12
     c01 = a02 * a12 - a01 * a22
     c02 = a01 * a12 - a02 * a11
@@ -373,11 +389,11 @@ def solve3_rows(a: Sequence[Sequence[float]], b: Sequence[float], diag: float = 
     c12 = a01 * a02 - a00 * a12
     c22 = a00 * a11 - a01 * a01
     inv_det = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
-    return [
+    return (
         (c00 * b0 + c01 * b1 + c02 * b2) * inv_det,
         (c01 * b0 + c11 * b1 + c12 * b2) * inv_det,
         (c02 * b0 + c12 * b1 + c22 * b2) * inv_det,
-    ]
+    )
 
 
 def cholesky_solve(a: Sequence[Sequence[float]], b: Sequence[float]) -> list[float]:

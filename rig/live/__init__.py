@@ -19,7 +19,7 @@ Where each step runs:
   filter (`rig.live.stage`, the pipeline's sample listener). Filtering happens here, before
   the mapping, so the filter sees the device's rate.
 - `update()`, once per frame: the newest filtered sample -> `rig.mapping.Mapping.apply` ->
-  pins (`rig.live.pins`) -> FK and palette (`rig.live.fk`). It reads what the reader
+  pins (`rig.live.pins`) -> FK and palette (`rig.kernels`). It reads what the reader
   published and drains `driver.events` with `get_nowait`; it does no I/O and no waiting.
   (One exception: a topology change that leaves a mapping-file override unused, or that the
   file no longer fits, logs one warning line, once, on the "rig.live" logger, which prints to

@@ -3,9 +3,9 @@
 `LiveDriver` is exactly the part of `device.driver.Driver` that `rig.live.LivePipeline` (and
 `rig.calibration.capture_angles`, which `LivePipeline.calibrate` calls) uses: no method here is
 optional, so the pipeline calls them directly and a fake driver in a test must provide all of
-them, sample listeners included (tests/live/fake_driver.py is one), so that tests take the
-path production takes. The real `Driver` is checked against it by mypy (below) and by
-tests/live/test_contracts.py.
+them, sample listeners included (the tests' `FakeDriver` is one), so that tests take the
+path production takes. The real `Driver` is checked against it by mypy (below), the real
+`Driver` and the fake by tests/live/test_live_contracts.py.
 
 Threads: `add_sample_listener` callbacks run on the driver's reader thread; everything else
 is called from the thread that runs `LivePipeline.update()` (the frame loop), except

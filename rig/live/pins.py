@@ -22,10 +22,16 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from rig import kernels
 from rig.correspondence import name_side, name_tokens
 from rig.errors import RigError
-from rig.ik import DLSSolver, IKTarget, solve_two_bone, solve_two_bone_chain
-from rig.live.fk import _PoseFK, _quat_from_rotation, _rotation_from_quat
+from rig.ik import (
+    DLSSolver,
+    IKTarget,
+    TwoBoneChains,
+    solve_two_bone_batch,
+    solve_two_bone_chain,
+)
 from rig.skeleton import apply_limits
 
 if TYPE_CHECKING:
@@ -127,18 +133,13 @@ class PinPlan:
         mid = par[tip].astype(np.intp)
         root = par[mid].astype(np.intp)
         self.two_tip, self.two_mid, self.two_root = tip, mid, root
-        self.two_root_has_parent = par[root] >= 0
-        self.two_all_parented = bool(np.all(self.two_root_has_parent))
-        self.two_rows = np.stack(
-            [np.maximum(par[root], 0), root, par[mid], mid], axis=-1
-        ).astype(np.intp).reshape(-1, 4)  # fmt: skip
+        self.two_chains = TwoBoneChains.build(sk, tip.tolist())
         self.two_rest_y = self.rest_y[tip]
         self.two_goal = np.zeros((len(two), 3))
         self.two_active = np.zeros(len(two), dtype=bool)
         self.two_has_pole = any(p.pole is not None for _, p in two)
         self.two_limited = bool(np.any(sk.has_limits[root]) or np.any(sk.has_limits[mid]))
         self.independent = _independent(sk, tip.tolist())
-        self.scaled = not bool(np.all(sk.rest_scales == 1.0))
         self.dls_names = tuple(n for n, _ in rest)
         self.dls_joints = tuple(sk.index(p.joint) for _, p in rest)
         self.dls = None
@@ -170,7 +171,7 @@ class PinSolver:
     """Lays out and solves pins on one pipeline's buffers (module docstring).
 
     skeleton     the character's Skeleton
-    fk           the pipeline's buffered FK
+    fk_scratch   the pipeline's FK buffers (rig.kernels.FKScratch of skeleton.fk_plan)
     local        (J, 4) local rotations, solved in place
     translations (J, 3) local translations (grounding moves the root's)
     world        (J, 4, 4) joint transforms, left as FK of the solved pose
@@ -180,20 +181,24 @@ class PinSolver:
     def __init__(
         self,
         skeleton: Skeleton,
-        fk: _PoseFK,
+        fk_scratch: kernels.FKScratch,
         local: np.ndarray,
         translations: np.ndarray,
         world: np.ndarray,
         rest_world: np.ndarray,
     ) -> None:
         self.skeleton = skeleton
-        self._fk = fk
+        self._fk_plan = skeleton.fk_plan
+        self._fk_scratch = fk_scratch
         self._local = local
         self._translations = translations
         self._world = world
         self._rest_world = rest_world
         self._root = int(np.flatnonzero(skeleton.parents < 0)[0])
         self.plan: PinPlan | None = None
+
+    def _fk(self, local: np.ndarray, t: np.ndarray, world: np.ndarray) -> np.ndarray:
+        return kernels.fk(self._fk_plan, local, t, world, self._fk_scratch)
 
     def layout(self, pins: dict[str, Pin]) -> PinPlan:
         """The solver layout of the enabled pins, rebuilt only when a pin's kind changes
@@ -222,7 +227,7 @@ class PinSolver:
         local = self._local
         t = self._translations
         # FK straight into the output buffer (read before IK changes the pose, then redone)
-        world = self._fk.fk(local, t, self._world)
+        world = self._fk(local, t, self._world)
         if plan.floor.size and ground:
             # stand the lowest floor-pinned joint on its rest height
             dy = float(np.min(world[plan.floor, 1, 3] - plan.floor_rest_y))
@@ -254,7 +259,7 @@ class PinSolver:
                             target=goal[chain], pole=pins[plan.two_names[chain]].pole,
                         )  # fmt: skip
                         local[:] = res.local_rotations
-                self._fk.fk(local, t, world)
+                self._fk(local, t, world)
         if plan.dls is not None:
             targets = []
             for j, name in zip(plan.dls_joints, plan.dls_names, strict=True):
@@ -268,46 +273,25 @@ class PinSolver:
                 targets.append(IKTarget(j, position=position, rotation=p.rotation))
             res = plan.dls.solve(local, t, targets=targets, iterations=30)
             local[:] = res.local_rotations
-            self._fk.fk(local, t, world)
+            self._fk(local, t, world)
 
     def _two_bone_batch(
         self, world: np.ndarray, plan: PinPlan, active: np.ndarray, pins: dict[str, Pin]
     ) -> None:
-        """Analytic two-bone IK (rig.ik.solve_two_bone) for the active chains of `plan` at
-        once, from one FK `world` (J, 4, 4)."""
+        """Analytic two-bone IK (rig.ik.solve_two_bone_batch) for the active chains of `plan`
+        at once, from one FK `world` (J, 4, 4)."""
         sel = np.flatnonzero(active)
-        tip, mid, root = plan.two_tip[sel], plan.two_mid[sel], plan.two_root[sel]
         pole = None
         if plan.two_has_pole:
             # a pin without a pole keeps its bend plane: pole at its current mid joint
-            pole = world[mid, :3, 3].copy()
+            pole = world[plan.two_mid[sel], :3, 3].copy()
             for r, k in enumerate(sel):
                 p = pins[plan.two_names[k]].pole
                 if p is not None:
                     pole[r] = p
-        sol = solve_two_bone(
-            world[root, :3, 3], world[mid, :3, 3], world[tip, :3, 3], plan.two_goal[sel], pole
-        )
-        # world rotations (n, 4, 3, 3) of (root's parent, root, mid's parent, mid) per chain
-        w = world[plan.two_rows[sel].reshape(-1), :3, :3]
-        if plan.scaled:
-            w = w / np.linalg.norm(w, axis=-2)[:, None, :]
-        w = w.reshape(-1, 4, 3, 3)
-        if not plan.two_all_parented:
-            w[~plan.two_root_has_parent[sel], 0] = np.eye(3)
-        n = len(sel)
-        deltas = _rotation_from_quat(
-            np.concatenate([sol.root_delta, sol.mid_delta]), np.empty((2 * n, 3, 3))
-        )
-        d_root, d_mid = deltas[:n], deltas[n:]
-        # new world(root) = D_root W_root = P R_root'  ->  R_root' = P^T D_root W_root; the
-        # mid joint's parent moved rigidly with the root: R_mid' = (D_root W_mp)^T D_mid W_mid
-        new_local = np.empty((2 * n, 3, 3))
-        np.matmul(w[:, 0].transpose(0, 2, 1), d_root @ w[:, 1], out=new_local[:n])
-        np.matmul((d_root @ w[:, 2]).transpose(0, 2, 1), d_mid @ w[:, 3], out=new_local[n:])
-        q = _quat_from_rotation(new_local)
+        res = solve_two_bone_batch(plan.two_chains, world, plan.two_goal[sel], pole, which=sel)
         local = self._local
-        local[root] = q[:n]
-        local[mid] = q[n:]
+        local[plan.two_root[sel]] = res.root_rotation
+        local[plan.two_mid[sel]] = res.mid_rotation
         if plan.two_limited:
             local[:] = apply_limits(self.skeleton, local)

@@ -22,11 +22,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from device.events import Connected, Disconnected, Reconnected
+from rig import kernels
 from rig.calibration import Calibration, apply_offsets, capture_angles
 from rig.errors import ConfigError, RigError
 from rig.filters import DEFAULT_BETA, DEFAULT_MIN_CUTOFF_HZ, OneEuroFilter
 from rig.live.connect import open_device, sim_module_names
-from rig.live.fk import _palette_dq, _PoseFK
 from rig.live.frames import LiveFrame, PosedFrames
 from rig.live.pins import FLOOR, Pin, PinPlan, PinSolver, default_pins
 from rig.live.stage import SampleFaults, SampleStage
@@ -34,7 +34,6 @@ from rig.live.status import STATS_INTERVAL_NS, LinkMonitor
 from rig.mapping import Mapping
 from rig.mapping_file import MappingOverrides, check_overrides, load_mapping_file
 from rig.skeleton import forward_kinematics
-from rig.transforms import dq_from_matrix
 
 if TYPE_CHECKING:
     from device.driver import Driver
@@ -126,12 +125,12 @@ class LivePipeline:
         self._palette64 = np.zeros((j, 4, 4))
         self._palette_dq64 = np.zeros((j, 8))
         self._inverse_bind = np.asarray(sk.inverse_bind, dtype=np.float64)
-        self._fk = _PoseFK(sk)
+        self._fk_scratch = kernels.FKScratch(sk.fk_plan)
         self._pin_solver = PinSolver(
-            sk, self._fk, self._local, self._translations, self._world, rest_world
+            sk, self._fk_scratch, self._local, self._translations, self._world, rest_world
         )
         # a rigid palette (no scale anywhere) takes the buffered dual quaternion conversion
-        self._rigid_palette = bool(np.all(sk.rest_scales == 1.0)) and np.allclose(
+        self._rigid_palette = sk.unit_scales and np.allclose(
             np.linalg.norm(self._inverse_bind[:, :3, :3], axis=-2), 1.0, atol=1e-6
         )
         self._raw = np.zeros(0)
@@ -517,20 +516,18 @@ class LivePipeline:
         self._translations[self._root] = sk.rest_translations[self._root]
         plan = self._pin_solver.layout(self.pins)
         if plan.empty:
-            self._fk.fk(local, self._translations, self._world)
+            kernels.fk(sk.fk_plan, local, self._translations, self._world, self._fk_scratch)
         else:
             self._pin_solver.solve(plan, self.pins, self.ground)
         if palette:
             self._update_palette()
 
     def _update_palette(self) -> None:
-        np.matmul(self._world, self._inverse_bind, out=self._palette64)
+        kernels.palette(self._world, self._inverse_bind, self._palette64)
         self._palette[:] = self._palette64
-        if self._rigid_palette:
-            _palette_dq(self._palette64, self._palette_dq64)
-            self._palette_dq[:] = self._palette_dq64
-        else:
-            self._palette_dq[:] = dq_from_matrix(self._palette64)
+        # a palette with scale (a scaled rest pose or inverse bind) has it divided out first
+        kernels.palette_dq(self._palette64, self._palette_dq64, scaled=not self._rigid_palette)
+        self._palette_dq[:] = self._palette_dq64
 
     # -- convenience -------------------------------------------------------------------------
 

@@ -1,5 +1,5 @@
 """The rig-level metadata and attachments a take is recorded with, as plain JSON values
-(device/recording.py knows no rig objects): `recorded_metadata`, `recorded_attachments`.
+(`device.recording` knows no rig objects): `recorded_metadata`, `recorded_attachments`.
 `rig.session.settings.take_settings` reads them back, checked.
 """
 
@@ -45,7 +45,7 @@ def recorded_metadata(
     ground: bool = True,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The rig-level metadata records of a take as plain JSON values (device/recording.py
+    """The rig-level metadata records of a take as plain JSON values (`device.recording`
     knows no rig objects).
 
     character    a path, "default", or a Character (its `source` path and name)
@@ -114,11 +114,11 @@ def _character_record(character: CharacterSpec) -> dict[str, Any]:
 
 def _is_default_character_file(path: Path) -> bool:
     """True for the packaged default humanoid (recorded as "default": it moves with installs)."""
-    try:
-        from rig.formats.default import default_character_path
+    from rig.formats.default import default_character_path
 
+    try:
         return path.resolve() == Path(default_character_path()).resolve()
-    except (ImportError, OSError):
+    except OSError:
         return False
 
 
@@ -190,8 +190,6 @@ def _plain(value: Any) -> Any:
 
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if hasattr(value, "to_dict"):
-        return _plain(value.to_dict())
     if isinstance(value, dict):
         return {str(k): _plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):

@@ -118,16 +118,20 @@ def _check_settings(take: Take) -> TakeSettings:
     def bad(key: str, must: str, value: Any, then: str) -> None:
         warnings.append(f"{where}: metadata key {key!r} must be {must}, not {_show(value)}; {then}")
 
+    def section(key: str, must: str, then: str) -> dict[str, Any]:
+        """The record `key` when it is an object; {} (and a warning) when it is something else."""
+        value = meta.get(key)
+        if value is not None and not isinstance(value, dict):
+            bad(key, must, value, then)
+            return {}
+        return value or {}
+
     meta = take.metadata
     out.update(_check_character(where, meta.get("character"), warnings))
 
     # mapping: which module drives which bone; without it the automatic mapping decides
     automatic = "ignored: the automatic mapping is used"
-    mapping = meta.get("mapping")
-    if mapping is not None and not isinstance(mapping, dict):
-        bad("mapping", 'an object {"text", "source", "module_names"}', mapping, automatic)
-        mapping = None
-    mapping = mapping or {}
+    mapping = section("mapping", 'an object {"text", "source", "module_names"}', automatic)
     text, source = mapping.get("text", ""), mapping.get("source", "")
     if not isinstance(source, str) or "\0" in source:
         bad("mapping.source", "the mapping file's name (text)", source, "it is left out")
@@ -160,12 +164,8 @@ def _check_settings(take: Take) -> TakeSettings:
     out["module_names"] = module_names
 
     # filters: the One Euro filter the viewer ran (on with the defaults when unrecorded)
-    filters = meta.get("filters")
-    if filters is not None and not isinstance(filters, dict):
-        bad("filters", 'an object {"enabled", "min_cutoff", "beta", "d_cutoff"}', filters,
-            "ignored: the default One Euro filter (on) is used")  # fmt: skip
-        filters = None
-    filters = filters or {}
+    filters = section("filters", 'an object {"enabled", "min_cutoff", "beta", "d_cutoff"}',
+                      "ignored: the default One Euro filter (on) is used")  # fmt: skip
     if "enabled" in filters:
         if isinstance(filters["enabled"], bool):
             out["filter_enabled"] = filters["enabled"]
@@ -201,12 +201,8 @@ def _check_settings(take: Take) -> TakeSettings:
                 warnings.append(f"{exc}; {uncalibrated}")
 
     # ik: pins and grounding (the viewer's defaults when unrecorded)
-    ik = meta.get("ik")
-    if ik is not None and not isinstance(ik, dict):
-        bad("ik", 'an object {"pins", "ground"}', ik,
-            "ignored: the default pins (feet on the floor) and grounding are used")  # fmt: skip
-        ik = None
-    ik = ik or {}
+    ik = section("ik", 'an object {"pins", "ground"}',
+                 "ignored: the default pins (feet on the floor) and grounding are used")  # fmt: skip
     ground = ik.get("ground", True)
     if not isinstance(ground, bool):
         bad("ik.ground", "true or false", ground, "ignored: grounding is on")

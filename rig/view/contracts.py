@@ -48,7 +48,7 @@ __all__ = [
 
 
 class TimedSample(Protocol):
-    """What the frame statistics read of the sample a frame shows (`device.driver.Sample`)."""
+    """What the frame statistics read of the sample a frame shows (`device.records.Sample`)."""
 
     @property
     def sequence(self) -> int:

@@ -68,6 +68,17 @@ def shader_source(name: str) -> str:
     return resources.files("rig.view").joinpath("shaders", name).read_text(encoding="utf-8")
 
 
+def _shader_program(ctx: moderngl.Context, name: str) -> Any:
+    """The program of shaders/NAME.vert and shaders/NAME.frag (GLSL 330 core). Typed Any like
+    the renderer's other programs: moderngl types `program[name]` as a union of member kinds,
+    and the renderer sets uniforms by name."""
+    version = "#version 330 core\n"
+    return ctx.program(
+        vertex_shader=version + shader_source(f"{name}.vert"),
+        fragment_shader=version + shader_source(f"{name}.frag"),
+    )
+
+
 def skinning_header(num_joints: int, influences: int = 8, version: int = 330) -> str:
     """The version line and defines, then skinning.glsl (see its header)."""
     return (
@@ -116,27 +127,14 @@ class Renderer:
         self.skinning = skinning
         self.influences = max((m.joints.shape[1] for m in character.meshes), default=4)
         head = skinning_header(self.num_joints, self.influences)
-        self.mesh_program = ctx.program(
-            vertex_shader="#version 330 core\n" + shader_source("mesh.vert"),
-            fragment_shader="#version 330 core\n" + shader_source("mesh.frag"),
-        )
+        self.mesh_program = _shader_program(ctx, "mesh")
         self.feedback_program = ctx.program(
             vertex_shader=head + shader_source("feedback.vert"),
             varyings=["out_position", "out_normal"],
         )
-        plain = "#version 330 core\n"
-        self.grid_program = ctx.program(
-            vertex_shader=plain + shader_source("grid.vert"),
-            fragment_shader=plain + shader_source("grid.frag"),
-        )
-        self.lines_program = ctx.program(
-            vertex_shader=plain + shader_source("lines.vert"),
-            fragment_shader=plain + shader_source("lines.frag"),
-        )
-        self.hud_program = ctx.program(
-            vertex_shader=plain + shader_source("hud.vert"),
-            fragment_shader=plain + shader_source("hud.frag"),
-        )
+        self.grid_program = _shader_program(ctx, "grid")
+        self.lines_program = _shader_program(ctx, "lines")
+        self.hud_program = _shader_program(ctx, "hud")
         # Uniforms that never change are set once (a program keeps its uniform values).
         self.mesh_program["u_key_direction"].value = KEY_LIGHT
         self.mesh_program["u_fill_direction"].value = FILL_LIGHT

@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, ParamSpec, TypeVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -29,6 +31,9 @@ from rig.weights.visibility import TIE, Volume, clip_inside, inside_volume, visi
 log = logging.getLogger("rig.weights")
 
 _CANDIDATES = 4  # nearest bones tested for visibility per vertex
+
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
 
 
 @dataclass
@@ -420,38 +425,20 @@ def _factor_solve(system: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray | None:
     return x
 
 
-def bone_heat_weights(
-    vertices,
-    faces,
-    bones,
-    joint_positions=None,
-    *,
-    bone_joints=None,
-    max_influences: int = 4,
-    heat_constant: float = 1.0,
-    voxel_resolution: int = 128,
-    leaf_fraction: float = 0.5,
-    deforming=None,
-    min_weight: float = 1e-4,
-    weld: bool = True,
-    progress: bool = True,
-) -> tuple[np.ndarray, np.ndarray]:
+def _arguments_of(solve: Callable[_P, object]) -> Callable[[Callable[..., _R]], Callable[_P, _R]]:
+    """Give the decorated wrapper the parameters of `solve` for type checkers: one parameter
+    list (names, types, defaults) for both."""
+
+    def typed(wrapper: Callable[..., _R]) -> Callable[_P, _R]:
+        return wrapper
+
+    return typed
+
+
+@_arguments_of(bone_heat)
+def bone_heat_weights(*args: Any, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
     """Automatic skinning weights (Baran and Popovic 2007) -> (joints (V, k) uint16, weights
     (V, k) float32), influences sorted by decreasing weight. Arguments as `bone_heat`; the
     fallbacks used, if any, are logged (logger "rig.weights")."""
-    r = bone_heat(
-        vertices,
-        faces,
-        bones,
-        joint_positions,
-        bone_joints=bone_joints,
-        max_influences=max_influences,
-        heat_constant=heat_constant,
-        voxel_resolution=voxel_resolution,
-        leaf_fraction=leaf_fraction,
-        deforming=deforming,
-        min_weight=min_weight,
-        weld=weld,
-        progress=progress,
-    )
-    return r.joints, r.weights
+    result = bone_heat(*args, **kwargs)
+    return result.joints, result.weights

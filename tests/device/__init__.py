@@ -1,0 +1,1 @@
+"""The armature link: framing, messages, topology, transports, driver, discovery, simulator (device/)."""

@@ -3,27 +3,9 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
-from .fakes import FakeArmature, PtyBridge
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def rig(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    env.pop("RIG_DEBUG", None)
-    return subprocess.run(
-        [sys.executable, "-m", "rig", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        cwd=ROOT,
-        env=env,
-    )
+from tests.support.cli import rig
+from tests.support.fake_armature import FakeArmature, PtyBridge
 
 
 def check_monitor_lines(stdout: str, channels: int | None = None) -> list[dict]:

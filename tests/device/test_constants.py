@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import re
-from pathlib import Path
 
 import pytest
 
@@ -15,9 +14,9 @@ from device.discovery import HID_USAGE, HID_USAGE_PAGE, USB_PRODUCT_ID, USB_VEND
 from device.messages import AXIS_NAMES, KIND_LAYOUT, ModuleKind
 from device.sim import SimulatedArmature, load_assembly
 from device.sim.assembly import KIND_NAMES, KINDS, AssemblyError
+from tests.support.paths import ROOT, VECTORS
 
-ROOT = Path(__file__).resolve().parents[2]
-CONSTANTS = json.loads((ROOT / "tests" / "vectors" / "constants.json").read_text())
+CONSTANTS = json.loads((VECTORS / "constants.json").read_text())
 KINDS_JSON = CONSTANTS["module_kinds"]
 USB = CONSTANTS["usb"]
 

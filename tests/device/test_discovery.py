@@ -21,9 +21,8 @@ from device.driver import Driver
 from device.errors import PortNotFoundError
 from device.events import Connected, Disconnected, Reconnected
 from device.transport import HidTransport, SerialTransport
-
-from .fakes import FakeArmature, PtyBridge
-from .test_driver import next_event, wait_for
+from tests.support.fake_armature import FakeArmature, PtyBridge
+from tests.support.waiting import next_event, wait_for
 
 
 class Port:

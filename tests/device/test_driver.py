@@ -1,8 +1,7 @@
-"""The driver against an in-process fake hub (tests/device/fakes.py)."""
+"""The driver against an in-process fake hub (tests/support/fake_armature.py)."""
 
 from __future__ import annotations
 
-import queue
 import time
 
 import numpy as np
@@ -22,32 +21,8 @@ from device.messages import (
     encode_message,
 )
 from device.records import Sample
-
-from .fakes import FakeArmature, arm_subtree, known_counts
-
-
-def wait_for(predicate, timeout: float = 3.0, what: str = "condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.01)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
-def next_event(driver: Driver, kind: type, timeout: float = 3.0):
-    deadline = time.monotonic() + timeout
-    seen = []
-    while time.monotonic() < deadline:
-        try:
-            event = driver.events.get(timeout=0.05)
-        except queue.Empty:
-            continue
-        if isinstance(event, kind):
-            return event
-        seen.append(event)
-    raise AssertionError(f"no {kind.__name__} event; saw {seen}")
+from tests.support.fake_armature import FakeArmature, arm_subtree, known_counts
+from tests.support.waiting import next_event, wait_for
 
 
 @pytest.fixture

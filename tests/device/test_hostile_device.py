@@ -2,7 +2,7 @@
 may grow the host's memory without bound, flood its stderr, corrupt its statistics or be
 accepted silently; what the user sees names the fault and what to do.
 
-Every test runs the real Driver over the fake hub of tests/device/fakes.py (its hostile
+Every test runs the real Driver over the fake hub of tests/support/fake_armature.py (its hostile
 knobs: `sequence_fn`, `clock_fn`, `start_status`, `payload_filter`, `send_log`, `announce`,
 `reboot`), over the fake transport or the fake `hid.device`.
 """
@@ -41,9 +41,8 @@ from device.messages import (
     encode_message,
 )
 from device.transport import HidTransport
-
-from .fakes import FakeArmature, FakeHidDevice, arm_subtree, small_tree
-from .test_driver import next_event, wait_for
+from tests.support.fake_armature import FakeArmature, FakeHidDevice, arm_subtree, small_tree
+from tests.support.waiting import next_event, wait_for
 
 
 def samples_after(driver: Driver, count: int, timeout: float = 5.0) -> None:

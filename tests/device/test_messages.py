@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -48,8 +47,7 @@ from device.messages import (
     message_types,
     sample_payload_size,
 )
-
-VECTORS = Path(__file__).resolve().parents[1] / "vectors"
+from tests.support.paths import VECTORS
 
 u8 = st.integers(0, 0xFF)
 u16 = st.integers(0, 0xFFFF)
@@ -438,6 +436,7 @@ def sample_batches(draw: st.DrawFn) -> list[bytes]:
     return out
 
 
+@pytest.mark.slow
 @given(sample_batches())
 @settings(max_examples=100, deadline=None)
 def test_batch_and_scalar_sample_decoders_agree(payloads: list[bytes]) -> None:

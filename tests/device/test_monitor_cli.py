@@ -11,8 +11,7 @@ import time
 from device.events import DeviceLog
 from rig.cli import main
 from rig.commands.monitor import _event_text
-
-from .fakes import FakeArmature, PtyBridge
+from tests.support.fake_armature import FakeArmature, PtyBridge
 
 
 def test_monitor_stops_with_the_reason_when_the_device_is_refused_mid_stream(capsys) -> None:

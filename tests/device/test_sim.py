@@ -13,8 +13,7 @@ from device.events import Connected, Disconnected, Reconnected, TopologyChanged
 from device.records import Sample
 from device.sim import SimulatedArmature
 from device.transport import HidTransport
-
-from .test_driver import next_event, wait_for
+from tests.support.waiting import next_event, wait_for
 
 
 @pytest.fixture

@@ -22,7 +22,6 @@ import logging
 import os
 import select
 import subprocess
-import sys
 import time
 import tty
 from pathlib import Path
@@ -33,6 +32,7 @@ from device.driver import Driver
 from device.sim import SimulatedArmature, load_assembly
 from device.sim.assembly import AssemblyError, check_motion
 from device.sim.process import SimulationError, find_micropython
+from tests.support.cli import rig
 
 HUMANOID = load_assembly("humanoid").to_json()
 
@@ -63,18 +63,6 @@ def write(tmp_path: Path, name: str, doc: dict | str) -> Path:
     f = tmp_path / name
     f.write_text(doc if isinstance(doc, str) else json.dumps(doc))
     return f
-
-
-def rig_cli(*args: str, stdin: str = "", timeout: float = 60) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if k != "RIG_DEBUG"}
-    return subprocess.run(
-        [sys.executable, "-m", "rig", *args],
-        input=stdin,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=env,
-    )
 
 
 def assert_one_line_error(proc: subprocess.CompletedProcess, *words: str) -> None:
@@ -161,7 +149,7 @@ def test_offsets_at_the_ends_of_the_i16_range_load(tmp_path):
 )
 def test_rig_sim_refuses_a_bad_assembly_file(tmp_path, doc, words):
     f = write(tmp_path, "bad.json", doc)
-    assert_one_line_error(rig_cli("sim", "--assembly", str(f)), str(f), *words)
+    assert_one_line_error(rig("sim", "--assembly", str(f), timeout=60, stdin=""), str(f), *words)
 
 
 # ----------------------------------------------------------------------------- motion files
@@ -227,7 +215,7 @@ def test_a_bad_motion_dict_is_refused_too():
 )
 def test_rig_sim_refuses_a_bad_motion_file(tmp_path, doc, words):
     f = write(tmp_path, "bad.json", doc)
-    assert_one_line_error(rig_cli("sim", "--motion", str(f)), str(f), *words)
+    assert_one_line_error(rig("sim", "--motion", str(f), timeout=60, stdin=""), str(f), *words)
 
 
 def test_unknown_motion_module_is_a_warning_naming_it_and_the_known_ones(tmp_path, caplog):
@@ -243,7 +231,7 @@ def test_unknown_motion_module_is_a_warning_naming_it_and_the_known_ones(tmp_pat
 
 def test_rig_sim_prints_the_unknown_module_warning_on_stderr(tmp_path):
     f = write(tmp_path, "typo.json", {"modules": {"l_elbw": [[0, [0.3]]]}})
-    proc = rig_cli("sim", "--motion", str(f), "--serial", "SIM-INPUTS-WARN", stdin="quit\n")
+    proc = rig("sim", "--motion", str(f), "--serial", "SIM-INPUTS-WARN", timeout=60, stdin="quit\n")
     assert proc.returncode == 0, proc.stderr
     warning = [ln for ln in proc.stderr.splitlines() if "l_elbw" in ln]
     assert len(warning) == 1, proc.stderr

@@ -11,8 +11,7 @@ import pytest
 from device.errors import TopologyError
 from device.messages import AxisInfo, ModuleInfo, ModuleKind, PortInfo, TopologyBegin, TopologyEnd
 from device.topology import Topology, TopologyAssembler
-
-from .fakes import small_tree
+from tests.support.fake_armature import small_tree
 
 
 def messages(modules: list[ModuleInfo], generation: int = 1, channels: int | None = None):

@@ -20,9 +20,8 @@ from device.errors import (
 from device.events import Connected
 from device.framing import FrameDecoder, encode_frame
 from device.transport import HidTransport, SerialTransport, _map_open_error
-
-from .fakes import FakeArmature, FakeHidDevice, PtyBridge, known_counts
-from .test_driver import next_event, wait_for
+from tests.support.fake_armature import FakeArmature, FakeHidDevice, PtyBridge, known_counts
+from tests.support.waiting import next_event, wait_for
 
 
 @pytest.fixture

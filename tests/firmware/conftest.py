@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -19,10 +18,6 @@ from device.discovery import USB_PRODUCT_ID, USB_VENDOR_ID
 from device.framing import FrameDecoder, encode_frame
 from device.messages import decode_message, encode_message
 from device.sim import SimulatedArmature
-
-ROOT = Path(__file__).resolve().parents[2]
-FIRMWARE_LIB = ROOT / "firmware" / "lib"
-VECTORS = ROOT / "tests" / "vectors"
 
 
 class WireClient:

@@ -6,29 +6,19 @@ simulator's assembly check and default axes, and boards/rp2040/usb_ids.py."""
 from __future__ import annotations
 
 import json
-import subprocess
-from pathlib import Path
 
 import pytest
 
-from device.sim import find_micropython
+from tests.firmware.micropython import run_script
+from tests.support.paths import FIRMWARE, VECTORS
 
-HERE = Path(__file__).resolve().parent
-ROOT = HERE.parents[1]
-CONSTANTS = json.loads((ROOT / "tests" / "vectors" / "constants.json").read_text())
+CONSTANTS = json.loads((VECTORS / "constants.json").read_text())
 AXES = "XYZ"
 
 
 @pytest.fixture(scope="module")
 def firmware() -> dict:
-    out = subprocess.run(
-        [find_micropython(), str(HERE / "mp_constants.py"), str(ROOT / "firmware")],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert out.returncode == 0, out.stderr
-    return json.loads(out.stdout)
+    return json.loads(run_script("mp_constants.py", FIRMWARE))
 
 
 def test_firmware_kind_table(firmware: dict) -> None:

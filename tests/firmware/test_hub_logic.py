@@ -3,9 +3,6 @@ scan diffs, generations, sample flags and faults, command answers; no pty, no ti
 
 from __future__ import annotations
 
-import subprocess
-from pathlib import Path
-
 import pytest
 
 from device.messages import (
@@ -20,27 +17,16 @@ from device.messages import (
     TopologyEnd,
     decode_message,
 )
-from device.sim import find_micropython
-
-HERE = Path(__file__).resolve().parent
+from tests.firmware.micropython import run_script
+from tests.support.paths import FIRMWARE
 
 
 @pytest.fixture(scope="module")
 def steps() -> dict[str, list]:
-    out = subprocess.run(
-        [
-            find_micropython(),
-            str(HERE / "mp_hub_logic.py"),
-            str(HERE.parents[1] / "firmware" / "lib"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert out.returncode == 0, out.stderr
+    stdout = run_script("mp_hub_logic.py", FIRMWARE / "lib")
     result: dict[str, list] = {}
     current: list = []
-    for line in out.stdout.split("\n"):
+    for line in stdout.split("\n"):
         if line.startswith("STEP "):
             current = result.setdefault(line[5:], [])
         elif line.startswith("CLOCK "):

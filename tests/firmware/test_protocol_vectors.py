@@ -3,35 +3,22 @@
 from __future__ import annotations
 
 import json
-import subprocess
-from pathlib import Path
 
 import pytest
 
-from device.sim import find_micropython
-
-HERE = Path(__file__).resolve().parent
-ROOT = HERE.parents[1]
-FIRMWARE_LIB = ROOT / "firmware" / "lib"
-VECTORS = ROOT / "tests" / "vectors"
+from tests.firmware.micropython import run_script
+from tests.support.paths import FIRMWARE, VECTORS
 
 
 @pytest.fixture(scope="module")
 def results() -> dict[str, dict]:
-    out = subprocess.run(
-        [
-            find_micropython(),
-            str(HERE / "mp_vectors.py"),
-            str(FIRMWARE_LIB),
-            str(VECTORS / "protocol.json"),
-            str(VECTORS / "invalid_frames.json"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
+    stdout = run_script(
+        "mp_vectors.py",
+        FIRMWARE / "lib",
+        VECTORS / "protocol.json",
+        VECTORS / "invalid_frames.json",
     )
-    assert out.returncode == 0, out.stderr
-    lines = [json.loads(line) for line in out.stdout.splitlines() if line.strip()]
+    lines = [json.loads(line) for line in stdout.splitlines() if line.strip()]
     return {r["name"]: r for r in lines}
 
 

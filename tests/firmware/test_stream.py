@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from device.messages import SampleMessage, StartStream, StopStream
 
 
@@ -14,6 +16,7 @@ def _gaps(samples: list[SampleMessage]) -> int:
     return sum(1 for a, b in zip(seqs, seqs[1:], strict=False) if b != (a + 1) & 0xFFFFFFFF)
 
 
+@pytest.mark.slow
 def test_cdc_streams_1khz_for_10s_without_loss(make_sim, wire_client) -> None:
     # The only long test: 10 s of the 31-channel humanoid at 1 kHz through the real firmware.
     sim = make_sim(motion="wave")

@@ -8,7 +8,7 @@ import subprocess
 
 from rig.formats.default import default_character_path
 from tests.install.procs import rig_command, rig_env
-from tests.session.helpers import write_take
+from tests.support.synth import write_take
 
 
 def _run_ascii(tmp_path, *args: str) -> subprocess.CompletedProcess:

@@ -4,16 +4,8 @@ from __future__ import annotations
 
 import io
 
-import pytest
-
 from rig.calibration import Calibration
 from rig.cli import main
-
-
-@pytest.fixture(autouse=True)
-def cfg(tmp_path, monkeypatch):
-    monkeypatch.setenv("RIG_CONFIG_DIR", str(tmp_path / "cfg"))
-    return tmp_path / "cfg"
 
 
 def test_calibrate_mock_stores_offsets_per_module(cfg, capsys, monkeypatch):

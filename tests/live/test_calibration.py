@@ -7,17 +7,11 @@ import tomllib
 import numpy as np
 import pytest
 import tomli_w
-from _humanoid import HUMANOID, build_topology
 
 from rig.calibration import Calibration, apply_offsets, circular_mean
 from rig.config import config_dir
 from rig.errors import ConfigError
-
-
-@pytest.fixture
-def cfg(tmp_path, monkeypatch):
-    monkeypatch.setenv("RIG_CONFIG_DIR", str(tmp_path / "cfg"))
-    return tmp_path / "cfg"
+from tests.support.humanoid import HUMANOID, build_topology
 
 
 def _channels(topo, module_id):

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import io
 import json
-from pathlib import Path
 
 import pytest
 
@@ -35,10 +34,8 @@ def short_id(value: object) -> str:
 
 
 @pytest.fixture(autouse=True)
-def cfg(tmp_path, monkeypatch) -> Path:
-    monkeypatch.setenv("RIG_CONFIG_DIR", str(tmp_path / "cfg"))
-    monkeypatch.delenv("RIG_DEBUG", raising=False)
-    return tmp_path / "cfg"
+def _no_debug(monkeypatch) -> None:
+    monkeypatch.delenv("RIG_DEBUG", raising=False)  # errors are the one-line messages
 
 
 def cli_error(capsys, argv: list[str]) -> str:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _humanoid import HUMANOID, IDENT, K, build_skeleton, build_topology, port
 
 from device.events import Disconnected, Reconnected
 from rig.calibration import Calibration
@@ -13,7 +12,8 @@ from rig.character import Character
 from rig.live import FLOOR, LinkState, LivePipeline, Pin
 from rig.skeleton import forward_kinematics
 from rig.transforms import dq_to_matrix
-from tests.live.fake_driver import ScriptedDriver
+from tests.support.fake_driver import ScriptedDriver
+from tests.support.humanoid import HUMANOID, IDENT, K, build_skeleton, build_topology, port
 
 
 def channel(topo, module_id, axis=0):
@@ -520,25 +520,6 @@ def test_a_pin_without_a_chain_is_refused_when_added(character):
         live.add_pin("bad", Pin(joint="hips", target=np.zeros(3)))
     assert "bad" not in live.pins
     assert live.update().status.state == "no device"
-
-
-def test_the_pipelines_rotation_conversions_match_rig_transforms():
-    """The buffered helpers of the hot path agree with rig.transforms, 180 degree turns and
-    the identity included."""
-    from rig.live.fk import _palette_dq, _quat_from_rotation, _rotation_from_quat
-    from rig.transforms import dq_from_matrix, quat_from_matrix, quat_to_matrix
-
-    rng = np.random.default_rng(0)
-    q = rng.normal(size=(200, 4))
-    q[:5] = [[0, 0, 0, 1], [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0.6, 0.8, 0, 0]]
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    r = quat_to_matrix(q)
-    assert np.allclose(_rotation_from_quat(q, np.empty((200, 3, 3))), r, atol=1e-12)
-    assert np.allclose(_quat_from_rotation(r), quat_from_matrix(r), atol=1e-12)
-    m = np.tile(np.eye(4), (200, 1, 1))
-    m[:, :3, :3] = r
-    m[:, :3, 3] = rng.normal(size=(200, 3))
-    assert np.allclose(_palette_dq(m, np.empty((200, 8))), dq_from_matrix(m), atol=1e-12)
 
 
 def test_link_stats_are_refreshed_off_the_update_thread(character):

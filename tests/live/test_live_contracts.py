@@ -6,25 +6,13 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pytest
-from _humanoid import build_skeleton, build_topology
 
 from device.driver import Driver
 from device.events import Disconnected, Reconnected
-from rig.character import Character
 from rig.live import LinkState, LiveDriver, LivePipeline
-from tests.device.fakes import FakeArmature
-from tests.live.fake_driver import ScriptedDriver
-
-
-@pytest.fixture
-def character():
-    return Character("test", build_skeleton(), [])
-
-
-@pytest.fixture(autouse=True)
-def cfg(tmp_path, monkeypatch):
-    monkeypatch.setenv("RIG_CONFIG_DIR", str(tmp_path / "cfg"))
+from tests.support.fake_armature import FakeArmature
+from tests.support.fake_driver import ScriptedDriver
+from tests.support.humanoid import build_topology
 
 
 def test_the_real_driver_and_the_test_fake_are_live_drivers():

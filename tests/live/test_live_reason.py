@@ -16,12 +16,7 @@ from device.messages import SampleMessage, decode_message, encode_message
 from rig.character import Character
 from rig.live import LivePipeline
 from rig.skeleton import Skeleton
-from tests.device.fakes import FakeArmature
-
-
-@pytest.fixture(autouse=True)
-def cfg(tmp_path, monkeypatch):
-    monkeypatch.setenv("RIG_CONFIG_DIR", str(tmp_path / "cfg"))
+from tests.support.fake_armature import FakeArmature
 
 
 def _character() -> Character:

@@ -7,13 +7,13 @@ import time
 
 import numpy as np
 import pytest
-from _humanoid import topology_from_assembly
 
 from rig.calibration import Calibration
 from rig.formats import default_character
 from rig.live import LivePipeline, close_device, open_device, sim_module_names
 from rig.skeleton import forward_kinematics
 from rig.transforms import quat_from_axis_angle, quat_rotate
+from tests.support.humanoid import topology_from_assembly
 
 ELBOW = 0.8  # rad, left elbow
 KNEE = 0.5  # rad, right knee
@@ -23,11 +23,6 @@ MOTION = {
         "r_knee": [[0.0, [KNEE]], [60.0, [KNEE]]],
     }
 }
-
-
-@pytest.fixture(autouse=True)
-def cfg(tmp_path, monkeypatch):
-    monkeypatch.setenv("RIG_CONFIG_DIR", str(tmp_path / "cfg"))
 
 
 @pytest.fixture(scope="module")

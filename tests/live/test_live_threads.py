@@ -10,25 +10,14 @@ import time
 
 import numpy as np
 import pytest
-from _humanoid import HUMANOID, build_skeleton, build_topology
 
 from device.records import Sample
-from rig.character import Character
 from rig.live import LinkState, LivePipeline
 from rig.live.status import PolledStats
-from tests.live.fake_driver import ScriptedDriver
+from tests.support.fake_driver import ScriptedDriver
+from tests.support.humanoid import HUMANOID, build_topology
 
 READING = 0.2  # rad on every channel while the puppet is "in the rest pose"
-
-
-@pytest.fixture
-def character():
-    return Character("test", build_skeleton(), [])
-
-
-@pytest.fixture(autouse=True)
-def cfg(tmp_path, monkeypatch):
-    monkeypatch.setenv("RIG_CONFIG_DIR", str(tmp_path / "cfg"))
 
 
 def test_calibrate_only_hands_over_and_the_next_update_applies(character):

@@ -4,18 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _humanoid import (
-    DOWN,
-    HUMANOID,
-    IDENT,
-    LEFT,
-    RIGHT,
-    K,
-    build_skeleton,
-    build_topology,
-    port,
-    random_rotations,
-)
 
 from rig.errors import ConfigError
 from rig.mapping import Mapping
@@ -27,6 +15,18 @@ from rig.transforms import (
     quat_from_matrix,
     quat_mul,
     quat_rotate,
+)
+from tests.support.humanoid import (
+    DOWN,
+    HUMANOID,
+    IDENT,
+    LEFT,
+    RIGHT,
+    K,
+    build_skeleton,
+    build_topology,
+    port,
+    random_rotations,
 )
 
 
@@ -425,9 +425,8 @@ def test_more_modules_than_bones_and_passive_modules():
 def test_the_simulated_humanoid_drives_the_default_character():
     """The real assembly file (firmware/sim/assemblies/humanoid.json) on the default
     character: expected bones, identity pose -> rest pose, bones follow the modules."""
-    from _humanoid import topology_from_assembly
-
     from rig.formats import default_character
+    from tests.support.humanoid import topology_from_assembly
 
     sk = default_character().skeleton
     topo, names = topology_from_assembly()

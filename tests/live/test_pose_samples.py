@@ -6,25 +6,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _humanoid import HUMANOID, build_skeleton, build_topology
 
 from device.records import Sample
-from rig.character import Character
 from rig.live import LivePipeline, Pin
-from tests.live.fake_driver import ScriptedDriver
+from tests.support.fake_driver import ScriptedDriver
+from tests.support.humanoid import HUMANOID, build_topology
 
 RATE_HZ = 1000
 FPS = 30
-
-
-@pytest.fixture
-def character():
-    return Character("test", build_skeleton(), [])
-
-
-@pytest.fixture(autouse=True)
-def cfg(tmp_path, monkeypatch):
-    monkeypatch.setenv("RIG_CONFIG_DIR", str(tmp_path / "cfg"))
 
 
 def _samples(topology, n: int, t0_us: int = 0, seed: int = 0):

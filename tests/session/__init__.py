@@ -1,1 +1,1 @@
-"""Sessions: record, replay, export (device/recording.py, rig/session.py)."""
+"""Sessions: record, replay, export (device.recording, rig.session)."""

@@ -3,7 +3,7 @@
 time of the newest frame in an 8-byte progress file (mmap), so the test knows what was
 received when it killed the process.
 
-    python kill_recorder.py OUT.mcap PROGRESS_FILE
+    python -m tests.session.kill_recorder OUT.mcap PROGRESS_FILE   (from the repository root)
 """
 
 from __future__ import annotations
@@ -12,12 +12,9 @@ import mmap
 import struct
 import sys
 import time
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from device.recording import SessionRecorder
-from tests.session.synth import hello_payload, sample_payload, topology_payloads
+from tests.support.synth import hello_payload, sample_payload, topology_payloads
 
 
 def main() -> None:

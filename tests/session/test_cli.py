@@ -3,42 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.session.helpers import write_take
-from tests.session.synth import write_humanoid_take
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def rig(*args: str, timeout: float = 120, stdin: str | None = None) -> subprocess.CompletedProcess:
-    env = dict(os.environ, RIG_NO_PROGRESS="1")
-    env.pop("RIG_DEBUG", None)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    return subprocess.run(
-        [sys.executable, "-m", "rig", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        cwd=ROOT,
-        env=env,
-        input=stdin,
-        check=False,
-    )
-
-
-def assert_clean_failure(result: subprocess.CompletedProcess, *words: str) -> None:
-    assert result.returncode != 0, result
-    assert "Traceback" not in result.stderr and "Traceback" not in result.stdout, result.stderr
-    assert result.stderr.startswith("rig: error:") or "usage:" in result.stderr, result.stderr
-    for word in words:
-        assert word in result.stderr, result.stderr
+from tests.support.cli import assert_clean_failure, rig
+from tests.support.synth import write_humanoid_take, write_take
 
 
 @pytest.fixture(scope="module")

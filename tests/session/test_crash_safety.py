@@ -13,12 +13,15 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import pytest
+
 from device.messages import MessageType
 from device.recording import Take
+from tests.support.cli import rig_env
+from tests.support.paths import ROOT
 
 SAMPLE = MessageType.SAMPLE
 
-HERE = Path(__file__).resolve().parent
 MAX_LOSS_NS = 200_000_000
 
 
@@ -27,9 +30,10 @@ def _kill_once(tmp_path: Path, i: int, delay_s: float) -> tuple[int, int, Take]:
     progress = tmp_path / f"progress{i}"
     progress.write_bytes(bytes(8))
     proc = subprocess.Popen(
-        [sys.executable, str(HERE / "kill_recorder.py"), str(out), str(progress)],
+        [sys.executable, "-m", "tests.session.kill_recorder", str(out), str(progress)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
+        cwd=ROOT,
     )
     try:
         line = proc.stdout.readline()
@@ -47,6 +51,7 @@ def _kill_once(tmp_path: Path, i: int, delay_s: float) -> tuple[int, int, Take]:
     return last_received, proc.returncode, Take.open(out)
 
 
+@pytest.mark.slow
 def test_sigkill_loses_at_most_200_ms(tmp_path):
     rng = random.Random(1234)
     losses = []
@@ -73,13 +78,12 @@ def test_sigkill_loses_at_most_200_ms(tmp_path):
 def _rig_record(out: Path) -> Iterator[subprocess.Popen]:
     """`rig record --mock -o OUT` running (it has printed its first line); killed if still
     running when the block ends."""
-    env = dict(os.environ, RIG_NO_PROGRESS="1", PYTHONPATH=str(HERE.parents[1]))
     proc = subprocess.Popen(
         [sys.executable, "-m", "rig", "record", "--mock", "-o", str(out)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
-        env=env,
-        cwd=HERE.parents[1],
+        env=rig_env(),
+        cwd=ROOT,
     )
     try:
         line = proc.stderr.readline().decode()

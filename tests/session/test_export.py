@@ -13,7 +13,7 @@ from rig.errors import RigError
 from rig.session import export_take, parse_trim
 from tests.session.gltf_validator import validate
 from tests.session.helpers import bvh_positions, live_pipeline_positions
-from tests.session.synth import HUMANOID_CHANNELS, humanoid_counts, write_humanoid_take
+from tests.support.synth import HUMANOID_CHANNELS, humanoid_counts, write_humanoid_take
 
 FPS = 30.0
 
@@ -142,7 +142,7 @@ def test_the_recorded_character_is_used_even_after_its_file_is_gone(tmp_path, as
     from device.recording import SessionWriter
     from rig.formats import load_character
     from rig.session import recorded_attachments, recorded_metadata
-    from tests.session.synth import hello_payload, humanoid_sample_block, humanoid_topology_payloads
+    from tests.support.synth import hello_payload, humanoid_sample_block, humanoid_topology_payloads
 
     figure = tmp_path / "figure" / "RiggedFigure.glb"
     figure.parent.mkdir()

@@ -10,7 +10,8 @@ import pytest
 
 from device.recording import Take
 from rig.session import export_take, live_recorder
-from tests.session.helpers import bvh_positions, live_pipeline_positions, wait_for
+from tests.session.helpers import bvh_positions, live_pipeline_positions
+from tests.support.waiting import wait_for
 
 FPS = 30.0
 

@@ -18,7 +18,7 @@ from device.messages import (
     encode_message,
 )
 from device.recording import ReplayTransport, SessionWriter, Take
-from tests.session.synth import hello_payload, ramp_sample_block, topology_payloads
+from tests.support.synth import hello_payload, ramp_sample_block, topology_payloads
 
 T0 = 100_000_000_000
 HOUR = 3_600_000  # samples at 1 kHz

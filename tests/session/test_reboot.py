@@ -6,31 +6,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from device.messages import Hello, encode_message
 from device.recording import SessionWriter, decode_take
 from rig.session import export_take, format_info, session_info
-from tests.session.helpers import T0, Replay, expected_samples, key, wait_for
-from tests.session.synth import sample_payload, topology_payloads
+from tests.session.helpers import Replay, expected_samples, key
+from tests.support.synth import T0, hello_payload, sample_payload, topology_payloads
+from tests.support.waiting import wait_for
 
 PER_BOOT = 800
 REBOOT_NS = T0 + 1_000_000 + PER_BOOT * 1_000_000 + 50_000_000  # 50 ms of silence
 
 
 def _hello(patch: int) -> bytes:
-    return encode_message(
-        Hello(
-            protocol_major=1,
-            protocol_minor=0,
-            firmware_major=1,
-            firmware_minor=2,
-            firmware_patch=patch,
-            hub_id=0xABCD0001,
-            max_rate_hz=1000,
-            transport=0,
-            serial_number="SYNTH-0001",
-            device_name="hub",
-        )
-    )
+    return hello_payload(firmware_patch=patch, device_name="hub")
 
 
 @pytest.fixture(scope="module")

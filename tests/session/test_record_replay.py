@@ -8,7 +8,8 @@ import time
 
 from device.driver import Driver
 from device.recording import SessionRecorder, Take
-from tests.session.helpers import Replay, key, wait_for
+from tests.session.helpers import Replay, key
+from tests.support.waiting import wait_for
 
 
 def _simulator():

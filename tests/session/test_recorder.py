@@ -9,13 +9,9 @@ from pathlib import Path
 from device.messages import MessageType
 from device.recording import SessionRecorder, Take
 from rig.session import take_path_factory
-from tests.session.helpers import (
-    Replay,
-    key,
-    wait_for,
-    write_take,
-)
-from tests.session.synth import hello_payload, sample_payload, topology_payloads
+from tests.session.helpers import Replay, key
+from tests.support.synth import hello_payload, sample_payload, topology_payloads, write_take
+from tests.support.waiting import wait_for
 
 SAMPLE = MessageType.SAMPLE
 
@@ -95,7 +91,7 @@ def test_live_recorder_records_the_pipeline_settings(tmp_path):
     from rig.formats import default_character
     from rig.live import LivePipeline
     from rig.session import live_recorder, live_settings
-    from tests.session.synth import write_humanoid_take
+    from tests.support.synth import write_humanoid_take
 
     source = tmp_path / "humanoid.mcap"
     write_humanoid_take(source, 3.0)
@@ -148,7 +144,7 @@ def test_the_viewers_r_and_m_keys_record_a_take(tmp_path):
     import os
     import subprocess
 
-    from tests.session.synth import write_humanoid_take
+    from tests.support.synth import write_humanoid_take
 
     source = tmp_path / "source.mcap"
     write_humanoid_take(source, 5.0)

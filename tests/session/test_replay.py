@@ -8,7 +8,9 @@ import pytest
 
 from device.errors import DeviceError
 from device.recording import ReplayTransport, SessionError
-from tests.session.helpers import T0, Replay, expected_samples, key, wait_for, write_take
+from tests.session.helpers import Replay, expected_samples, key
+from tests.support.synth import T0, write_take
+from tests.support.waiting import wait_for
 
 
 @pytest.fixture(scope="module")

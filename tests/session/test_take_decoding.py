@@ -25,8 +25,8 @@ from device.messages import (
 from device.recording import DecodedTake, SessionWriter, Take, TakeDecoder, decode_take
 from device.recording.layout import _scan_messages, _uniform_messages, chunk_body
 from device.topology import TopologyAssembler
-from tests.session.helpers import T0
-from tests.session.synth import (
+from tests.support.synth import (
+    T0,
     hello_payload,
     humanoid_sample_block,
     humanoid_topology_payloads,

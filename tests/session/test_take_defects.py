@@ -18,15 +18,16 @@ import pytest
 from device.messages import MessageType, decode_message
 from device.recording import SessionWriter, Take
 from rig.session import recorded_metadata
-from tests.session.helpers import bvh_positions, live_pipeline_positions, write_take
-from tests.session.synth import (
+from tests.session.helpers import bvh_positions, live_pipeline_positions
+from tests.session.test_crash_safety import _kill_once
+from tests.support.cli import assert_clean_failure, rig
+from tests.support.synth import (
     hello_payload,
     humanoid_sample_block,
     humanoid_topology_payloads,
     write_humanoid_take,
+    write_take,
 )
-from tests.session.test_cli import assert_clean_failure, rig
-from tests.session.test_crash_safety import _kill_once
 
 FPS = 30.0
 SAMPLE = MessageType.SAMPLE
@@ -246,7 +247,7 @@ def _filtered_pipeline_positions(path: Path, character, filters: dict) -> np.nda
     recorded filter, read once per frame."""
     from device.records import Sample
     from rig.live import LivePipeline
-    from tests.live.fake_driver import ScriptedDriver
+    from tests.support.fake_driver import ScriptedDriver
 
     topology, host, device_us, angles, start, end = _samples(path)
     with Take.open(path) as take:

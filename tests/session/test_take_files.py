@@ -16,8 +16,7 @@ from device.recording import (
     Take,
     decode_sample_payloads,
 )
-from tests.session.helpers import T0, write_take
-from tests.session.synth import hello_payload, sample_payload, topology_payloads
+from tests.support.synth import T0, hello_payload, sample_payload, topology_payloads, write_take
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,6 @@ EGL and GLX never share a process)."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time
@@ -14,24 +13,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.support.cli import rig, rig_env
 
 
 def rig_view(*args: str, cwd: Path, env: dict | None = None, timeout: float = 120.0):
-    base = dict(os.environ)
-    base["PYTHONPATH"] = str(ROOT) + os.pathsep + base.get("PYTHONPATH", "")
-    if env is not None:
-        base.update(env)
-        for key in [k for k, v in env.items() if v is None]:
-            base.pop(key)
-    return subprocess.run(
-        [sys.executable, "-m", "rig", "view", *args],
-        cwd=cwd,
-        env=base,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    """`rig view ARGS` in `cwd`, the environment changed by `env` (None: unset)."""
+    return rig("view", *args, cwd=cwd, env=rig_env(**(env or {})), timeout=timeout)
 
 
 def no_display_env() -> dict:
@@ -165,8 +152,7 @@ def test_view_a_running_rig_sim_by_its_serial_number(tmp_path):
     import secrets
 
     serial = f"VIEWTEST{secrets.token_hex(3).upper()}"
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env = rig_env()
     sim = subprocess.Popen(
         [sys.executable, "-m", "rig", "sim", "--serial", serial, "--motion", "wave"],
         stdin=subprocess.PIPE,

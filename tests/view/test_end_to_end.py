@@ -28,11 +28,6 @@ MOTION = {
 }
 
 
-@pytest.fixture(autouse=True)
-def empty_config(tmp_path, monkeypatch):
-    monkeypatch.setenv("RIG_CONFIG_DIR", str(tmp_path / "config"))
-
-
 def expected_frame(character):
     """The pose the motion must produce, built from the puppet's geometry alone: the default
     character's joint frames are the model axes (identity rest rotations), the left arm's

@@ -6,10 +6,7 @@ HUD shows why a take never streams (#22), the take's sample rate and a rate for 
 from __future__ import annotations
 
 import json
-import os
 import re
-import subprocess
-import sys
 import threading
 from pathlib import Path
 
@@ -17,19 +14,13 @@ import numpy as np
 import pytest
 
 from rig.cli import main
-from tests.session.synth import (
+from tests.support.cli import rig, rig_env
+from tests.support.synth import (
     hello_payload,
     sample_payload,
     topology_payloads,
     write_humanoid_take,
 )
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture(autouse=True)
-def empty_config(tmp_path, monkeypatch):
-    monkeypatch.setenv("RIG_CONFIG_DIR", str(tmp_path / "cfg"))  # no stored calibration
 
 
 @pytest.fixture(scope="module")
@@ -209,14 +200,9 @@ def test_paused_start_shows_the_pose_there(take, tmp_path, capsys, monkeypatch):
 def test_paused_start_shows_the_pose_in_a_window(take, tmp_path, x_display):
     """The same in a window (wall-clock playback): streaming from the first frame at T, and
     still "streaming" (not "stalled - holding last pose") a second later."""
-    env = dict(os.environ, RIG_NO_PROGRESS="1", DISPLAY=x_display, RIG_CONFIG_DIR=str(tmp_path))
-    env.pop("WAYLAND_DISPLAY", None)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    result = subprocess.run(
-        [sys.executable, "-m", "rig", "play", str(take), "--paused", "--start", "1.25",
-         "--exit-after", "1.5", "--size", "320x200", "--stats", "s.json"],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=180, check=False,
-    )  # fmt: skip
+    env = rig_env(DISPLAY=x_display, WAYLAND_DISPLAY=None, RIG_CONFIG_DIR=str(tmp_path))
+    result = rig("play", take, "--paused", "--start", "1.25", "--exit-after", "1.5",
+                 "--size", "320x200", "--stats", "s.json", cwd=tmp_path, env=env, timeout=180)  # fmt: skip
     assert result.returncode == 0, result.stderr
     stats = json.loads((tmp_path / "s.json").read_text())
     assert stats["states"] == [["streaming", 0]]

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rig import kernels
 from rig.formats.gltf.accessors import mat4_from_columns
 from rig.formats.gltf.document import GltfDocument, json_kind, shown
 from rig.transforms import trs_to_matrix
@@ -115,8 +116,9 @@ def read_nodes(doc: GltfDocument) -> NodeTable:
             doc.string(node, "name", f"nodes[{i}]")
     local = _local_transforms(doc, trs_t, trs_r, trs_s, matrices)
     order, depth = _breadth_first(doc, parents, children)
-    return NodeTable(local, _node_worlds(local, parents, depth, order), parents, depth, order,
-                     mesh, skin, names, children)  # fmt: skip
+    # world = world[parent] @ local, parents first: the one FK kernel (linear, no recursion)
+    world = kernels.compose(kernels.fk_plan(parents), local, np.empty_like(local))
+    return NodeTable(local, world, parents, depth, order, mesh, skin, names, children)
 
 
 def _local_transforms(
@@ -179,31 +181,6 @@ def _breadth_first(
         first = reached.index(0)
         raise doc.fail(f"the node hierarchy has a cycle through node {first}")
     return order, depth
-
-
-def _node_worlds(
-    local: np.ndarray, parents: list[int], depth: list[int], order: list[int]
-) -> np.ndarray:
-    """World transforms (N, 4, 4) = world[parent] @ local, composed level by level (one batched
-    matmul per depth) or, for deep narrow hierarchies, node by node in `order`: linear in N
-    either way, no recursion."""
-    world = local.copy()
-    n = len(local)
-    levels = max(depth, default=0) + 1
-    if levels * 8 > n:  # few nodes per level: one matmul per node is cheaper
-        for i in order:
-            p = parents[i]
-            if p >= 0:
-                np.matmul(world[p], local[i], out=world[i])
-        return world
-    d = np.asarray(depth)
-    by_depth = np.argsort(d, kind="stable")
-    ends = np.cumsum(np.bincount(d))
-    p = np.asarray(parents)
-    for level in range(1, levels):
-        idx = by_depth[ends[level - 1] : ends[level]]
-        world[idx] = world[p[idx]] @ local[idx]
-    return world
 
 
 def unique_names(nodes: NodeTable, picked: list[int]) -> list[str]:

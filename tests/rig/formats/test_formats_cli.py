@@ -4,25 +4,18 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
 
-ROOT = Path(__file__).resolve().parents[3]
+from tests.support import cli
 
 
-def rig(*args: str, ok: bool = True) -> subprocess.CompletedProcess:
-    out = subprocess.run(
-        [sys.executable, "-m", "rig", *map(str, args)],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=120,
-        env={"PATH": "/usr/bin:/bin", "HOME": str(Path.home()), "PYTHONPATH": str(ROOT)},
-    )
+def rig(*args: object, ok: bool = True) -> subprocess.CompletedProcess[str]:
+    """`rig ARGS` with a bare environment (no display, no user settings); `ok`: it must work."""
+    out = cli.rig(*args, env=cli.rig_env({"PATH": "/usr/bin:/bin", "HOME": str(Path.home())}))
     if ok:
         assert out.returncode == 0, out.stderr
     return out

@@ -7,7 +7,6 @@ import json
 import math
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -205,14 +204,15 @@ def _chain_glb(n: int, mesh_node: int = 0) -> bytes:
 
 
 def test_node_worlds_of_a_100k_deep_chain_are_iterative():
-    from rig.formats.gltf.nodes import _node_worlds
+    from rig import kernels
     from rig.transforms import trs_to_matrix
 
     n = 100_000
     local = np.broadcast_to(trs_to_matrix(np.array([0.0, 1.0, 0.0]), np.array([0, 0, 0, 1.0])),
                             (n, 4, 4)).copy()  # fmt: skip
     parents = [-1, *range(n - 1)]
-    world = _node_worlds(local, parents, list(range(n)), list(range(n)))
+    # what the loader composes node transforms with (rig.formats.gltf.nodes.read_nodes)
+    world = kernels.compose(kernels.fk_plan(parents), local, np.empty_like(local))
     np.testing.assert_allclose(world[:, 1, 3], np.arange(1, n + 1))
 
 
@@ -250,22 +250,15 @@ def test_a_mesh_beyond_joint_65535_is_a_clear_error(tmp_path):
         load_gltf(path)
 
 
-def _best_of(fn, rounds: int = 3) -> float:
-    best = math.inf
-    for _ in range(rounds):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best
-
-
-def test_loading_keeps_pace_with_trimesh(tmp_path):
-    """The bench's 80-skin crowd (1,041 nodes) and a 20k-node forest load within a few times
-    trimesh.load (which reads no skins or animations). The bench measures the target (3x) on
-    a quiet machine; this guards against falling back to per-object JSON decoding (40x)."""
+def test_loading_decodes_the_json_once_and_never_through_pygltflib(tmp_path, monkeypatch):
+    """The bench's 80-skin crowd (1,041 nodes) and a 20k-node forest load from the one parse of
+    their JSON (rig.fileio.parse_json, once per file) without pygltflib's per-object decoding,
+    which made loading 29-54x slower than trimesh.load. Speed itself is bench/bench_gltf_load.py's
+    business (no timing here); this guards the structure that makes it fast."""
     import importlib.util
+    import sys
 
-    import trimesh
+    import rig.formats.gltf.container as container
 
     # the bench's builders, loaded from its file (bench/ is no package, and sys.path stays)
     spec = importlib.util.spec_from_file_location("bench_gltf_load", BENCH / "bench_gltf_load.py")
@@ -276,14 +269,22 @@ def test_loading_keeps_pace_with_trimesh(tmp_path):
     crowd.write_bytes(bench.crowd_gltf())
     forest = tmp_path / "forest.glb"
     forest.write_bytes(bench.forest_gltf(20_000))
+
+    parses: list[int] = []
+    real_parse = container.parse_json
+
+    def counting_parse(text, *args, **kwargs):
+        parses.append(len(text))
+        return real_parse(text, *args, **kwargs)
+
+    monkeypatch.setattr(container, "parse_json", counting_parse)
+    # any use of pygltflib while loading fails the test (it is for writing only)
+    monkeypatch.setitem(sys.modules, "pygltflib", None)
     c = load_gltf(crowd)
     assert c.skeleton.num_joints == 961 and len(c.meshes) == 80 and len(c.animations) == 1
-    for path in (crowd, forest):
-        ours = _best_of(lambda p=path: load_gltf(p))
-        theirs = _best_of(lambda p=path: trimesh.load(str(p)))
-        assert ours < 6 * theirs, (
-            f"{path.name}: {ours * 1e3:.0f} ms vs trimesh {theirs * 1e3:.0f} ms"
-        )
+    f = load_gltf(forest)
+    assert f.skeleton.num_joints >= 20_000
+    assert len(parses) == 2, parses
 
 
 def test_sample_files_load_the_same_through_bytes(assets):

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,8 +14,7 @@ from rig.formats import default_character, load_character
 from rig.formats.bvh import load_bvh
 from rig.skeleton import forward_kinematics, skinning_palette
 from rig.skinning import LinearBlendSkinner
-
-ROOT = Path(__file__).resolve().parents[3]
+from tests.support.paths import ROOT
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,5 @@
-"""Hand-built humanoid topology and skeleton for the live-pipeline tests (no firmware needed).
+"""Hand-built humanoid topology and skeleton for the live-pipeline tests (no firmware needed),
+and the Topology the simulated armature reports for an assembly file.
 
 The device mirrors PROTOCOL.md's humanoid: hub at the pelvis; spine (twist-bend-twist) to a
 chest splitter with neck (bend) + head (twist-bend-twist) and two arms (shoulder
@@ -8,6 +9,7 @@ twist-universal-twist, knee bend, ankle bend). Character: Y up, facing +Z, left 
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -15,8 +17,15 @@ import numpy as np
 
 from device.messages import KIND_LAYOUT, ModuleKind
 from device.topology import Axis, Module, Port, Topology
+from rig.character import Character
 from rig.skeleton import Skeleton
-from rig.transforms import quat_from_axis_angle, quat_mul, quat_rotate
+from rig.transforms import (
+    quat_conjugate,
+    quat_from_axis_angle,
+    quat_mul,
+    quat_rotate,
+    quat_to_matrix,
+)
 
 K = ModuleKind
 IDENT = (0.0, 0.0, 0.0, 1.0)
@@ -129,8 +138,6 @@ def build_skeleton(rest_rotations: np.ndarray | None = None) -> Skeleton:
     local_t = np.zeros((n, 3))
     local_q = np.zeros((n, 4))
     inv_bind = np.zeros((n, 4, 4))
-    from rig.transforms import quat_conjugate, quat_to_matrix
-
     for i, p in enumerate(parents):
         if p < 0:
             local_t[i] = pos[i]
@@ -153,6 +160,11 @@ def build_skeleton(rest_rotations: np.ndarray | None = None) -> Skeleton:
     )
 
 
+def humanoid_character() -> Character:
+    """The humanoid skeleton as a character without meshes (what the pipeline tests pose)."""
+    return Character("test", build_skeleton(), [])
+
+
 def random_rotations(n: int, seed: int = 7) -> np.ndarray:
     rng = np.random.default_rng(seed)
     q = rng.normal(size=(n, 4))
@@ -165,8 +177,6 @@ ASSEMBLY = Path(__file__).resolve().parents[2] / "firmware" / "sim" / "assemblie
 def topology_from_assembly(path: Path = ASSEMBLY, generation: int = 1) -> tuple[Topology, dict]:
     """The Topology the simulated armature reports for an assembly file (zero_counts,
     polarity as in the file), and id -> name."""
-    import json
-
     root = json.loads(Path(path).read_text())["root"]
     modules: list[Module] = []
     names: dict[int, str] = {}

@@ -1,9 +1,7 @@
 """A scripted driver for pipeline tests: the whole `rig.live.contracts.LiveDriver` surface,
 sample listeners included, so that a test drives `LivePipeline` through the path production
 takes (every sample handed to the listeners as the real driver's reader thread does).
-
-Shared by tests/live and tests/session (import it as `tests.live.fake_driver`); it moves to
-tests/support/ with the other shared fakes.
+Used by the live, session and view tests.
 """
 
 from __future__ import annotations

@@ -14,19 +14,20 @@ import random
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import replace
 
-from device.errors import DisconnectedError
+from device.errors import DisconnectedError, PortNotFoundError
 from device.framing import FrameDecoder, encode_frame
-from device.messages import Ack as AckMsg
 from device.messages import (
+    Ack,
     AckStatus,
     Attached,
-    AxisInfo,
     Detached,
     Hello,
     HelloRequest,
     Log,
     ModuleInfo,
+    ModuleKind,
     Ping,
     Pong,
     PortInfo,
@@ -35,105 +36,46 @@ from device.messages import (
     SetRate,
     StartStream,
     StopStream,
-    TopologyBegin,
-    TopologyEnd,
     ZeroCalibrate,
     decode_message,
     encode_message,
 )
 from device.transport import TransportInfo
+from tests.support.synth import IDENTITY_Q14, axis_info, hello, module_info, topology_messages
 
-IDENTITY_PORT = PortInfo(rotation_q14=(0, 0, 0, 16384), offset_mm=(0, 50, 0))
+IDENTITY_PORT = PortInfo(rotation_q14=IDENTITY_Q14, offset_mm=(0, 50, 0))
 
 
 def small_tree() -> list[ModuleInfo]:
     """hub(2 ports) -> [port 0: twist -> bend -> terminal, port 1: twist-universal-twist]."""
-    g = 0
-    return [
-        ModuleInfo(
-            generation=g,
-            index=0,
-            module_id=0x100,
-            kind=0,
-            parent_id=0,
-            parent_port=0xFF,
-            axes=(),
-            ports=(IDENTITY_PORT, IDENTITY_PORT),
-        ),
-        ModuleInfo(
-            generation=g,
-            index=1,
-            module_id=0x201,
-            kind=1,
-            parent_id=0x100,
-            parent_port=0,
-            axes=(AxisInfo(axis=1, resolution_bits=14, zero_counts=100, polarity=1),),
-            ports=(IDENTITY_PORT,),
-        ),
-        ModuleInfo(
-            generation=g,
-            index=2,
-            module_id=0x202,
-            kind=2,
-            parent_id=0x201,
-            parent_port=0,
-            axes=(AxisInfo(axis=0, resolution_bits=12, zero_counts=4000, polarity=-1),),
-            ports=(IDENTITY_PORT,),
-        ),
-        ModuleInfo(
-            generation=g,
-            index=3,
-            module_id=0x600,
-            kind=6,
-            parent_id=0x202,
-            parent_port=0,
-            axes=(),
-            ports=(),
-        ),
-        ModuleInfo(
-            generation=g,
-            index=4,
-            module_id=0x401,
-            kind=4,
-            parent_id=0x100,
-            parent_port=1,
-            axes=tuple(
-                AxisInfo(axis=a, resolution_bits=14, zero_counts=8192, polarity=1)
-                for a in (1, 0, 2, 1)
-            ),
-            ports=(IDENTITY_PORT,),
-        ),
-    ]
+    one = (IDENTITY_PORT,)
+    tut_axes = tuple(axis_info(a) for a in (1, 0, 2, 1))
+    return reindexed(
+        [
+            module_info(0x100, ModuleKind.HUB, 0, 0xFF, (), (IDENTITY_PORT, IDENTITY_PORT)),
+            module_info(0x201, ModuleKind.TWIST, 0x100, 0, (axis_info(1, 14, 100),), one),
+            module_info(0x202, ModuleKind.BEND, 0x201, 0, (axis_info(0, 12, 4000, -1),), one),
+            module_info(0x600, ModuleKind.TERMINAL, 0x202, 0, (), ()),
+            module_info(0x401, ModuleKind.TWIST_UNIVERSAL_TWIST, 0x100, 1, tut_axes, one),
+        ]
+    )
 
 
 def arm_subtree() -> list[ModuleInfo]:
     """A subtree to hot-plug on the TUT's port: bend -> twist."""
     return [
-        ModuleInfo(
-            generation=0,
-            index=0,
-            module_id=0x701,
-            kind=2,
-            parent_id=0x401,
-            parent_port=0,
-            axes=(AxisInfo(axis=2, resolution_bits=14, zero_counts=0, polarity=1),),
-            ports=(IDENTITY_PORT,),
-        ),
-        ModuleInfo(
-            generation=0,
-            index=0,
-            module_id=0x702,
-            kind=1,
-            parent_id=0x701,
-            parent_port=0,
-            axes=(AxisInfo(axis=1, resolution_bits=14, zero_counts=0, polarity=1),),
-            ports=(IDENTITY_PORT,),
-        ),
+        module_info(0x701, ModuleKind.BEND, 0x401, 0, (axis_info(2, 14, 0),), (IDENTITY_PORT,)),
+        module_info(0x702, ModuleKind.TWIST, 0x701, 0, (axis_info(1, 14, 0),), (IDENTITY_PORT,)),
     ]
 
 
 def known_counts(channel_count: int, bits: int = 12) -> tuple[int, ...]:
     return tuple((1000 + 37 * i) % (1 << bits) for i in range(channel_count))
+
+
+def reindexed(modules: list[ModuleInfo]) -> list[ModuleInfo]:
+    """`modules` numbered in order (the hub reports a tree's modules by index)."""
+    return [replace(m, index=i) for i, m in enumerate(modules)]
 
 
 class FakeArmature:
@@ -208,41 +150,15 @@ class FakeArmature:
         self._cond.notify_all()
 
     def _emit_topology(self) -> None:
-        g = self.generation
-        self._emit(
-            TopologyBegin(
-                generation=g, module_count=len(self.modules), channel_count=self.channel_count
-            )
-        )
-        for i, m in enumerate(self.modules):
-            self._emit(
-                ModuleInfo(
-                    generation=g,
-                    index=i,
-                    module_id=m.module_id,
-                    kind=m.kind,
-                    parent_id=m.parent_id,
-                    parent_port=m.parent_port,
-                    axes=m.axes,
-                    ports=m.ports,
-                )
-            )
-        self._emit(TopologyEnd(generation=g, module_count=len(self.modules)))
+        for msg in topology_messages(self.modules, self.generation):
+            self._emit(msg)
 
     def _hello(self) -> Hello:
         major, minor = self.protocol
-        return Hello(
-            protocol_major=major,
-            protocol_minor=minor,
-            firmware_major=0,
-            firmware_minor=1,
-            firmware_patch=0,
-            hub_id=0x100,
-            max_rate_hz=self.max_rate_hz,
-            transport=0,
-            serial_number=self.serial_number,
-            device_name="fake",
-        )
+        return hello(protocol_major=major, protocol_minor=minor, firmware_major=0,
+                     firmware_minor=1, firmware_patch=0, hub_id=0x100,
+                     max_rate_hz=self.max_rate_hz, serial_number=self.serial_number,
+                     device_name="fake")  # fmt: skip
 
     def _handle(self, msg: object) -> None:
         self.received.append(msg)
@@ -276,38 +192,22 @@ class FakeArmature:
                 self._zero(msg.module_id)
         else:
             return
-        self._emit(AckMsg(command_type=int(msg.TYPE), token=token, status=int(status)))
+        self._emit(Ack(command_type=int(msg.TYPE), token=token, status=int(status)))
         if isinstance(msg, ZeroCalibrate) and status == AckStatus.OK:
             self.generation = (self.generation + 1) & 0xFFFF
             self._emit_topology()
 
     def _zero(self, module_id: int) -> None:
+        """The modules' factory zero becomes the counts they read now (one or all: 0xFFFFFFFF)."""
         counts = self.counts()
         out, offset = [], 0
         for m in self.modules:
             axes = m.axes
             if module_id in (0xFFFFFFFF, m.module_id):
                 axes = tuple(
-                    AxisInfo(
-                        axis=a.axis,
-                        resolution_bits=a.resolution_bits,
-                        zero_counts=counts[offset + k],
-                        polarity=a.polarity,
-                    )
-                    for k, a in enumerate(m.axes)
+                    replace(a, zero_counts=counts[offset + k]) for k, a in enumerate(m.axes)
                 )
-            out.append(
-                ModuleInfo(
-                    generation=0,
-                    index=m.index,
-                    module_id=m.module_id,
-                    kind=m.kind,
-                    parent_id=m.parent_id,
-                    parent_port=m.parent_port,
-                    axes=axes,
-                    ports=m.ports,
-                )
-            )
+            out.append(replace(m, generation=0, axes=axes))
             offset += len(m.axes)
         self.modules = out
 
@@ -396,19 +296,7 @@ class FakeArmature:
             )
             insert_at = parent_index + 1
             self.modules[insert_at:insert_at] = subtree
-            self.modules = [
-                ModuleInfo(
-                    generation=0,
-                    index=i,
-                    module_id=m.module_id,
-                    kind=m.kind,
-                    parent_id=m.parent_id,
-                    parent_port=m.parent_port,
-                    axes=m.axes,
-                    ports=m.ports,
-                )
-                for i, m in enumerate(self.modules)
-            ]
+            self.modules = reindexed([replace(m, generation=0) for m in self.modules])
             self.generation = (self.generation + 1) & 0xFFFF
             self._emit(
                 Attached(
@@ -424,19 +312,8 @@ class FakeArmature:
     def detach(self, module_ids: set[int]) -> None:
         with self._cond:
             removed = [m for m in self.modules if m.module_id in module_ids]
-            self.modules = [
-                ModuleInfo(
-                    generation=0,
-                    index=i,
-                    module_id=m.module_id,
-                    kind=m.kind,
-                    parent_id=m.parent_id,
-                    parent_port=m.parent_port,
-                    axes=m.axes,
-                    ports=m.ports,
-                )
-                for i, m in enumerate(m for m in self.modules if m.module_id not in module_ids)
-            ]
+            kept = [m for m in self.modules if m.module_id not in module_ids]
+            self.modules = reindexed([replace(m, generation=0) for m in kept])
             self.generation = (self.generation + 1) & 0xFFFF
             root = removed[0]
             self._emit(
@@ -504,8 +381,6 @@ class FakeTransport:
     def open(self) -> None:
         with self.device._cond:
             if self.device.unplugged:
-                from device.errors import PortNotFoundError
-
                 raise PortNotFoundError("fake: not plugged in")
             self.connection = self.device._connection
             self.opened = True

@@ -1,0 +1,1 @@
+"""The firmware under the real micropython binary, and the simulated armature (firmware/, device.sim)."""

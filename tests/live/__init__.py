@@ -1,0 +1,1 @@
+"""The live pipeline: mapping, calibration, filters, pins, LivePipeline (rig.live, rig.mapping)."""

@@ -1,0 +1,53 @@
+"""Small characters built from numbers in the code (no file): meshes the viewer and skinning
+tests can reason about exactly."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rig.character import Character, SkinnedMesh
+from rig.skeleton import Skeleton
+
+
+def cylinder_character(
+    segments: int = 32, rings: int = 61, height: float = 1.2, radius: float = 0.12
+) -> Character:
+    """An upright open cylinder (Y up, base at y=0) on a 3-joint chain at y = 0, h/2, h; the
+    vertices blend smoothly between the lower and the middle bone around the middle joint."""
+    ys = np.linspace(0.0, height, rings)
+    angles = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
+    y, a = np.meshgrid(ys, angles, indexing="ij")
+    positions = np.stack([radius * np.cos(a), y, radius * np.sin(a)], -1).reshape(-1, 3)
+    normals = np.stack([np.cos(a), np.zeros_like(a), np.sin(a)], -1).reshape(-1, 3)
+    r, s = np.meshgrid(np.arange(rings - 1), np.arange(segments), indexing="ij")
+    v00 = r * segments + s
+    v01 = r * segments + (s + 1) % segments
+    v10, v11 = v00 + segments, v01 + segments
+    faces = np.concatenate(
+        [np.stack([v00, v10, v01], -1).reshape(-1, 3), np.stack([v01, v10, v11], -1).reshape(-1, 3)]
+    )
+    half = height / 2.0
+    # weight of the middle bone ramps from 0 to 1 over [0.3 h, 0.7 h]
+    upper = np.clip((positions[:, 1] - 0.3 * height) / (0.4 * height), 0.0, 1.0)
+    joints = np.tile(np.array([0, 1], dtype=np.uint16), (len(positions), 1))
+    weights = np.stack([1.0 - upper, upper], -1)
+    inverse_bind = np.tile(np.eye(4), (3, 1, 1))
+    inverse_bind[:, 1, 3] = [0.0, -half, -height]
+    skeleton = Skeleton(
+        names=("base", "middle", "tip"),
+        parents=np.array([-1, 0, 1]),
+        rest_translations=np.array([[0.0, 0.0, 0.0], [0.0, half, 0.0], [0.0, half, 0.0]]),
+        rest_rotations=np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)),
+        rest_scales=np.ones((3, 3)),
+        inverse_bind=inverse_bind,
+    )
+    mesh = SkinnedMesh(
+        "cylinder",
+        positions.astype(np.float32),
+        normals.astype(np.float32),
+        faces.astype(np.uint32),
+        joints,
+        weights.astype(np.float32),
+        base_color=np.array([0.7, 0.5, 0.4, 1.0], dtype=np.float32),
+    )
+    return Character("twist cylinder", skeleton, [mesh])
