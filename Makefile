@@ -5,7 +5,8 @@ PYTEST = $(PYTHON) -m pytest -p no:cacheprovider
 # (a path that no longer exists is an error, not silently skipped).
 TYPED = device rig/ik rig/kernels.py rig/skeleton.py rig/transforms.py rig/live \
         rig/mapping.py rig/mapping_file.py rig/correspondence.py rig/session \
-        rig/formats rig/weights rig/view rig/fileio.py
+        rig/formats rig/weights rig/view rig/fileio.py rig/compiled.py rig/skinning.py \
+        rig/skinning_compiled.py rig/filters.py rig/blender/addon_zip.py rig/stream rig/library
 
 .PHONY: help install lint format typecheck test test-fast bench ci
 
@@ -14,7 +15,7 @@ help:
 	@echo "make lint        ruff check + ruff format --check (what CI runs)"
 	@echo "make format      ruff format + ruff check --fix"
 	@echo "make typecheck   mypy on $(TYPED)"
-	@echo "make test-fast   the suite without the tests marked slow (about 2 minutes)"
+	@echo "make test-fast   the suite without the tests marked slow (a few minutes)"
 	@echo "make test        the whole suite, as CI runs it"
 	@echo "make bench       every benchmark script in bench/ (prints tables; minutes)"
 	@echo "make ci          .ci/run on this machine (installs system packages: needs root)"

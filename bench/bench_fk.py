@@ -1,17 +1,23 @@
 """Benchmark: batch forward kinematics of 10,000 frames of a 64-joint skeleton.
 
-    python bench/bench_fk.py [--frames 10000] [--repeat 3]
+    python bench/bench_fk.py [--frames 10000] [--repeat 3] [--sizes 20 50 100 200 500]
 
 Rows: rig.skeleton.forward_kinematics on the whole batch at once (one numpy pass per depth
 level); the same function called once per frame; rig.kernels.fk once per frame into
 preallocated buffers (the live pipeline's per-frame FK); a naive per-frame, per-joint loop of
 4x4 matrix products (the textbook definition, also the correctness reference). float64 and
 float32. Best of `--repeat`; the machine may be shared, so figures are noisy.
+
+Then one pose at a time, as the live loop does, at 20 to 500 joints (random trees): the compiled
+rig.kernels.fk (numba, rig.compiled) against its numpy version (rig.kernels.fk_numpy, the
+fallback) and against forward_kinematics; median and p99 of interleaved calls, the load
+average printed.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -85,6 +91,72 @@ def naive_fk(sk: Skeleton, q: np.ndarray, t: np.ndarray) -> np.ndarray:
     return out
 
 
+def random_tree(j: int, seed: int) -> Skeleton:
+    """A random tree of j joints (each joint's parent drawn among the 8 before it: limbs, not
+    a star), unit scales, translations of 0.1 m."""
+    rng = np.random.default_rng(seed)
+    parents = np.array([-1] + [int(rng.integers(max(0, i - 8), i)) for i in range(1, j)])
+    return Skeleton(
+        names=tuple(f"j{i}" for i in range(j)),
+        parents=parents,
+        rest_translations=rng.normal(scale=0.1, size=(j, 3)),
+        rest_rotations=None,
+        rest_scales=None,
+        inverse_bind=None,
+    )
+
+
+def per_pose_table(sizes: list[int], calls: int) -> None:
+    """One pose per call at each size: compiled fk, numpy fk, forward_kinematics (interleaved
+    rounds of 50 calls each, so load changes hit all three alike)."""
+    try:
+        from rig import compiled
+
+        label = "numba" if compiled.ENABLED else f"off ({compiled.reason_disabled()})"
+    except ImportError:
+        label = "not in this tree"
+    print(f"\nFK of one pose into buffers, {calls} calls each (compiled: {label}; "
+          f"load average {os.getloadavg()[0]:.2f})")  # fmt: skip
+    head = (f"{'joints':>6s} {'compiled us':>12s} {'p99':>8s} {'numpy us':>10s} {'p99':>8s} "
+            f"{'forward_kinematics us':>22s} {'numpy/compiled':>15s}")  # fmt: skip
+    print(head)
+    print("-" * len(head))
+    fk_numpy = getattr(kernels, "fk_numpy", None)  # absent before the compiled kernels
+    for j in sizes:
+        med, p99 = _per_pose_row(j, calls, fk_numpy)
+        print(f"{j:6d} {med[0]:12.1f} {p99[0]:8.1f} {med[1]:10.1f} {p99[1]:8.1f} "
+              f"{med[2]:22.1f} {med[1] / med[0]:14.1f}x")  # fmt: skip
+
+
+def _per_pose_row(j: int, calls: int, fk_numpy) -> tuple[list[float], list[float]]:
+    """(medians, p99s) us of compiled fk, numpy fk (nan when absent), forward_kinematics."""
+    sk = random_tree(j, seed=j)
+    plan, scratch = sk.fk_plan, kernels.FKScratch(sk.fk_plan)
+    q = quat_normalize(np.random.default_rng(1).normal(size=(j, 4)))
+    t = sk.rest_translations
+    out = np.empty((j, 4, 4))
+    fns = [
+        lambda: kernels.fk(plan, q, t, out, scratch),
+        (lambda: fk_numpy(plan, q, t, out, scratch)) if fk_numpy is not None else None,
+        lambda: forward_kinematics(sk, q, t),
+    ]
+    times: list[list[int]] = [[] for _ in fns]
+    for fn in fns:
+        if fn is not None:
+            fn()
+    for _ in range(max(1, calls // 50)):
+        for i, fn in enumerate(fns):
+            if fn is None:
+                continue
+            for _ in range(50):
+                t0 = time.perf_counter_ns()
+                fn()
+                times[i].append(time.perf_counter_ns() - t0)
+    med = [float(np.median(x)) / 1e3 if x else float("nan") for x in times]
+    p99 = [float(np.percentile(x, 99)) / 1e3 if x else float("nan") for x in times]
+    return med, p99
+
+
 def best(fn, repeat: int) -> tuple[float, object]:
     t_best, result = np.inf, None
     for _ in range(repeat):
@@ -99,6 +171,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=10_000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--naive-frames", type=int, default=500, help="frames timed for the naive loop")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[20, 50, 100, 200, 500],
+                    help="joint counts of the per-pose table")  # fmt: skip
+    ap.add_argument("--calls", type=int, default=2000, help="calls per row of the per-pose table")
     args = ap.parse_args()
     sk = humanoid64()
     rng = np.random.default_rng(0)
@@ -148,6 +223,7 @@ def main() -> None:
         f"max |batch - naive| = {err:.1e} (float64), {err32:.1e} (float32); "
         f"max |kernels.fk - naive| = {err_kernel:.1e}"
     )
+    per_pose_table(args.sizes, args.calls)
 
 
 if __name__ == "__main__":

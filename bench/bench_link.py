@@ -1,6 +1,7 @@
 """Armature-link benchmark: host decode throughput and sample-to-host latency.
 
     python bench/bench_link.py [--frames N] [--seconds S] [--no-latency]
+                               [--reader-seconds S] [--no-readers]
 
 1. Decode throughput for 48-channel SAMPLE frames (framing + message decode + counts ->
    radians), on one core: a naive per-byte reference decoder (the peer), the driver's
@@ -14,7 +15,16 @@
 The naive peers parse the bytes themselves on purpose: they are the baseline the host's codec
 (device.framing, device.messages) is measured against, not a second codec to use.
 
-Timings on a shared machine are noisy; the best of several repetitions is printed.
+3. The reader in a thread vs in its own process (`Driver(reader=...)`), interleaved: the
+   simulated humanoid (31 channels) at 1 kHz in a process of its own, without and with a
+   20 ms GIL hog on the main thread every 50 ms, and the process reader with a 2 ms pause
+   after each read (`read_interval_s`: fewer wake-ups, stamps up to 2 ms late). Latency
+   from the device time to the host stamp and to the listener call, the reader's CPU (the
+   reader thread; or the reader process, and the parent's consumer thread apart),
+   throughput.
+
+Timings on a shared machine are noisy; the best of several repetitions is printed (1), and
+the load average at the start and end.
 """
 
 from __future__ import annotations
@@ -177,20 +187,159 @@ def bench_throughput(frames: int) -> list[tuple[str, str, str]]:
     return rows
 
 
-# --- latency ------------------------------------------------------------------------------
+# --- latency ---------------------------------------------------------------------------
+
+
+class SimProcess:
+    """The simulated humanoid (31 channels, firmware under MicroPython) with its pty relay in
+    a process of its own: a GIL held by this process then holds up neither the firmware nor
+    the relay, as with a real USB device. `.port` is its pty."""
+
+    CODE = (
+        "import sys\n"
+        "from device.sim import SimulatedArmature\n"
+        "sim = SimulatedArmature(motion='wave', register=False).start()\n"
+        "print(sim.port, flush=True)\n"
+        "sys.stdin.read()\n"
+        "sim.stop()\n"
+    )
+
+    def __enter__(self) -> SimProcess:
+        import os
+        import subprocess
+
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
+        self.proc = subprocess.Popen([sys.executable, "-c", self.CODE], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True, env=env)  # fmt: skip
+        assert self.proc.stdout is not None
+        self.port = self.proc.stdout.readline().strip()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.close()
+        self.proc.wait(10)
+
+
+def _cpu_s(pid: int, tid: int | None = None) -> float:
+    """CPU time (user + system, s) of a process, or of one of its threads."""
+    import os
+
+    path = f"/proc/{pid}/stat" if tid is None else f"/proc/{pid}/task/{tid}/stat"
+    with open(path) as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _thread_id(name: str) -> int | None:
+    import threading
+
+    for t in threading.enumerate():
+        if t.name == name:
+            return t.native_id
+    return None
+
+
+def _hold_gil(seconds: float) -> None:
+    """Hold the GIL ~`seconds`: sum over a range is one C call that never releases it."""
+    n = 200_000
+    t0 = time.perf_counter()
+    sum(range(n))
+    sum(range(int(seconds / max((time.perf_counter() - t0) / n, 1e-9))))
+
+
+def measure_reader(
+    port: str, reader: str, seconds: float, hog_ms: float, interval_ms: float = 0.0
+) -> dict[str, float]:
+    """Stream 1 kHz from `port` through a Driver with its reader in a thread or a process;
+    with `hog_ms` > 0 this thread holds the GIL that long every 50 ms (a draw call's
+    submit). Latency from each sample's device time (mapped to the host clock through the
+    driver's clock offset) to its `host_time_ns` (when its bytes were read) and to the
+    listener call (when this process got it); the reader's CPU time."""
+    import os
+
+    from device.driver import Driver
+    from device.transport import SerialTransport
+
+    source = SerialTransport(port) if reader == "thread" else port
+    stamped: list[float] = []
+    delivered: list[float] = []
+    placement = "thread" if reader == "thread" else "process"
+    interval_s = interval_ms / 1e3
+    with Driver(source, rate_hz=1000, reader=placement, read_interval_s=interval_s) as driver:
+        time.sleep(1.5)  # the clock sync settles
+
+        def on_sample(sample: Sample, _driver: Driver = driver) -> None:
+            offset = _driver.clock_offset_ns
+            if offset is not None:
+                made = sample.device_time_us * 1000 - offset
+                stamped.append((sample.host_time_ns - made) / 1e6)
+                delivered.append((time.monotonic_ns() - made) / 1e6)
+
+        pid = driver.reader_pid
+        tid = _thread_id("armature-reader" if reader == "thread" else "armature-consumer")
+        assert tid is not None
+        child0 = _cpu_s(pid) if pid is not None else 0.0
+        thread0 = _cpu_s(os.getpid(), tid)
+        first = driver.stats().samples
+        driver.add_sample_listener(on_sample)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            if hog_ms > 0:
+                _hold_gil(hog_ms / 1000.0)
+                time.sleep(max(0.0, 0.05 - hog_ms / 1000.0))
+            else:
+                time.sleep(0.05)
+        elapsed = time.monotonic() - t0
+        driver.remove_sample_listener(on_sample)
+        child_cpu = (_cpu_s(pid) - child0) if pid is not None else 0.0
+        thread_cpu = _cpu_s(os.getpid(), tid) - thread0
+        stats = driver.stats()
+    n = stats.samples - first
+    st, dl = np.array(stamped), np.array(delivered)
+    return {
+        "samples": float(n),
+        "rate": n / elapsed,
+        "stamp_p50": float(np.percentile(st, 50)),
+        "stamp_p99": float(np.percentile(st, 99)),
+        "deliver_p50": float(np.percentile(dl, 50)),
+        "deliver_p99": float(np.percentile(dl, 99)),
+        "reader_cpu": 100.0 * (thread_cpu if reader == "thread" else child_cpu) / elapsed,
+        "consumer_cpu": 100.0 * thread_cpu / elapsed if reader == "process" else float("nan"),
+        "us_per_sample": 1e6 * (thread_cpu + child_cpu) / max(n, 1),
+        "dropped": float(stats.dropped),
+    }
+
+
+def bench_readers(seconds: float) -> list[tuple[str, dict[str, float]]]:
+    """The reader in a thread and in a process, interleaved, without and with a 20 ms GIL
+    hog on this thread, on the simulated humanoid in its own process (31 channels, 1 kHz)."""
+    rows = []
+    with SimProcess() as sim:
+        for hog in (0.0, 20.0):
+            for reader, interval in (
+                ("thread", 0.0),
+                ("process", 0.0),
+                ("process", 2.0),
+                ("process", 5.0),
+            ):
+                label = f"{reader}{f' +{interval:g} ms reads' if interval else ''}, "
+                label += "20 ms GIL hog/50 ms" if hog else "no hog"
+                rows.append((label, measure_reader(sim.port, reader, seconds, hog, interval)))
+    return rows
 
 
 def bench_latency(seconds: float) -> tuple[str, list[tuple[str, str, str]]]:
     from device.driver import Driver
     from device.sim import SimulatedArmature
-    from device.transport import SerialTransport
 
     label = "simulated armature (firmware under MicroPython) over a pty"
     latencies: list[float] = []
     with SimulatedArmature(register=False) as sim:
         port = sim.port
         assert port is not None
-        with Driver(SerialTransport(port), rate_hz=1000) as driver:
+        with Driver(port, rate_hz=1000) as driver:
             time.sleep(1.0)  # let the clock sync settle
 
             def on_sample(sample: Sample, _driver: Driver = driver) -> None:
@@ -289,7 +438,12 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=50_000)
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--no-latency", action="store_true")
+    parser.add_argument("--reader-seconds", type=float, default=10.0)
+    parser.add_argument("--no-readers", action="store_true")
     args = parser.parse_args()
+    import os
+
+    print(f"load average at start: {os.getloadavg()}")
 
     print(f"Decode throughput, {CHANNELS}-channel SAMPLE frames (125 bytes on the wire), one core")
     print(f"{'decoder':34} {'frames':>8} {'frames/s':>12}")
@@ -302,6 +456,24 @@ def main() -> int:
         print(f"{'':34} {'Driver':>12} {'naive read(1)':>14}")
         for name, value, peer_value in rows:
             print(f"{name:34} {value:>12} {peer_value:>14}")
+    if not args.no_readers:
+        rows = bench_readers(args.reader_seconds)
+        print()
+        print(f"Reader in a thread vs in its own process: humanoid (31 channels) at 1 kHz, sim in"
+              f" another process, {args.reader_seconds:g} s each. Latency (ms) from the sample's"
+              " device time (mapped through the clock offset) to its host stamp and to the"
+              " listener call; CPU in % of one core")  # fmt: skip
+        head = ("reader", "Hz", "stamp p50", "p99", "deliver p50", "p99", "reader CPU",
+                "consumer CPU", "us/sample", "dropped")  # fmt: skip
+        print(f"{head[0]:34} " + " ".join(f"{h:>12}" for h in head[1:]))
+        for label, r in rows:
+            values = (f"{r['rate']:.0f}", f"{r['stamp_p50']:.3f}", f"{r['stamp_p99']:.3f}",
+                      f"{r['deliver_p50']:.3f}", f"{r['deliver_p99']:.3f}",
+                      f"{r['reader_cpu']:.2f}", "-" if r["consumer_cpu"] != r["consumer_cpu"]
+                      else f"{r['consumer_cpu']:.2f}", f"{r['us_per_sample']:.1f}",
+                      f"{r['dropped']:.0f}")  # fmt: skip
+            print(f"{label:34} " + " ".join(f"{v:>12}" for v in values))
+    print(f"load average at end: {os.getloadavg()}")
     return 0
 
 

@@ -2,7 +2,8 @@
 the sample step before it (calibration + One Euro filter, on the driver's reader thread live) on
 the default character, and the CPU use of a 60 Hz loop.
 
-    python bench/bench_live.py [--frames 2000] [--seconds 5] [--no-sim]
+    python bench/bench_live.py [--frames 2000] [--seconds 5] [--paced-seconds 10] [--burner]
+                               [--no-sim] [--no-first-use]
 
 Rows: per-frame cost (median, p99 ms) with a new sample every frame (the usual case at 60 Hz
 from a 1 kHz device): "sample + update" is one sample through the pipeline's sample listener
@@ -14,14 +15,24 @@ with a prepared rig.ik.DLSSolver. Then CPU use of an update loop paced at 60 Hz:
 only (scripted in-process driver, one sample a frame), and with the real driver reading the
 simulated armature over its pty (this process: update loop + the driver's reader thread,
 which filters every sample; the MicroPython firmware process is not counted).
+
+Paced rows: update() as the viewer runs it, once per 16.7 ms (a new sample before each, the
+caches cold from the sleep in between), p50/p99 over `--paced-seconds`; with `--burner` the
+same rows again beside them while a busy-loop process keeps one core busy. First use: a fresh
+process building the pipeline and running its first update(), with an empty numba cache
+(cold: everything compiles) and again with the cache that run left (warm: loaded from disk).
+The load average is printed with each table.
 Timings on a shared machine are noisy; compare runs side by side.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
+import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -44,6 +55,7 @@ class ScriptedDriver:
         self.events = queue.SimpleQueue()
         self.connected = True
         self.error = None
+        self.clock_offset_ns = None  # LiveDriver: no PING clock sync in this scripted driver
         self.seq = 0
         self.listeners = []
         self._latest = None
@@ -121,6 +133,97 @@ def timed(fn, frames: int, before=None) -> tuple[float, float]:
     return float(np.median(t) / 1e6), float(np.percentile(t, 99) / 1e6)
 
 
+def paced(fn, seconds: float, before=None, period: float = 1 / 60) -> tuple[float, float]:
+    """(median, p99) ms of fn() called once per `period` s (as the viewer calls update()),
+    `before()` ahead of each call, outside the timing."""
+    for _ in range(5):
+        if before is not None:
+            before()
+        fn()
+    times = []
+    nxt = time.perf_counter()
+    end = nxt + seconds
+    while time.perf_counter() < end:
+        if before is not None:
+            before()
+        t0 = time.perf_counter_ns()
+        fn()
+        times.append(time.perf_counter_ns() - t0)
+        nxt += period
+        delay = nxt - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+    t = np.array(times)
+    return float(np.median(t) / 1e6), float(np.percentile(t, 99) / 1e6)
+
+
+def _burn() -> None:  # pragma: no cover - a child process
+    try:
+        os.sched_setaffinity(0, {0})  # one core busy, the other left to the bench
+    except (AttributeError, OSError):
+        pass
+    while True:
+        pass
+
+
+class Burner:
+    """A busy-loop process on one core while the `with` block runs."""
+
+    def __enter__(self) -> Burner:
+        self.process = multiprocessing.get_context("spawn").Process(target=_burn, daemon=True)
+        self.process.start()
+        time.sleep(0.5)  # let it start spinning
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.process.terminate()
+        self.process.join()
+
+
+_FIRST_USE = """
+import os, time
+t0 = time.perf_counter()
+from rig.calibration import Calibration
+from rig.formats import default_character
+from rig.live import LivePipeline
+import sys
+sys.path.insert(0, {bench!r})
+from armature_data import humanoid_topology
+from bench_live import ScriptedDriver
+character = default_character()
+topo, names = humanoid_topology()
+drv = ScriptedDriver(topo)
+t1 = time.perf_counter()
+live = LivePipeline(character, drv, module_names=names, calibration=Calibration())
+t2 = time.perf_counter()
+drv.tick()
+live.update()
+t3 = time.perf_counter()
+drv.tick()
+live.update()
+t4 = time.perf_counter()
+print(f"{{(t2 - t1) * 1e3:.1f}} {{(t3 - t2) * 1e3:.2f}} {{(t4 - t3) * 1e3:.2f}}")
+"""
+
+
+def first_use() -> list[tuple[str, str]]:
+    """(label, 'build ms, first update ms, second update ms') in fresh processes: an empty
+    numba cache, then the cache that run wrote."""
+    out = []
+    code = _FIRST_USE.format(bench=os.path.dirname(os.path.abspath(__file__)))
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for label in ("cold numba cache", "warm numba cache"):
+            res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                                 text=True, check=False)  # fmt: skip
+            if res.returncode != 0:
+                out.append((label, "failed: " + res.stderr.strip().splitlines()[-1]))
+                continue
+            build, first, second = res.stdout.split()
+            out.append((label, f"build {build} ms, first update {first} ms, next {second} ms"))
+    return out
+
+
 def cpu_at_60hz(live: LivePipeline, seconds: float, tick=None) -> tuple[float, int]:
     period = 1 / 60
     c0, w0 = time.process_time(), time.perf_counter()
@@ -138,12 +241,26 @@ def cpu_at_60hz(live: LivePipeline, seconds: float, tick=None) -> tuple[float, i
     return 100.0 * (time.process_time() - c0) / (time.perf_counter() - w0), n
 
 
+class _Quiet:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=2000)
     ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--paced-seconds", type=float, default=10.0,
+                    help="seconds of each row paced at 60 Hz")  # fmt: skip
+    ap.add_argument("--burner", action="store_true",
+                    help="repeat the paced rows with a busy-loop process on one core")  # fmt: skip
     ap.add_argument("--no-sim", action="store_true", help="skip the simulated-armature row")
+    ap.add_argument("--no-first-use", action="store_true", help="skip the first-use rows")
     args = ap.parse_args()
+    load_start = os.getloadavg()
     os.environ.setdefault("RIG_CONFIG_DIR", "/tmp/rig-bench-config")
     character = default_character()
     topo, names = humanoid_topology()
@@ -215,11 +332,40 @@ def main() -> int:
     rows.append(("One Euro step alone (31 ch)", *timed(lambda: f.step(angles, time.perf_counter()),
                                                        args.frames)))  # fmt: skip
 
+    configs = (
+        ("no pins", lambda: pipeline({})),
+        ("default pins (feet on floor)", lambda: pipeline(None)),
+        ("4 position pins (two-bone)", four_pins),
+    )
+    paced_rows = []
+    for burning in (False, True) if args.burner else (False,):
+        for label, make in configs:
+            live, drv = make()
+            with Burner() if burning else _Quiet():
+                med, p99 = paced(live.update, args.paced_seconds, before=drv.tick)
+            paced_rows.append((label, "one core busy" if burning else "quiet", med, p99))
+
+    try:
+        from rig import compiled
+
+        kernels_used = "numba" if compiled.ENABLED else f"numpy ({compiled.reason_disabled()})"
+    except ImportError:
+        kernels_used = "numpy (no rig.compiled)"
     print(f"LivePipeline on the default character ({character.skeleton.num_joints} joints,"
-          f" {topo.channel_count} channels), {args.frames} updates each")  # fmt: skip
-    print(f"{'what':48s} {'median ms':>10s} {'p99 ms':>10s}")
+          f" {topo.channel_count} channels), {args.frames} updates each; kernels: {kernels_used}"
+          f"; load average {load_start[0]:.2f} at the start")  # fmt: skip
+    print(f"{'what (back to back)':48s} {'median ms':>10s} {'p99 ms':>10s}")
     for name, med, p99 in rows:
         print(f"{name:48s} {med:10.3f} {p99:10.3f}")
+    print(f"\nupdate() alone, once per 16.7 ms ({args.paced_seconds:.0f} s a row), "
+          f"load average {os.getloadavg()[0]:.2f}")  # fmt: skip
+    print(f"{'what':36s} {'machine':>14s} {'median ms':>10s} {'p99 ms':>10s}")
+    for label, machine, med, p99 in paced_rows:
+        print(f"{label:36s} {machine:>14s} {med:10.3f} {p99:10.3f}")
+    if not args.no_first_use:
+        print("\nfirst use in a fresh process (the pipeline built, then its first updates)")
+        for label, text in first_use():
+            print(f"{label:24s} {text}")
 
     print(f"\nCPU of this process for a 60 Hz update loop ({args.seconds:.0f} s)")
     live, drv = pipeline(None)

@@ -1,6 +1,15 @@
-"""Session benchmarks: recording overhead at 1 kHz, bytes per minute, export speed, seek time.
+"""Session benchmarks: recording overhead at 1 kHz, bytes per minute, export speed, seek time,
+export peak memory by take length.
 
     python bench/bench_session.py [--seconds 10] [--hour-minutes 60]
+        [--export-minutes 1,10,60] [--source LABEL=SRC ...] [--only export-memory]
+
+Export memory: one take per length in --export-minutes (the humanoid at 1 kHz, 31 channels),
+each exported in a subprocess of its own (BVH, glTF, CSV at the default 30 fps) whose peak RSS
+(`resource.getrusage`, with the interpreter and imports) and frames/s are printed. Each
+--source LABEL=SRC also runs every export with the code of the source tree SRC first on
+sys.path (e.g. `git archive HEAD | tar -x -C /tmp/before`: --source before=/tmp/before),
+interleaved with the checkout's, so the rows of one take share the machine's load.
 
 Recording: a feeder thread plays the driver's reader thread, calling the recorder's frame
 listener with 31-channel SAMPLE payloads (the humanoid) at 1 kHz; we measure the listener's
@@ -12,9 +21,12 @@ the numbers: run it twice.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import random
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -127,6 +139,75 @@ def bench_export(folder: Path, seconds: float = 60.0) -> list[tuple[str, str]]:
     return rows
 
 
+# One export in a fresh interpreter: its peak RSS is the export's (plus the imports'). The
+# peak is the kernel's VmHWM of this process (ru_maxrss of a child starts at the forking
+# parent's, so a big parent would hide a small child's); ru_maxrss where there is no /proc.
+_EXPORT_CHILD = """
+import json, resource, sys, time
+def peak_kib():
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+if sys.argv[1]:
+    sys.path.insert(0, sys.argv[1])
+from rig.session import export_take
+rss0 = peak_kib()
+t = time.perf_counter()
+result = export_take(sys.argv[2], sys.argv[3], fps=float(sys.argv[4]), progress=False)
+seconds = time.perf_counter() - t
+print(json.dumps({"frames": result.frames, "seconds": seconds, "rss_kib": peak_kib(),
+                  "import_rss_kib": rss0}))
+"""
+
+
+def export_in_subprocess(src: str, take: Path, out: Path, fps: float) -> dict[str, float]:
+    """Export `take` to `out` in a new interpreter (`src`: a source tree first on sys.path,
+    "" for the checkout); returns frames, seconds, rss_kib (peak) and import_rss_kib."""
+    done = subprocess.run(
+        [sys.executable, "-c", _EXPORT_CHILD, src, str(take), str(out), str(fps)],
+        capture_output=True, text=True, check=False,
+        env={**os.environ, "RIG_NO_PROGRESS": "1"},
+    )  # fmt: skip
+    if done.returncode != 0:
+        raise SystemExit(f"export of {take} to {out.name} failed:\n{done.stderr}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def bench_export_memory(
+    folder: Path, minutes: list[float], sources: list[tuple[str, str]], fps: float = 30.0
+) -> list[tuple[str, str]]:
+    """Peak RSS and frames/s of exporting takes of each length in `minutes` (BVH, glTF, CSV),
+    with the code of each (label, source tree) of `sources` interleaved with the checkout's."""
+    rows = []
+    sources = [*sources, ("checkout", "")]
+    for length in minutes:
+        take = folder / f"take-{length:g}min.mcap"
+        t = time.perf_counter()
+        write_humanoid_take(take, length * 60.0)
+        rows.append(
+            (f"{length:g}-minute take (1 kHz, 31 channels)",
+             f"{take.stat().st_size / 2**20:.0f} MiB, written in {time.perf_counter() - t:.0f} s")
+        )  # fmt: skip
+        for suffix in (".bvh", ".glb", ".csv"):
+            for label, src in sources:
+                out = folder / f"out{suffix}"
+                run = export_in_subprocess(src, take, out, fps)
+                rows.append(
+                    (f"  export {suffix[1:]} {fps:g} fps, {label}",
+                     f"peak RSS {run['rss_kib'] / 1024:7.0f} MiB (imports "
+                     f"{run['import_rss_kib'] / 1024:.0f}), {run['frames'] / run['seconds']:7,.0f} "
+                     f"frames/s ({run['seconds']:.1f} s), load {os.getloadavg()[0]:.2f}")
+                )  # fmt: skip
+                out.unlink()
+        take.unlink()
+    return rows
+
+
 def bench_seek(folder: Path, minutes: float) -> list[tuple[str, str]]:
     path = folder / "hour.mcap"
     t = time.perf_counter()
@@ -174,21 +255,41 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="recording run length")
     parser.add_argument("--hour-minutes", type=float, default=60.0, help="length of the seek take")
+    parser.add_argument(
+        "--export-minutes", default="1,10,60", help="take lengths of the export memory bench"
+    )
+    parser.add_argument(
+        "--source", metavar="LABEL=SRC", action="append", default=[],
+        help="a source tree to run the export memory bench with beside the checkout",
+    )  # fmt: skip
+    parser.add_argument("--only", choices=["export-memory"], help="run this part only")
     args = parser.parse_args()
     os.environ.setdefault("RIG_NO_PROGRESS", "1")
+    minutes = [float(m) for m in args.export_minutes.split(",") if m.strip()]
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        rows = [("== recording", "")]
-        rows += bench_recording(args.seconds, folder)
-        rows += [("== export", "")]
-        rows += bench_export(folder)
-        rows += [("== seek", "")]
-        rows += bench_seek(folder, args.hour_minutes)
+        rows = []
+        if args.only is None:
+            rows += [("== recording", "")]
+            rows += bench_recording(args.seconds, folder)
+            rows += [("== export", "")]
+            rows += bench_export(folder)
+        rows += [("== export memory (peak RSS of a process per export)", "")]
+        sources = [tuple(item.split("=", 1)) for item in args.source]
+        if any(len(source) != 2 for source in sources):
+            parser.error("--source: give LABEL=SRC, e.g. before=/tmp/before")
+        rows += bench_export_memory(folder, minutes, sources)  # type: ignore[arg-type]
+        if args.only is None:
+            rows += [("== seek", "")]
+            rows += bench_seek(folder, args.hour_minutes)
     width = max(len(r[0]) for r in rows)
     print(f"{'bench_session':<{width}}  value")
     for name, value in rows:
         print(f"{name:<{width}}  {value}")
-    print(f"(cores: {os.cpu_count()}, numpy {np.__version__}; shared machine: figures are noisy)")
+    print(
+        f"(cores: {os.cpu_count()}, numpy {np.__version__}, load average "
+        f"{', '.join(f'{v:.2f}' for v in os.getloadavg())}; shared machine: figures are noisy)"
+    )
 
 
 if __name__ == "__main__":

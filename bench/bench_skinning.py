@@ -1,6 +1,7 @@
 """CPU skinning benchmark: rig.skinning against plain numpy and libigl, one core.
 
-    python bench/bench_skinning.py [--vertices 100000] [--joints 64] [--influences 4]
+    python bench/bench_skinning.py [--vertices 10000 100000 1000000] [--joints 64]
+                                   [--influences 4] [--no-igl] [--no-numpy-rows]
 
 Mesh: a synthetic tube-like cloud of V vertices whose K influences are drawn from the joints
 near each vertex (spatially coherent, like exported meshes), random normalized weights, and a
@@ -9,6 +10,11 @@ rows (`igl.lbs_matrix`: positions only, V' = M @ T). Each row is checked against
 is timed. Times are per frame on one core: the median over rounds of the median of a burst of 5 frames
 (and the best round); the rounds alternate between the rows so that load changes hit them
 alike. On a shared machine they are noisy: compare the rows of one run.
+
+The anchors: LBS and DQS written plainly for numba (@njit, parallel=False, one loop over the
+vertices gathering their K influences from the (V, K) arrays, float32), the yardstick of the
+compiled skinners (goal: ours within 1.3x). A summary table at the end gives ours / anchor at
+every size. The load average is printed with each table.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
+from numba import njit  # noqa: E402
 
 from rig import transforms as tf  # noqa: E402
 from rig.skinning import DualQuaternionSkinner, LinearBlendSkinner  # noqa: E402
@@ -92,6 +99,60 @@ def dqs_transforms_reference(palette, joints, weights, positions, normals, pivot
     return tf.dq_transform_points(blended, positions), tf.quat_rotate(blended[:, :4], normals)
 
 
+@njit(parallel=False, cache=True)
+def lbs_anchor(palette, joints, weights, positions, normals, out_p, out_n):
+    """Plain numba LBS: per vertex, the weighted sum of its K influences' 3x4 matrices, applied
+    to the position and the normal (renormalized)."""
+    m = np.empty((3, 4), dtype=np.float32)
+    for v in range(positions.shape[0]):
+        m[:] = 0.0
+        for k in range(joints.shape[1]):
+            w = weights[v, k]
+            j = joints[v, k]
+            for r in range(3):
+                for c in range(4):
+                    m[r, c] += w * palette[j, r, c]
+        px, py, pz = positions[v, 0], positions[v, 1], positions[v, 2]
+        nx, ny, nz = normals[v, 0], normals[v, 1], normals[v, 2]
+        for r in range(3):
+            out_p[v, r] = m[r, 0] * px + m[r, 1] * py + m[r, 2] * pz + m[r, 3]
+            out_n[v, r] = m[r, 0] * nx + m[r, 1] * ny + m[r, 2] * nz
+        s = np.sqrt(out_n[v, 0] ** 2 + out_n[v, 1] ** 2 + out_n[v, 2] ** 2)
+        for r in range(3):
+            out_n[v, r] /= s
+
+
+@njit(parallel=False, cache=True)
+def dqs_anchor(dq, joints, weights, pivot, positions, normals, out_p, out_n):
+    """Plain numba DQS: per vertex, its K influences' dual quaternions flipped to the pivot's
+    hemisphere, blended, normalized, applied to the position and the normal."""
+    b = np.empty(8, dtype=np.float32)
+    for v in range(positions.shape[0]):
+        b[:] = 0.0
+        pv = dq[pivot[v]]
+        for k in range(joints.shape[1]):
+            q = dq[joints[v, k]]
+            w = weights[v, k]
+            if q[0] * pv[0] + q[1] * pv[1] + q[2] * pv[2] + q[3] * pv[3] < 0:
+                w = -w
+            for c in range(8):
+                b[c] += w * q[c]
+        n = np.sqrt(b[0] ** 2 + b[1] ** 2 + b[2] ** 2 + b[3] ** 2)
+        ux, uy, uz, w = b[0] / n, b[1] / n, b[2] / n, b[3] / n
+        dx, dy, dz, dw = b[4] / n, b[5] / n, b[6] / n, b[7] / n
+        tx = 2.0 * (w * dx - dw * ux + uy * dz - uz * dy)
+        ty = 2.0 * (w * dy - dw * uy + uz * dx - ux * dz)
+        tz = 2.0 * (w * dz - dw * uz + ux * dy - uy * dx)
+        for src, dst, t in ((positions, out_p, True), (normals, out_n, False)):
+            x, y, z = src[v, 0], src[v, 1], src[v, 2]
+            ax = 2.0 * (uy * z - uz * y)
+            ay = 2.0 * (uz * x - ux * z)
+            az = 2.0 * (ux * y - uy * x)
+            dst[v, 0] = x + w * ax + (uy * az - uz * ay) + (tx if t else 0.0)
+            dst[v, 1] = y + w * ay + (uz * ax - ux * az) + (ty if t else 0.0)
+            dst[v, 2] = z + w * az + (ux * ay - uy * ax) + (tz if t else 0.0)
+
+
 def time_rows(
     fns: list, frames: int, burst: int = 5, min_seconds: float = 3.0
 ) -> list[tuple[float, float]]:
@@ -119,16 +180,36 @@ def time_rows(
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--vertices", type=int, default=100_000)
+    ap.add_argument("--vertices", type=int, nargs="+", default=[10_000, 100_000, 1_000_000])
     ap.add_argument("--joints", type=int, default=64)
     ap.add_argument("--influences", type=int, default=4)
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--no-igl", action="store_true", help="skip the libigl rows")
     ap.add_argument(
+        "--no-numpy-rows", action="store_true", help="skip the plain numpy and reference rows"
+    )
+    ap.add_argument(
         "--shuffle", action="store_true", help="vertices in random order (worst case for caches)"
     )
     args = ap.parse_args()
-    v, j, k = args.vertices, args.joints, args.influences
+    summary = [run(args, v) for v in args.vertices]
+    try:
+        from rig import compiled
+
+        kernels_used = "numba" if compiled.ENABLED else f"numpy ({compiled.reason_disabled()})"
+    except ImportError:
+        kernels_used = "numpy (no rig.compiled)"
+    print(f"\nsummary: ours / numba anchor (medians; goal <= 1.3x), rig.skinning kernels: "
+          f"{kernels_used}, load average {os.getloadavg()[0]:.2f}")  # fmt: skip
+    print(f"| {'vertices':>10} | {'LBS ours/anchor':>15} | {'DQS ours/anchor':>15} |")
+    print(f"|{'-' * 12}|{'-' * 17}|{'-' * 17}|")
+    for v, lbs_ratio, dqs_ratio in summary:
+        print(f"| {v:>10,} | {lbs_ratio:14.2f}x | {dqs_ratio:14.2f}x |")
+
+
+def run(args, v: int) -> tuple[int, float, float]:
+    """The table of one mesh size; returns (V, LBS ours / anchor, DQS ours / anchor)."""
+    j, k = args.joints, args.influences
     positions, normals, joints, weights, palette = make_mesh(v, j, k, shuffle=args.shuffle)
     out = (np.empty((v, 3), np.float32), np.empty((v, 3), np.float32))
 
@@ -146,17 +227,31 @@ def main() -> None:
     rows.append(
         ("LBS", "ours, positions only (.positions)", lambda: lbs.positions(palette, out=out[0]))
     )
-    check = lbs_gather_einsum(palette, joints, weights, positions, normals)
-    assert np.allclose(check[0], ref_lbs[0], atol=1e-4) and np.allclose(
-        check[1], ref_lbs[1], atol=1e-4
-    )
+    anchor_out = (np.empty((v, 3), np.float32), np.empty((v, 3), np.float32))
+    joints_i = joints.astype(np.intp)
+    pal34 = np.ascontiguousarray(palette[:, :3, :])
+    lbs_anchor(pal34, joints_i, weights, positions, normals, *anchor_out)
+    assert np.allclose(anchor_out[0], ref_lbs[0], atol=1e-4)
+    assert np.allclose(anchor_out[1], ref_lbs[1], atol=1e-4)
     rows.append(
         (
             "LBS",
-            "plain numpy gather + einsum",
-            lambda: lbs_gather_einsum(palette, joints, weights, positions, normals),
+            "numba anchor (plain @njit loop over (V, K))",
+            lambda: lbs_anchor(pal34, joints_i, weights, positions, normals, *anchor_out),
         )
     )
+    if not args.no_numpy_rows:
+        check = lbs_gather_einsum(palette, joints, weights, positions, normals)
+        assert np.allclose(check[0], ref_lbs[0], atol=1e-4) and np.allclose(
+            check[1], ref_lbs[1], atol=1e-4
+        )
+        rows.append(
+            (
+                "LBS",
+                "plain numpy gather + einsum",
+                lambda: lbs_gather_einsum(palette, joints, weights, positions, normals),
+            )
+        )
     if not args.no_igl:
         try:
             import igl
@@ -187,18 +282,34 @@ def main() -> None:
         ("DQS", "ours, positions only (.positions)", lambda: dqs.positions(palette, out=out[0]))
     )
     pivot = joints[np.arange(v), pivot_order[:, 0]].astype(np.intp)
-    for fn, name in (
+    dq32 = tf.dq_from_matrix(palette.astype(np.float64)).astype(np.float32)
+    dqs_anchor(dq32, joints_i, weights, pivot, positions, normals, *anchor_out)
+    assert np.allclose(anchor_out[0], ref_dqs[0], atol=1e-4)
+    assert np.allclose(anchor_out[1], ref_dqs[1], atol=1e-4)
+    rows.append(
         (
-            lambda: dqs_gather_einsum(palette, joints, weights, positions, normals, pivot),
-            "plain numpy gather + einsum",
-        ),
-        (
-            lambda: dqs_transforms_reference(
-                palette, joints, weights, positions, normals, pivot_order
+            "DQS",
+            "numba anchor (plain @njit loop over (V, K))",
+            lambda: dqs_anchor(dq32, joints_i, weights, pivot, positions, normals, *anchor_out),
+        )
+    )
+    numpy_rows = (
+        ()
+        if args.no_numpy_rows
+        else (
+            (
+                lambda: dqs_gather_einsum(palette, joints, weights, positions, normals, pivot),
+                "plain numpy gather + einsum",
             ),
-            "rig.transforms reference (dq_blend, dq_transform_points)",
-        ),
-    ):
+            (
+                lambda: dqs_transforms_reference(
+                    palette, joints, weights, positions, normals, pivot_order
+                ),
+                "rig.transforms reference (dq_blend, dq_transform_points)",
+            ),
+        )
+    )
+    for fn, name in numpy_rows:
         check = fn()
         assert np.allclose(check[0], ref_dqs[0], atol=1e-4)
         assert np.allclose(check[1], ref_dqs[1], atol=1e-4)
@@ -236,6 +347,12 @@ def main() -> None:
                 f"{med / ours:6.2f}x |"
             )
     print("\nspeedup = that row's time / ours (higher = ours faster), medians.")
+    ratio = {}
+    for kind in ("LBS", "DQS"):
+        ours = next(r for r in results if r[0] == kind)[2]
+        anchor = next(r for r in results if r[0] == kind and r[1].startswith("numba anchor"))[2]
+        ratio[kind] = ours / anchor
+    return v, ratio["LBS"], ratio["DQS"]
 
 
 if __name__ == "__main__":

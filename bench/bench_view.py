@@ -1,18 +1,37 @@
 """Viewer benchmark (EGL offscreen, Mesa llvmpipe here): frame time of the default character
-and of a ~100,000-vertex character at 1280x720, and, with the simulated armature at 1 kHz,
-the latency from a sample's arrival to its frame drawn, the time the live loop adds before
-the draw call, and the process's CPU use.
+and of a ~100,000-vertex character at 1280x720, and, with the simulated armature at 1 kHz
+(`rig view --mock`'s path), the sample-to-frame latency at 60 fps.
 
-    python bench/bench_view.py [--seconds 5] [--size 1280x720] [--no-device]
+    python bench/bench_view.py [--seconds 5] [--size 1280x720] [--no-device] [--burner]
+                               [--rounds 1] [--latency-only] [--reader auto|thread|process|both]
 
-Run it alone: timings on a shared machine are noisy. The first frames (shader compilation)
-are not measured.
+Latency rows (ms, p50 / p99 over the run, each ending when the frame is complete: after
+glFinish):
+    device-to-frame   from when the device took the sample (its device time mapped to host
+                      time through the driver's PING clock offset): what a GIL stall of the
+                      reader cannot hide
+    receive-to-frame  from the driver's receive stamp of the sample (today's figure)
+    device-to-receive the driver's own link latency (LinkStats), as seen inside the viewer
+    render            draw call issued -> frame complete (GPU submit + glFinish)
+    loop              pipeline.update() + palette upload (before the draw call)
+The goals read off it: device-to-frame p50 within 2 ms of the render p50, p99 within 4 ms of
+the render p99 (the "excess" columns), quiet and with a CPU burner.
+
+--burner also runs every latency row with a busy-loop process pinned to one core (quiet and
+burner rows alternate, --rounds times each). --reader both runs each row with the driver's
+reader in a thread of this process (where a draw call's GIL hold stalls it) and in its own
+process. The load average is printed with every row: compare rows of one run, not runs of
+different days. The first frames (shader compilation) are not measured.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -101,36 +120,136 @@ def frame_time(ctx, character: Character, size, seconds: float, skinning: str) -
     }
 
 
-def live_latency(ctx, character: Character, size, seconds: float) -> dict:
-    from rig.live import LivePipeline, close_device, open_device, sim_module_names
-
-    driver, sim = open_device("mock", rate_hz=1000)
+@contextmanager
+def cpu_burner(enabled: bool):
+    """A busy-loop child process pinned to the last core while the block runs (None: off)."""
+    if not enabled:
+        yield None
+        return
+    cpu = (os.cpu_count() or 1) - 1
+    code = f"import os\nos.sched_setaffinity(0, {{{cpu}}})\nwhile True:\n    pass\n"
+    proc = subprocess.Popen([sys.executable, "-c", code])
     try:
-        pipeline = LivePipeline(character, driver, module_names=sim_module_names(sim))
-        deadline = time.monotonic() + 15
-        while driver.latest() is None and time.monotonic() < deadline:
-            time.sleep(0.01)
-        cpu0 = time.process_time()
-        t0 = time.perf_counter()
-        stats = run_offscreen(
-            character, pipeline, ViewOptions(size=size, exit_after=seconds, fps=60), ctx=ctx
-        )
-        wall = time.perf_counter() - t0
+        time.sleep(0.5)  # let it take its core
+        yield proc
     finally:
-        close_device(driver, sim)
-    return {
-        "what": f"live --mock, 60 fps paced, device {stats['device_rate_hz']:.0f} Hz",
-        "latency_ms_p50": stats["latency_ms_p50"],
-        "latency_ms_p99": stats["latency_ms_p99"],
-        "loop_ms_p50": stats["loop_ms_p50"],
-        "loop_ms_p99": stats["loop_ms_p99"],
-        "loop_cpu_ms_p50": stats["loop_cpu_ms_p50"],
-        "loop_cpu_ms_p99": stats["loop_cpu_ms_p99"],
-        "fps": stats["fps"],
-        "dropped": stats["dropped"],
+        proc.kill()
+        proc.wait()
+
+
+def load_average() -> str:
+    one, five, _ = os.getloadavg()
+    return f"{one:.2f}/{five:.2f}"
+
+
+def open_mock(reader: str):
+    """(driver, sim) on the simulated humanoid at 1 kHz, as `rig view --mock` opens it
+    (reader "auto": `rig.live.open_device`), or with the driver's reader forced to "thread"
+    or "process" (`device.driver.Driver(reader=...)`)."""
+    from rig.live import close_device, open_device
+
+    if reader == "auto":
+        return open_device("mock", rate_hz=1000)
+    from device.driver import Driver
+    from device.errors import PortNotFoundError
+    from device.reader import PortProvider
+    from device.sim import SimulatedArmature
+
+    sim = SimulatedArmature(assembly="humanoid", register=False)
+    sim.start()
+
+    def lookup() -> str:
+        if sim.port is None:
+            raise PortNotFoundError("the simulated armature is unplugged")
+        return sim.port
+
+    try:
+        port = PortProvider(lookup, serial_number=sim.serial_number)
+        return Driver(port, rate_hz=1000, reader=reader).start(), sim
+    except BaseException:
+        close_device(None, sim)
+        raise
+
+
+def live_latency(
+    ctx, character: Character, size, seconds: float, burner: bool, reader: str
+) -> dict:
+    """One paced 60 fps offscreen run on the simulated armature at 1 kHz; the stats dict's
+    latency and time figures (ms)."""
+    from rig.live import LivePipeline, close_device, sim_module_names
+
+    with cpu_burner(burner):
+        load = load_average()
+        driver, sim = open_mock(reader)
+        try:
+            pipeline = LivePipeline(character, driver, module_names=sim_module_names(sim))
+            deadline = time.monotonic() + 15
+            # streaming, and the clock offset known (the driver pings fast at the start)
+            while (driver.latest() is None or driver.clock_offset_ns is None) and (
+                time.monotonic() < deadline
+            ):
+                time.sleep(0.01)
+            where = "reader process" if driver.reader_pid is not None else "reader thread"
+            cpu0 = time.process_time()
+            t0 = time.perf_counter()
+            stats = run_offscreen(
+                character, pipeline, ViewOptions(size=size, exit_after=seconds, fps=60), ctx=ctx
+            )
+            wall = time.perf_counter() - t0
+            pipeline.close()
+        finally:
+            close_device(driver, sim)
+    row = {
+        "what": f"{where}, {'CPU burner on 1 core' if burner else 'quiet'}",
+        "load": load,
         "cpu_percent": 100.0 * (time.process_time() - cpu0) / wall,
-        "note": "CPU includes the driver's reader thread (the simulator is another process)",
+        "rate_hz": stats["device_rate_hz"],
     }
+    for key in ("device_to_frame", "receive_to_frame", "device_to_receive", "render", "loop"):
+        row[key] = (stats[f"{key}_ms_p50"], stats[f"{key}_ms_p99"])
+    for key in ("fps", "dropped", "device_to_frame_samples", "device_to_frame_unavailable"):
+        row[key] = stats[key]
+    return row
+
+
+def excess(row: dict, i: int) -> float | None:
+    """device-to-frame minus render at percentile i (0: p50, 1: p99), ms."""
+    a, b = row["device_to_frame"][i], row["render"][i]
+    return None if a is None or b is None else a - b
+
+
+def print_latency(rows: list[dict]) -> None:
+    def pair(v) -> str:
+        return f"{fmt(v[0])} / {fmt(v[1])}"
+
+    print(
+        "\nlive --mock at 60 fps, device 1 kHz: latency to frame complete (glFinish), "
+        "ms p50 / p99; load = 1/5-min average"
+    )
+    head = (
+        f"{'run':40s} {'load':>9s} {'device-to-frame':>16s} {'receive-to-frame':>17s} "
+        f"{'device-to-receive':>18s} {'render':>14s} {'loop':>12s} {'excess p50':>10s} "
+        f"{'excess p99':>10s} {'fps':>6s} {'CPU %':>6s}"
+    )
+    print(head)
+    for r in rows:
+        print(
+            f"{r['what']:40s} {r['load']:>9s} {pair(r['device_to_frame']):>16s} "
+            f"{pair(r['receive_to_frame']):>17s} {pair(r['device_to_receive']):>18s} "
+            f"{pair(r['render']):>14s} {pair(r['loop']):>12s} {fmt(excess(r, 0)):>10s} "
+            f"{fmt(excess(r, 1)):>10s} {fmt(r['fps']):>6s} {fmt(r['cpu_percent']):>6s}"
+        )
+        if r["device_to_frame_unavailable"]:
+            print(f"  device-to-frame n/a: {r['device_to_frame_unavailable']}")
+    print(
+        "excess = device-to-frame minus render at the same percentile; goals: p50 <= 2 ms, "
+        "p99 <= 4 ms"
+    )
+    rates = ", ".join(f"{r['rate_hz']:.0f}" for r in rows)
+    print(
+        f"device rates seen (Hz): {rates}; CPU % is this process (the driver's reader "
+        "included when it is a thread; the simulator and a reader process are not)"
+    )
 
 
 def fmt(v) -> str:
@@ -146,54 +265,57 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--size", default="1280x720")
     ap.add_argument("--no-device", action="store_true", help="skip the simulated armature")
+    ap.add_argument("--burner", action="store_true", help="also run with a CPU burner")
+    ap.add_argument("--rounds", type=int, default=1, help="latency runs of each kind")
+    ap.add_argument("--latency-only", action="store_true", help="skip the frame-time table")
+    ap.add_argument(
+        "--reader",
+        choices=("auto", "thread", "process", "both"),
+        default="auto",
+        help="where the driver reads (auto: as rig view --mock; both: thread and process rows)",
+    )
     args = ap.parse_args()
     size = tuple(int(x) for x in args.size.lower().split("x"))
     ctx = create_egl_context()
-    print(f"renderer: {ctx.info['GL_RENDERER']}  size {size[0]}x{size[1]}")
-    base = default_character()
-    heavy = tiled_character(base)
-    frame_time(ctx, base, size, 1.0, "lbs")  # warm-up: llvmpipe compiles its shader variants
-    rows = [
-        frame_time(ctx, base, size, args.seconds, "lbs"),
-        frame_time(ctx, base, size, args.seconds, "dqs"),
-        frame_time(ctx, heavy, size, args.seconds, "lbs"),
-        frame_time(ctx, heavy, size, args.seconds, "dqs"),
-    ]
-    print("\nframe time (unpaced, offscreen, includes glFinish)")
     print(
-        f"{'character':44s} {'ms p50':>8s} {'ms p99':>8s} {'fps':>7s} {'CPU %':>7s} "
-        f"{'CPU ms/frame':>12s}"
+        f"renderer: {ctx.info['GL_RENDERER']}  size {size[0]}x{size[1]}  "
+        f"load average {load_average()}  cores {os.cpu_count()}"
     )
-    for r in rows:
+    base = default_character()
+    frame_time(ctx, base, size, 1.0, "lbs")  # warm-up: llvmpipe compiles its shader variants
+    if not args.latency_only:
+        heavy = tiled_character(base)
+        rows = [
+            frame_time(ctx, base, size, args.seconds, "lbs"),
+            frame_time(ctx, base, size, args.seconds, "dqs"),
+            frame_time(ctx, heavy, size, args.seconds, "lbs"),
+            frame_time(ctx, heavy, size, args.seconds, "dqs"),
+        ]
+        print("\nframe time (unpaced, offscreen, includes glFinish)")
         print(
-            f"{r['what']:44s} {fmt(r['frame_ms_p50']):>8s} {fmt(r['frame_ms_p99']):>8s} "
-            f"{fmt(r['fps']):>7s} {fmt(r['cpu_percent']):>7s} {fmt(r['cpu_ms']):>12s}"
+            f"{'character':44s} {'ms p50':>8s} {'ms p99':>8s} {'fps':>7s} {'CPU %':>7s} "
+            f"{'CPU ms/frame':>12s}"
         )
-    print("(CPU ms/frame: all threads of this process, llvmpipe's included; steadier than wall")
-    print(" time when other processes share the cores)")
+        for r in rows:
+            print(
+                f"{r['what']:44s} {fmt(r['frame_ms_p50']):>8s} {fmt(r['frame_ms_p99']):>8s} "
+                f"{fmt(r['fps']):>7s} {fmt(r['cpu_percent']):>7s} {fmt(r['cpu_ms']):>12s}"
+            )
+        print("(CPU ms/frame: all threads of this process, llvmpipe's included; steadier than")
+        print(" wall time when other processes share the cores)")
     if args.no_device:
         return
+    live_rows = []
     try:
-        live = live_latency(ctx, base, size, args.seconds)
+        readers = ("thread", "process") if args.reader == "both" else (args.reader,)
+        for _ in range(max(1, args.rounds)):
+            for burner in (False, True) if args.burner else (False,):
+                for reader in readers:
+                    live_rows.append(live_latency(ctx, base, size, args.seconds, burner, reader))
     except Exception as exc:  # the simulator needs micropython; report, do not hide
         print(f"\nlive latency: not measured ({type(exc).__name__}: {exc})")
-        return
-    print("\nlive: sample arrival -> frame drawn (glFinish), and the loop's own time")
-    print(
-        f"{'run':44s} {'lat p50':>8s} {'lat p99':>8s} {'loop p50':>9s} {'loop p99':>9s} {'fps':>6s} {'CPU %':>6s}"
-    )
-    print(
-        f"{live['what']:44s} {fmt(live['latency_ms_p50']):>8s} {fmt(live['latency_ms_p99']):>8s} "
-        f"{fmt(live['loop_ms_p50']):>9s} {fmt(live['loop_ms_p99']):>9s} {fmt(live['fps']):>6s} "
-        f"{fmt(live['cpu_percent']):>6s}"
-    )
-    print(
-        f"loop CPU time (this thread only, without waiting for a core): p50 "
-        f"{fmt(live['loop_cpu_ms_p50'])} ms, p99 {fmt(live['loop_cpu_ms_p99'])} ms"
-    )
-    print(
-        f"(loop = pipeline.update() + palette upload, goal < 2 ms p99; dropped {live['dropped']})"
-    )
+    if live_rows:
+        print_latency(live_rows)
 
 
 if __name__ == "__main__":

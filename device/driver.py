@@ -1,15 +1,26 @@
-"""The armature driver: one reader thread per hub that turns bytes into samples.
+"""The armature driver: one reader per hub that turns bytes into samples.
 
     with Driver("/dev/ttyACM0") as driver:          # or a Transport, or a transport factory
         sample = driver.latest()                     # never blocks; None before the first one
         for sample in driver.samples(timeout=1.0):   # every sample, in order
             ...
 
-All reading happens on the reader thread: the handshake (PROTOCOL.md section 3), topology
-assembly (section 5), the stream, PING clock synchronisation, and reconnecting after the
-device goes away (found again by its USB serial number, since the port name may change).
-The application thread only reads `latest()`, iterates `samples()`, drains `events` and sends
+All reading happens on the reader: the handshake (PROTOCOL.md section 3), topology assembly
+(section 5), the stream, PING clock synchronisation, and reconnecting after the device goes
+away (found again by its USB serial number, since the port name may change). The
+application thread only reads `latest()`, iterates `samples()`, drains `events` and sends
 commands (`set_rate`, `zero_calibrate`), which wait for the device's ACK.
+
+Where the reader runs. For a port the reader can open itself (a path, "hid:SERIAL", a
+`device.reader.PortProvider`) it runs in its own process (`device.reader`, Linux): a Driver
+there with reader="thread" reads everything available per wake-up, stamps it
+(time.monotonic_ns(), one clock for every process), decodes each read's samples in one batch
+and publishes them through a shared-memory ring; the consumer thread of this Driver drains
+the ring and calls the listeners. A GIL held here (a draw call) then delays the listeners,
+never the samples' `host_time_ns`. A reader process that dies is reported like an unplug
+(Disconnected, then Reconnected from a new reader process). For a Transport object or a
+factory (a replay, the tests' fakes), which cannot cross to another process, the reader is a
+thread of this process. The state machine below is the same code in both.
 
 Nothing the device sends can make the driver grow without bound or flood the host: `events`
 keeps the newest EVENT_QUEUE_MAX events (an application that never drains it loses the
@@ -30,9 +41,10 @@ and it keeps being called: one buggy listener neither stops the link nor the oth
 What the driver delivers is in `device.records` (`Sample`, `LinkStats`) and
 `device.events` (the events and their queue); its counters and clock sync are in
 `device.link_stats`. This module is the connection state machine (connect, handshake,
-stream, reconnect) and the reader loop around it; it is longer than 600 lines because that
-state is shared by the handshake and the frame handlers, which read clearer side by side than
-spread over modules that would all reach into one object.
+stream, reconnect) and the reader loop around it, plus the few hooks through which a reader
+process (device.reader.parent) sets that same state here; it is longer than 600 lines because
+that state is shared by the handshake, the frame handlers and those hooks, which read clearer
+side by side than spread over modules that would all reach into one object.
 """
 
 from __future__ import annotations
@@ -43,7 +55,10 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Iterator
-from typing import Any
+from dataclasses import replace
+from typing import Any, Literal
+
+import numpy as np
 
 from device.errors import (
     DeviceBusyError,
@@ -57,6 +72,7 @@ from device.errors import (
 )
 from device.events import (
     Connected,
+    DeviceEvent,
     DeviceLog,
     Disconnected,
     EventQueue,
@@ -91,12 +107,15 @@ from device.messages import (
     ZeroCalibrate,
     decode_message,
     decode_sample_fields,
+    decode_samples_of_layout,
     encode_message,
     message_type,
 )
-from device.records import LinkStats, Sample
+from device.reader.parent import ProcessReader, ReaderHooks, process_reader_available
+from device.reader.wire import PortProvider, ReaderConfig, ReaderState, Resume
+from device.records import LinkStats, Sample, SampleBatch
 from device.topology import Topology, TopologyAssembler
-from device.transport import Transport, TransportInfo
+from device.transport import SerialTransport, Transport, TransportInfo
 
 log = logging.getLogger("device.driver")
 
@@ -105,6 +124,12 @@ _TOPOLOGY_TYPES = (TopologyBegin, ModuleInfo, TopologyEnd)
 # Longest the reader leaves received bytes undecoded while decoding is paused (a frame's
 # update takes ~1 ms; the cap keeps the link alive if the pausing thread never resumes).
 PAUSE_MAX_S = 0.004
+# Bytes asked of the transport per wake-up: everything a serial port has buffered (a 1 kHz
+# stream of 31 channels is ~85 kB/s; after a stall the backlog is read in one go).
+READ_MAX_BYTES = 65536
+# From this many SAMPLEs in one read (a read after a pause, see read_interval_s) a batch sink
+# gets them through one vectorised decode rather than a loop over the frames.
+BATCH_DECODE_MIN = 8
 # How long START_STREAM is retried while the device answers BUSY (a topology scan), and how
 # often: the scan of a healthy armature ends within a few hundred milliseconds.
 BUSY_RETRY_S = 0.1
@@ -116,6 +141,15 @@ def _version_advice(device_major: int) -> str:
     return "update the hub's firmware (see firmware/README.md, 'Updating the firmware')"
 
 
+def _provider_factory(provider: PortProvider) -> Callable[[], Transport]:
+    """A transport factory for a PortProvider when the reader runs in a thread."""
+
+    def transport() -> Transport:
+        return SerialTransport(provider.lookup(), serial_number=provider.serial_number)
+
+    return transport
+
+
 # ---------------------------------------------------------------------------------------------
 # The driver
 
@@ -124,12 +158,27 @@ class Driver:
     """Reader thread, handshake, topology, samples, stats and reconnection for one hub.
 
     `source` is an unopened `Transport`, a callable returning a new unopened Transport (used
-    again for every reconnect), or a string for `discovery.open_transport` ("/dev/ttyACM0",
-    "hid:SERIAL"). Without a factory, reconnecting finds the hub again by the serial number
-    of its HELLO through `device.discovery`.
+    again for every reconnect), a string for `discovery.open_transport` ("/dev/ttyACM0",
+    "hid:SERIAL"), or a `device.reader.PortProvider` (a serial port looked up anew on every
+    connect, e.g. a simulator's pty). Without a factory, reconnecting finds the hub again by
+    the serial number of its HELLO through `device.discovery`.
 
-    Threads. The reader thread (started by `start()`) is the only one that reads the
-    transport, decodes, and writes the driver's state and counters; it calls the listeners.
+    Where the reader runs (`reader`). "process": in its own process (`device.reader`), which
+    reads, timestamps and decodes and hands the samples over through shared memory, so a GIL
+    held by this process (a draw call) delays neither their reading nor their `host_time_ns`;
+    a reader process that dies is reported like an unplug and replaced. "thread": a thread of
+    this process (what a Transport object or factory needs: it cannot cross to another
+    process). "auto" (default): "process" for a string or a PortProvider where the platform
+    has it (Linux), else "thread". Both run the same state machine below; in "process" the
+    reader process runs it in a Driver of its own with reader="thread".
+
+    `read_interval_s` (default 0: read as soon as bytes arrive): a pause after each read
+    while streaming, so that each wake-up handles several samples (less CPU per sample);
+    each sample is then stamped up to that much after it arrived.
+
+    Threads. The reader thread (started by `start()`; with reader="process" the consumer
+    thread that drains the reader process) is the only one that reads the transport (the
+    rings), decodes, and writes the driver's state and counters; it calls the listeners.
     Any thread may call, at the same time as the reader runs: `latest()`, `topology`,
     `hello`, `info`, `connected`, `error`, `stats()`, `clock_offset_ns` (each reads one
     reference or int, swapped in whole by the reader), `samples()`, `events.get*()`,
@@ -142,7 +191,7 @@ class Driver:
 
     def __init__(
         self,
-        source: Transport | Callable[[], Transport] | str,
+        source: Transport | Callable[[], Transport] | str | PortProvider,
         rate_hz: int = 1000,
         reconnect: bool = True,
         *,
@@ -153,6 +202,8 @@ class Driver:
         ping_interval_s: float = 1.0,
         silence_timeout_s: float | None = None,
         reconnect_timeout_s: float | None = None,
+        reader: Literal["auto", "thread", "process"] = "auto",
+        read_interval_s: float = 0.0,
     ) -> None:
         # First connection: the given transport, or one from the factory or the spec. Later
         # connections: the user's factory if there is one, else the hub found again by its
@@ -160,12 +211,18 @@ class Driver:
         self._spec: str | None = source if isinstance(source, str) else None
         self._factory: Callable[[], Transport] | None = None
         self._first: Transport | None = None
+        self._provider: PortProvider | None = None
         if isinstance(source, str):
             pass
+        elif isinstance(source, PortProvider):
+            self._provider = source
         elif callable(source) and not isinstance(source, Transport):
             self._factory = source
         else:
             self._first = source
+        self.placement = self._placement(reader)
+        if self._provider is not None and self.placement == "thread":
+            self._factory = _provider_factory(self._provider)
         self.rate_hz = int(rate_hz)
         self.reconnect = reconnect
         self.handshake_timeout_s = handshake_timeout_s
@@ -175,6 +232,9 @@ class Driver:
         self.ping_interval_s = ping_interval_s
         self._silence_timeout_s = silence_timeout_s
         self.reconnect_timeout_s = reconnect_timeout_s
+        # While streaming, the pause after each read (0: read as soon as bytes arrive). More
+        # samples per wake-up cost less CPU; each is stamped up to this much late.
+        self.read_interval_s = float(read_interval_s)
 
         # Bounded (EventQueue): the oldest events go when an application never drains it.
         self.events = EventQueue()
@@ -217,6 +277,44 @@ class Driver:
         self._topology_received = False
         self._decoding = threading.Event()  # cleared by pause_decoding()
         self._decoding.set()
+        # reader="process": the reader process and its consumer thread (None before start)
+        self._process: ProcessReader | None = None
+        self._settings: dict[str, float | None] = {
+            "handshake_timeout_s": handshake_timeout_s,
+            "hello_interval_s": hello_interval_s,
+            "topology_timeout_s": topology_timeout_s,
+            "command_timeout_s": command_timeout_s,
+            "ping_interval_s": ping_interval_s,
+            "silence_timeout_s": silence_timeout_s,
+            "reconnect_timeout_s": reconnect_timeout_s,
+            "read_interval_s": self.read_interval_s,
+        }
+        # Set by a reader process's publisher: each read's samples go there in one batch
+        # instead of one Sample per listener call (see set_batch_sink).
+        self._batch_sink: Callable[[SampleBatch], None] | None = None
+
+    def _placement(self, reader: str) -> Literal["thread", "process"]:
+        """Where the reader runs for `reader` ("auto", "thread", "process") and the source."""
+        if reader not in ("auto", "thread", "process"):
+            raise ValueError(f"reader must be 'auto', 'thread' or 'process', not {reader!r}")
+        portable = self._spec is not None or self._provider is not None
+        if reader == "thread":
+            return "thread"
+        if reader == "process" and not portable:
+            raise DeviceError(
+                "reader='process' needs a port the reader process can open itself (a path, "
+                "'hid:SERIAL' or a device.reader.PortProvider), not a Transport object or "
+                "factory; pass one of those, or use reader='thread'"
+            )
+        if portable and not process_reader_available():
+            if reader == "process":
+                raise DeviceError(
+                    "this platform cannot run the armature reader in its own process (it "
+                    "needs Linux's memfd_create); use reader='thread'"
+                )
+            log.info("armature reader: in a thread (no reader process on this platform)")
+            return "thread"
+        return "process" if portable else "thread"
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -225,13 +323,11 @@ class Driver:
 
         Raises what the first connection attempt raised (PortNotFoundError, PortBusyError,
         HandshakeError, ProtocolVersionError, ...)."""
-        if self._thread is not None:
+        if self._thread is not None or self._process is not None:
             return self
         self._stop.clear()
         self._ready.clear()
         self._error = None
-        self._thread = threading.Thread(target=self._run, name="armature-reader", daemon=True)
-        self._thread.start()
         limit = (
             timeout_s
             if timeout_s is not None
@@ -242,6 +338,10 @@ class Driver:
                 + 2.0
             )
         )
+        if self.placement == "process":
+            return self._start_process(limit + 5.0)  # + the reader process's start-up
+        self._thread = threading.Thread(target=self._run, name="armature-reader", daemon=True)
+        self._thread.start()
         if not self._ready.wait(limit):
             self.stop()
             raise HandshakeError(f"{self._describe()}: the armature did not start streaming")
@@ -251,9 +351,41 @@ class Driver:
             raise error
         return self
 
+    def resume(
+        self, hello: Hello | None, topology: Topology | None, last: Sample | None, lost_at_ns: int
+    ) -> None:
+        """Start the reader thread as if reconnecting after a loss at `lost_at_ns`
+        (time.monotonic_ns()) to the hub of `hello`, with `topology` in force and `last`
+        the last sample delivered: a reader process replacing one that died (see
+        device.reader). Does not wait; Reconnected follows the first sample."""
+        if self._thread is not None:
+            return
+        self._stop.clear()
+        self._error = None
+        self._hello = hello
+        self._topology = topology
+        self._latest = last
+        self._reconnect_gap = (lost_at_ns, last)
+        self._thread = threading.Thread(
+            target=self._run, args=(False,), name="armature-reader", daemon=True
+        )
+        self._thread.start()
+
+    @property
+    def finished(self) -> bool:
+        """True once the reader has given up for good (see `error`) or was stopped."""
+        if self._process is not None:
+            return self._error is not None
+        thread = self._thread
+        return thread is not None and not thread.is_alive()
+
     def stop(self) -> None:
-        """Stop streaming, join the reader thread and close the transport."""
+        """Stop streaming, join the reader thread and close the transport (with a reader
+        process: stop it, wait for it and free its shared memory)."""
         self._stop.set()
+        process, self._process = self._process, None
+        if process is not None:
+            process.stop()
         thread, self._thread = self._thread, None
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout=3.0)
@@ -264,6 +396,94 @@ class Driver:
 
     def __enter__(self) -> Driver:
         return self.start()
+
+    @property
+    def reader_pid(self) -> int | None:
+        """The reader process's id (reader="process", while running), else None."""
+        process = self._process
+        return None if process is None else process.pid
+
+    # -- reader="process": the parent's side ----------------------------------------------
+
+    def _start_process(self, limit_s: float) -> Driver:
+        config = ReaderConfig(
+            spec=self._spec,
+            serial_number=None if self._provider is None else self._provider.serial_number,
+            rate_hz=self.rate_hz,
+            reconnect=self.reconnect,
+            settings=dict(self._settings),
+            frames=bool(self._frame_listeners),
+        )
+        hooks = ReaderHooks(
+            deliver_sample=self._deliver_sample,
+            deliver_frame=self._deliver_frame,
+            adopt_state=self._adopt_state,
+            put_event=self._put_forwarded_event,
+            lost=self._reader_lost,
+            ended=self._reader_ended,
+            resume_state=self._resume_state,
+            decoding=self._decoding,
+            pause_max_s=PAUSE_MAX_S,
+        )
+        process = ProcessReader(config, self._provider, hooks)
+        self._process = process
+        try:
+            process.start(limit_s)
+        except DisconnectedError as exc:
+            self.stop()
+            raise HandshakeError(
+                f"{self._describe()}: the armature did not start streaming: {exc}"
+            ) from None
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def _adopt_state(self, state: ReaderState) -> None:
+        """Consumer thread: the reader process's state, each reference swapped in whole."""
+        self._info = state.info
+        self._hello = state.hello
+        if state.topology is not None and state.topology is not self._topology:
+            with self._topology_cond:
+                self._topology = state.topology
+                self._topology_cond.notify_all()
+        self._connected = state.connected
+
+    def _put_forwarded_event(self, event: DeviceEvent) -> None:
+        """Consumer thread: an event of the reader process (its LOG lines are logged here,
+        where the application's logging is set up)."""
+        if isinstance(event, DeviceLog):
+            log.log(10 + 10 * event.level, "armature: %s", event.text)
+        elif isinstance(event, Disconnected):  # should the reader process die meanwhile,
+            self._reconnect_gap = (time.monotonic_ns(), self._latest)  # its successor's gap
+        elif isinstance(event, Connected | Reconnected):
+            self._reconnect_gap = None
+        self.events.put(event)
+
+    def _reader_lost(self, reason: str) -> None:
+        """Consumer thread: the reader process died; reported like an unplug."""
+        if self._connected:
+            self._connected = False
+            self._reconnect_gap = (time.monotonic_ns(), self._latest)
+            self.events.put(Disconnected(reason))
+        log.warning("armature: %s; starting a new reader process", reason)
+
+    def _reader_ended(self, error: BaseException | None) -> None:
+        """Consumer thread: the reader process gave up for good."""
+        self._error = error or DisconnectedError(f"{self._describe()}: the armature reader ended")
+        self._connected = False
+
+    def _resume_state(self) -> Resume:
+        latest = self._latest
+        gap = self._reconnect_gap
+        return Resume(
+            hello=self._hello,
+            topology=self._topology,
+            last_sample=None
+            if latest is None
+            else (latest.sequence, latest.device_time_us, latest.host_time_ns),
+            lost_at_ns=time.monotonic_ns() if gap is None else gap[0],
+        )
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
@@ -324,10 +544,23 @@ class Driver:
     def add_frame_listener(self, fn: Callable[[bytes, int], None]) -> None:
         with self._listener_lock:
             self._frame_listeners = [*self._frame_listeners, fn]
+        process = self._process
+        if process is not None:
+            process.set_frames(True)  # the reader process copies frames only when wanted
 
     def remove_frame_listener(self, fn: Callable[[bytes, int], None]) -> None:
         with self._listener_lock:
             self._frame_listeners = [f for f in self._frame_listeners if f is not fn]
+            wanted = bool(self._frame_listeners)
+        process = self._process
+        if process is not None:
+            process.set_frames(wanted)
+
+    def set_batch_sink(self, sink: Callable[[SampleBatch], None] | None) -> None:
+        """Deliver each read's samples to `sink(SampleBatch)` (on the reader thread) instead of
+        building one Sample per sample for the listeners and `samples()` (`latest()` is still
+        kept): a reader process publishing into shared memory. Set before start()."""
+        self._batch_sink = sink
 
     def pause_decoding(self) -> None:
         """Until resume_decoding() (at most PAUSE_MAX_S), the reader thread stamps the bytes it
@@ -342,7 +575,19 @@ class Driver:
         self._decoding.set()
 
     def stats(self) -> LinkStats:
-        """The link's counters now (any thread)."""
+        """The link's counters now (any thread). With a reader process: its counters (a
+        round trip of a fraction of a millisecond), with this process's listener errors and
+        events dropped, and the ring overflow and reader restarts."""
+        process = self._process
+        if process is not None:
+            remote = process.stats()
+            if remote is not None:
+                return replace(
+                    remote,
+                    connected=self._connected,
+                    listener_errors=remote.listener_errors + self._counters.listener_errors,
+                    events_dropped=self.events.dropped,
+                )
         topology = self._topology
         return self._counters.snapshot(
             decoder=self._decoder,
@@ -358,12 +603,20 @@ class Driver:
         """Device clock minus host clock (ns) from the fastest recent PING round trip, None
         before the first PONG: a sample's device time maps to host time as
         `device_time_us * 1000 - clock_offset_ns`."""
+        process = self._process
+        if process is not None:
+            return process.clock_offset_ns
         return self._clock.offset_ns
 
     # -- commands (any thread) ---------------------------------------------------------------
 
     def set_rate(self, rate_hz: int) -> None:
         """Change the stream rate; raises DeviceError if the device refuses or does not ACK."""
+        process = self._process
+        if process is not None:
+            process.call("set_rate", (int(rate_hz),), self.command_timeout_s + 2.0)
+            self.rate_hz = int(rate_hz)
+            return
         status = self._command(SetRate(token=self._token(), rate_hz=int(rate_hz)))
         if status == AckStatus.BAD_ARGUMENT:
             top = self._hello.max_rate_hz if self._hello else "?"
@@ -380,13 +633,18 @@ class Driver:
         Waits for the ACK and then (if `wait_topology`) for the topology of the new generation
         the device sends with the new calibration; returns the topology in use afterwards."""
         before = self._topology
-        status = self._command(ZeroCalibrate(token=self._token(), module_id=int(module_id)))
-        if status == AckStatus.UNKNOWN_MODULE:
-            raise DeviceError(
-                f"{self._describe()}: no module 0x{module_id:08X} on the armature; "
-                "`rig monitor` lists the module ids"
-            )
-        self._check_status(status, "ZERO_CALIBRATE")
+        process = self._process
+        if process is not None:
+            args = (int(module_id), False)  # the new topology is waited for here
+            process.call("zero_calibrate", args, self.command_timeout_s + 2.0)
+        else:
+            status = self._command(ZeroCalibrate(token=self._token(), module_id=int(module_id)))
+            if status == AckStatus.UNKNOWN_MODULE:
+                raise DeviceError(
+                    f"{self._describe()}: no module 0x{module_id:08X} on the armature; "
+                    "`rig monitor` lists the module ids"
+                )
+            self._check_status(status, "ZERO_CALIBRATE")
         if wait_topology:
             deadline = time.monotonic() + self.topology_timeout_s
             with self._topology_cond:
@@ -395,6 +653,10 @@ class Driver:
         return self._topology  # type: ignore[return-value]
 
     def request_topology(self) -> None:
+        process = self._process
+        if process is not None:
+            process.call("request_topology", (), self.command_timeout_s + 2.0)
+            return
         self._send(RequestTopology(token=self._token()))
 
     # -- internals: sending ------------------------------------------------------------------
@@ -449,8 +711,7 @@ class Driver:
 
     # -- internals: the reader thread --------------------------------------------------------
 
-    def _run(self) -> None:
-        first = True
+    def _run(self, first: bool = True) -> None:
         while not self._stop.is_set():
             try:
                 self._connect(first)
@@ -584,7 +845,7 @@ class Driver:
         transport = self._transport
         if transport is None:
             raise DisconnectedError(f"{self._describe()}: not connected")
-        data = transport.read(4096, timeout_s)
+        data = transport.read(READ_MAX_BYTES, timeout_s)
         if not data:
             return
         now = time.monotonic_ns()
@@ -594,6 +855,10 @@ class Driver:
             decoding.wait(PAUSE_MAX_S)  # releases the GIL at once: see pause_decoding
         payloads = self._decoder.feed(data)
         if not payloads:
+            return
+        sink = self._batch_sink
+        if sink is not None:
+            self._handle_batched(payloads, now, sink)
             return
         frame_listeners = self._frame_listeners
         for payload in payloads:
@@ -608,6 +873,25 @@ class Driver:
                 self._on_sample(payload, now)
             else:
                 self._on_message(payload, now)
+
+    def _handle_batched(
+        self, payloads: list[bytes], now: int, sink: Callable[[SampleBatch], None]
+    ) -> None:
+        """`_pump` with a batch sink: frames to the frame listeners, then each run of SAMPLEs
+        between other messages as one batch, the others in order between them."""
+        for payload in payloads:
+            self._deliver_frame(payload, now)
+        run: list[bytes] = []
+        for payload in payloads:
+            if payload[0] == _SAMPLE:
+                run.append(payload)
+                continue
+            if run:
+                self._on_sample_batch(run, now, sink)
+                run = []
+            self._on_message(payload, now)
+        if run:
+            self._on_sample_batch(run, now, sink)
 
     def _listener_failed(self, fn: object, kind: str) -> None:
         """A listener raised (called in its `except`): count it, log its first traceback."""
@@ -773,8 +1057,11 @@ class Driver:
     def _stream(self) -> None:
         silence = self._silence_limit_ns()
         self._last_rx_ns = time.monotonic_ns()
+        interval = self.read_interval_s
         while not self._stop.is_set():
             self._pump(0.05)
+            if interval > 0.0:
+                self._stop.wait(interval)  # let a few samples gather: see read_interval_s
             now = time.monotonic_ns()
             if now >= self._next_ping_ns:
                 self._send_ping()
@@ -786,18 +1073,30 @@ class Driver:
 
     # -- internals: handling frames ----------------------------------------------------------
 
-    def _on_sample(self, payload: bytes, host_ns: int) -> None:
+    def _accept_sample(
+        self, payload: bytes
+    ) -> tuple[Topology, tuple[int, int, int, int, np.ndarray, np.ndarray]] | None:
+        """(the topology, the decoded fields) of a SAMPLE of the topology in force, else None
+        with it counted (malformed: `protocol_errors`; another layout: `stale`)."""
         counters = self._counters
         try:
-            seq, t_us, gen, flags, counts, faults = decode_sample_fields(payload)
+            fields = decode_sample_fields(payload)
         except ProtocolError:
             counters.protocol_errors += 1
-            return
+            return None
+        gen, counts = fields[2], fields[4]
         topology = self._topology
         if topology is None or gen != topology.generation or len(counts) != topology.channel_count:
             counters.stale += 1
             counters.stale_layout = (gen, len(counts))  # one reference assignment: stats()
+            return None
+        return topology, fields
+
+    def _on_sample(self, payload: bytes, host_ns: int) -> None:
+        accepted = self._accept_sample(payload)
+        if accepted is None:
             return
+        topology, (seq, t_us, gen, flags, counts, faults) = accepted
         angles = topology.counts_to_radians(counts)
         angles.flags.writeable = False  # a Sample is shared between threads: read-only
         faults.flags.writeable = False  # (counts is a view of the immutable payload)
@@ -811,10 +1110,110 @@ class Driver:
             faults=faults,
             flags=flags,
         )
-        if counters.count_sample(seq, t_us, host_ns, self.rate_hz):
+        if self._counters.count_sample(seq, t_us, host_ns, self.rate_hz):
             self._next_ping_ns = 0  # the device clock stepped back: the stream loop pings now
         if self._reconnect_gap is not None:
             self._report_reconnect_gap(sample)
+        self._deliver_sample(sample)
+
+    def _on_sample_batch(
+        self, payloads: list[bytes], host_ns: int, sink: Callable[[SampleBatch], None]
+    ) -> None:
+        """The SAMPLEs of one read, for the batch sink: the same checks and counters as
+        `_on_sample`, one counts_to_radians over (N, C), one Sample (the newest, `latest`)."""
+        topology = self._topology
+        if topology is not None and len(payloads) >= BATCH_DECODE_MIN:
+            batch = self._decode_many(payloads, topology, host_ns)
+        else:
+            batch = self._decode_few(payloads, host_ns)
+        if batch is None:
+            return
+        if self._reconnect_gap is not None:
+            self._report_reconnect_gap(self._batch_sample(batch, 0))
+        self._latest = self._batch_sample(batch, -1)
+        sink(batch)
+
+    def _decode_few(self, payloads: list[bytes], host_ns: int) -> SampleBatch | None:
+        """A few SAMPLEs (one, mostly): decoded one by one, converted together."""
+        rows = []
+        topology: Topology | None = None
+        count = self._counters.count_sample
+        rate = self.rate_hz
+        for payload in payloads:
+            accepted = self._accept_sample(payload)
+            if accepted is None:
+                continue
+            topology, fields = accepted
+            rows.append(fields)
+            if count(fields[0], fields[1], host_ns, rate):
+                self._next_ping_ns = 0
+        if topology is None:
+            return None
+        if len(rows) == 1:
+            counts = rows[0][4][None]
+            faults = rows[0][5][None]
+        else:
+            counts = np.stack([r[4] for r in rows])
+            faults = np.stack([r[5] for r in rows])
+        return SampleBatch(
+            host_time_ns=host_ns,
+            topology_generation=topology.generation,
+            sequence=[r[0] for r in rows],
+            device_time_us=[r[1] for r in rows],
+            flags=[r[3] for r in rows],
+            counts=counts,
+            angles=topology.counts_to_radians(counts),
+            faults=faults,
+        )
+
+    def _decode_many(
+        self, payloads: list[bytes], topology: Topology, host_ns: int
+    ) -> SampleBatch | None:
+        """Many SAMPLEs (a read after a pause): one vectorised decode of those that fit the
+        topology (`decode_samples_of_layout`: the rules of `_accept_sample`); the others are
+        passed to `_accept_sample` one by one, which counts why they were refused."""
+        arrays = decode_samples_of_layout(payloads, topology.channel_count, topology.generation)
+        if len(arrays) < len(payloads):
+            kept = set(arrays.index.tolist())
+            for k, payload in enumerate(payloads):
+                if k not in kept:
+                    self._accept_sample(payload)
+        if not len(arrays):
+            return None
+        sequence = arrays.sequence.tolist()
+        device_time_us = arrays.device_time_us.tolist()
+        count = self._counters.count_sample
+        rate = self.rate_hz
+        for seq, t_us in zip(sequence, device_time_us, strict=True):
+            if count(seq, t_us, host_ns, rate):
+                self._next_ping_ns = 0
+        return SampleBatch(
+            host_time_ns=host_ns,
+            topology_generation=topology.generation,
+            sequence=sequence,
+            device_time_us=device_time_us,
+            flags=arrays.flags.tolist(),
+            counts=arrays.counts,
+            angles=topology.counts_to_radians(arrays.counts),
+            faults=arrays.faults,
+        )
+
+    @staticmethod
+    def _batch_sample(batch: SampleBatch, k: int) -> Sample:
+        return Sample(
+            sequence=batch.sequence[k],
+            device_time_us=batch.device_time_us[k],
+            host_time_ns=batch.host_time_ns,
+            topology_generation=batch.topology_generation,
+            counts=batch.counts[k],
+            angles=batch.angles[k],
+            faults=batch.faults[k],
+            flags=batch.flags[k],
+        )
+
+    def _deliver_sample(self, sample: Sample) -> None:
+        """Reader (or consumer) thread: `sample` becomes `latest()`, goes to every
+        `samples()` iterator and every sample listener."""
         self._latest = sample
         for q in self._subscribers:
             if q.qsize() < 100_000:
@@ -824,6 +1223,14 @@ class Driver:
                 fn(sample)
             except Exception:  # noqa: BLE001  a listener bug must not stop the link
                 self._listener_failed(fn, "sample")
+
+    def _deliver_frame(self, payload: bytes, host_ns: int) -> None:
+        """Reader (or consumer) thread: one raw frame to every frame listener."""
+        for fn in self._frame_listeners:
+            try:
+                fn(payload, host_ns)
+            except Exception:  # noqa: BLE001  a listener bug must not stop the link
+                self._listener_failed(fn, "frame")
 
     def _report_reconnect_gap(self, sample: Sample) -> None:
         lost_at_ns, before = self._reconnect_gap  # type: ignore[misc]

@@ -169,7 +169,10 @@ class FrameBatch:
 
 
 _EMPTY_BATCH = FrameBatch(np.zeros(0, np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64))
-_BATCH_MIN_FRAMES = 8  # below this many delimiters per feed the scalar loop is faster
+# Below this many delimiters per feed the scalar loop is faster (measured with bench_link's
+# frames: ~100 for 31 channels; frames of 255+ bytes, decoded one by one either way, never
+# gain from the vectorised path).
+_BATCH_MIN_FRAMES = 128
 _WALK_STEPS = 48  # COBS code-chain steps done vectorised; longer chains finish in Python
 
 
@@ -217,7 +220,7 @@ class FrameDecoder:
         data = bytes(data)
         if self._partial:
             data = self._partial + data
-        if data.count(0, 0, 4096) >= _BATCH_MIN_FRAMES:
+        if data.count(0) >= _BATCH_MIN_FRAMES:
             return self._feed_vectorised(data).payloads()
         return self._feed_scalar(data)
 

@@ -1,6 +1,7 @@
-"""What the driver delivers: `Sample` (one SAMPLE, decoded) and `LinkStats` (its counters).
+"""What the driver delivers: `Sample` (one SAMPLE, decoded), `SampleBatch` (the samples of
+one read, for a reader that publishes them in bulk) and `LinkStats` (its counters).
 
-Both are frozen and keyword-only. A Sample's arrays are read-only, so one Sample object can be
+All are frozen and keyword-only. A Sample's arrays are read-only, so one Sample object can be
 handed from the reader thread to any number of threads without a copy.
 """
 
@@ -62,6 +63,35 @@ _set_flags = Sample.__dict__["flags"].__set__
 
 
 @dataclass(frozen=True, kw_only=True)
+class SampleBatch:
+    """The samples of one read that fit the topology in force, in order, all received at
+    `host_time_ns` (time.monotonic_ns()): sequence, device_time_us, flags (N,) Python ints;
+    counts (N, C) uint16, angles (N, C) float64 radians, faults (N, C) bool."""
+
+    host_time_ns: int
+    topology_generation: int
+    sequence: list[int]
+    device_time_us: list[int]
+    flags: list[int]
+    counts: np.ndarray
+    angles: np.ndarray
+    faults: np.ndarray
+
+    def tail(self, n: int) -> SampleBatch:
+        """The last `n` samples."""
+        return SampleBatch(
+            host_time_ns=self.host_time_ns,
+            topology_generation=self.topology_generation,
+            sequence=self.sequence[-n:],
+            device_time_us=self.device_time_us[-n:],
+            flags=self.flags[-n:],
+            counts=self.counts[-n:],
+            angles=self.angles[-n:],
+            faults=self.faults[-n:],
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
 class LinkStats:
     """Counters since the driver started; rate and latency over the recent window."""
 
@@ -89,6 +119,11 @@ class LinkStats:
     stale_generation: int | None = None
     stale_channels: int | None = None
     listener_errors: int = 0  # exceptions raised by sample or frame listeners (each counted)
+    # a reader in its own process: samples and frames overwritten in its shared-memory rings
+    # before this process read them (it fell more than the ring behind), and how many times
+    # the reader process died and was replaced
+    ring_overflow: int = 0
+    reader_restarts: int = 0
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -114,4 +149,6 @@ class LinkStats:
             "stale_generation": self.stale_generation,
             "stale_channels": self.stale_channels,
             "listener_errors": self.listener_errors,
+            "ring_overflow": self.ring_overflow,
+            "reader_restarts": self.reader_restarts,
         }

@@ -35,6 +35,26 @@ INTERPOLATIONS = ("STEP", "LINEAR", "CUBICSPLINE")
 _WIDTH = {"translation": 3, "rotation": 4, "scale": 3}
 
 
+def hemisphere_signs(
+    unit: np.ndarray, before: tuple[np.ndarray, np.ndarray] | None = None
+) -> np.ndarray:
+    """Signs (T, J) of +-1.0 that put each of the unit quaternions `unit` (T, J, 4) on the
+    hemisphere of the joint's one in the frame before, so LINEAR playback never flips the long
+    way. `before`: the frame before the first, as (its unit quaternions (J, 4), their signs
+    (J,)), for frames taken in blocks (the same signs as one call over all of them); None:
+    the first frame keeps its sign."""
+    if before is None:
+        flip = np.sum(unit[1:] * unit[:-1], axis=-1) < 0
+        start = np.ones((1, unit.shape[1]))  # the first frame's own sign
+    else:
+        unit_before, sign_before = before
+        flip = np.sum(unit * np.concatenate([unit_before[None], unit[:-1]]), axis=-1) < 0
+        start = np.asarray(sign_before, dtype=np.float64)[None]  # the frame before's, dropped
+    # a product of signs is exact, so blocks multiply out to the signs of one whole call
+    signs = np.cumprod(np.concatenate([start, np.where(flip, -1.0, 1.0)]), axis=0)
+    return signs if before is None else signs[1:]
+
+
 @dataclass(frozen=True, eq=False)
 class Channel:
     """One animated path of one joint.
@@ -305,10 +325,7 @@ class Animation:
             raise RigError(f"animation {name!r}: {len(keys)} joint names for {j_count} columns")
         times = np.arange(t_count, dtype=np.float64) / fps
         rotations = quat_normalize(rotations)
-        # neighbouring keys on the same hemisphere so LINEAR playback never flips the long way
-        flip = np.sum(rotations[1:] * rotations[:-1], axis=-1) < 0
-        sign = np.concatenate([np.ones((1, j_count)), np.cumprod(np.where(flip, -1.0, 1.0), 0)])
-        rotations = rotations * sign[..., None]
+        rotations = rotations * hemisphere_signs(rotations)[..., None]
         channels = [
             Channel(keys[j], "rotation", times, rotations[:, j], interpolation)
             for j in range(j_count)

@@ -32,6 +32,8 @@ from typing import Any
 # Order is the order in `rig --help`.
 COMMANDS: dict[str, str] = {
     "view": "rig.commands.view",
+    "stream": "rig.commands.stream",
+    "blender-addon": "rig.commands.blender_addon",
     "devices": "rig.commands.devices",
     "monitor": "rig.commands.monitor",
     "sim": "rig.commands.sim",
@@ -43,6 +45,7 @@ COMMANDS: dict[str, str] = {
     "pose": "rig.commands.pose",
     "convert": "rig.commands.convert",
     "info": "rig.commands.info",
+    "library": "rig.commands.library",
 }
 
 

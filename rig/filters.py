@@ -11,6 +11,10 @@ so a puppet held still is smoothed hard (jitter of the encoders disappears) and 
 quickly follows with little lag. One filter instance covers every channel of a topology: its
 state is three (C,) arrays, and a step is a handful of numpy operations over them.
 
+A step is one compiled loop over the channels (`_step_rows`, rig.compiled: it runs on the
+driver's reader thread for every sample, and releases the GIL) when rig.compiled.ENABLED; the
+numpy step (`_step_numpy`) is the fallback and the reference it is tested against.
+
 Angles wrap at +-pi; the filter runs in unwrapped space (each new reading is placed within pi
 of the previous one), so a joint crossing the seam is not dragged the long way round. Outputs
 are wrapped back to [-pi, pi).
@@ -31,6 +35,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from rig import compiled
 
 TWO_PI = 2.0 * math.pi
 
@@ -90,6 +96,14 @@ class OneEuroFilter:
         self._out = np.zeros(channels)
         self._t_prev = 0.0
         self._started = False
+        if compiled.ENABLED:
+            # load the compiled step now (a filter is made per topology, off the reader's
+            # per-sample path), so the first sample does not compile
+            _step_rows(
+                self._raw.copy(), self._raw.copy(), self._raw.copy(), self._raw.copy(),
+                self.min_cutoff, self.beta, self.d_cutoff, 0.001, bool(self.wrap),
+                self._raw.copy(), bool(self.enabled),
+            )  # fmt: skip
 
     @property
     def started(self) -> bool:
@@ -116,6 +130,19 @@ class OneEuroFilter:
         if dt <= 0.0:
             return self._output(x)
         self._t_prev = t_s
+        if compiled.ENABLED:
+            _step_rows(
+                x, self._raw, self._x_hat, self._dx_hat,
+                self.min_cutoff, self.beta, self.d_cutoff, dt, bool(self.wrap),
+                self._out, bool(self.enabled),
+            )  # fmt: skip
+            return self._out
+        self._step_numpy(x, dt)
+        return self._output(x)
+
+    def _step_numpy(self, x: np.ndarray, dt: float) -> None:
+        """One filter step in numpy after dt > 0 seconds: the fallback, and the reference the
+        compiled `_step_rows` is tested against (the state arrays are updated in place)."""
         tmp = self._tmp
         if self.wrap:
             # place the reading within pi of the previous one (unwrapped space)
@@ -149,7 +176,6 @@ class OneEuroFilter:
             tmp *= TWO_PI
             self._raw -= tmp
             self._x_hat -= tmp
-        return self._output(x)
 
     def _output(self, x: np.ndarray) -> np.ndarray:
         if not self.enabled:
@@ -169,3 +195,47 @@ class OneEuroFilter:
     def speed(self) -> np.ndarray:
         """The filtered speed estimate (C,) rad/s."""
         return self._dx_hat.copy()
+
+
+@compiled.jit
+def _step_rows(
+    x: np.ndarray,
+    raw: np.ndarray,
+    x_hat: np.ndarray,
+    dx_hat: np.ndarray,
+    min_cutoff: np.ndarray,
+    beta: np.ndarray,
+    d_cutoff: np.ndarray,
+    dt: float,
+    wrap: bool,
+    out: np.ndarray,
+    enabled: bool,
+) -> None:
+    """Compiled One Euro step (the steps of `OneEuroFilter._step_numpy` then `_output`,
+    channel by channel): readings x (C,) radians after dt > 0 seconds update the filter's
+    state in place: raw (C,) the last reading and x_hat (C,) the value (unwrapped, radians),
+    dx_hat (C,) the speed (rad/s); min_cutoff (C,) Hz, beta (C,) s/rad, d_cutoff (C,) Hz
+    (any strides). out (C,): the output (x_hat wrapped to [-pi, pi) when wrap; x itself when
+    not enabled)."""
+    for i in range(x.shape[0]):
+        if wrap:  # place the reading within pi of the previous one (unwrapped space)
+            r = raw[i] + ((x[i] - raw[i] + np.pi) % TWO_PI - np.pi)
+        else:
+            r = x[i]
+        a = d_cutoff[i] * (TWO_PI * dt)
+        a /= 1.0 + a
+        dx = dx_hat[i] + ((r - x_hat[i]) / dt - dx_hat[i]) * a
+        a = (np.abs(dx) * beta[i] + min_cutoff[i]) * (TWO_PI * dt)
+        a /= 1.0 + a
+        xh = x_hat[i] + (r - x_hat[i]) * a
+        if wrap:  # keep the unwrapped state near zero (precision over many turns)
+            turns = np.rint(r * (1.0 / TWO_PI)) * TWO_PI
+            r -= turns
+            xh -= turns
+        raw[i], x_hat[i], dx_hat[i] = r, xh, dx
+        if not enabled:
+            out[i] = x[i]
+        elif wrap:  # as wrap_angle
+            out[i] = (xh + np.pi) % TWO_PI - np.pi
+        else:
+            out[i] = xh

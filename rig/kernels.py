@@ -17,15 +17,23 @@ is the reference for FK. What makes a kernel fast, and what a caller must respec
   q p^T (N, 16) with a constant table rather than a dozen elementwise calls.
 - `out=` buffers, which may be strided views (e.g. world[:, :3, :3]).
 
+Compiled: `fk`, `palette` and `palette_dq` run numba loops (`fk_rows`, `palette_rows`,
+`palette_dq_rows`; rig.compiled: nogil, cached to disk, loaded by `warm()`) when
+rig.compiled.ENABLED: one call per frame instead of a few numpy calls per depth level (30x
+less at 20 joints, see bench/bench_fk.py). Their numpy versions (`fk_numpy`,
+`palette_dq_numpy`, np.matmul) are the fallback and what tests/rig/test_compiled.py compares
+them with.
+
 Thread safety: the functions are stateless and an `FKPlan` is read-only (share it between
 threads); an `FKScratch` is the buffers of one `fk` call at a time (one per thread).
 
-Layer: below rig.skeleton and above rig.transforms (ARCHITECTURE.md): it imports numpy and
-rig.transforms only (its product table is read off rig.transforms.quat_mul, so the convention
+Layer: below rig.skeleton and above rig.transforms (ARCHITECTURE.md): it imports numpy,
+rig.compiled and rig.transforms only (its product table is read off rig.transforms.quat_mul, so the convention
 is stated once). Why one flat module rather than rig/kinematics/: every kernel here serves
 several callers in different layers (the pipeline, the mapping, IK, skinning, the glTF
 loader), and none needs more than numpy, so one small module at the bottom is the home all of
-them can import.
+them can import. It is a little over 600 lines because each compiled kernel sits beside the
+numpy version it must agree with.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rig import compiled
 from rig.transforms import cross
 from rig.transforms import quat_mul as _reference_quat_mul
 
@@ -52,8 +61,14 @@ __all__ = [
     "fk_plan",
     "fk",
     "compose",
+    "fk_numpy",
+    "fk_rows",
     "palette",
+    "palette_rows",
     "palette_dq",
+    "palette_dq_numpy",
+    "palette_dq_rows",
+    "warm",
 ]
 
 # ----------------------------------------------------------------------------- constant tables
@@ -268,6 +283,9 @@ class FKPlan:
     scales      (P, 1, 3) rest scales of the slots (R @ diag(s)), or None when all are 1
     steps       the composition, one entry per depth level (or per joint of a level of one):
                 parents before children
+    order       (P,) the slots parents first (the steps' slots in turn): the compiled FK
+                composes one slot after the other in this order
+    scale_rows  (P, 3) the rest scales as rows (ones when `scales` is None)
     """
 
     joints: np.ndarray
@@ -275,6 +293,8 @@ class FKPlan:
     bases: np.ndarray
     scales: np.ndarray | None
     steps: tuple[tuple, ...]
+    order: np.ndarray
+    scale_rows: np.ndarray
 
     @property
     def num_slots(self) -> int:
@@ -343,6 +363,7 @@ def fk_plan(
     for k, d in enumerate(depth):
         levels[d].append(k)
     steps: list[tuple] = []
+    order = [k for level in levels for k in level]  # level by level: parents first
     for d, level in enumerate(levels):
         if d == 0:
             roots = [k for k in level if parent_row[k] < 0]
@@ -356,16 +377,20 @@ def fk_plan(
                 continue
         steps.append(_level_step(level, [parent_row[k] for k in level]))
     scales = None
+    scale_rows = np.ones((len(slots), 3))
     if rest_scales is not None:
         sc = np.asarray(rest_scales, dtype=np.float64)[slots]
         if not np.all(sc == 1.0):
             scales = _ro(sc[:, None, :].copy())
+            scale_rows[:] = sc
     return FKPlan(
         joints=_ro(np.array(slots, dtype=np.intp)),
         parent_row=_ro(np.array(parent_row, dtype=np.intp)),
         bases=_ro(np.array(bases, dtype=np.intp)),
         scales=scales,
         steps=tuple(steps),
+        order=_ro(np.array(order, dtype=np.intp)),
+        scale_rows=_ro(scale_rows),
     )
 
 
@@ -405,7 +430,23 @@ def fk(
     """Model-space transforms out (P + B, 4, 4) of the slots' local rotations local_q (P, 4)
     (unit quaternions) and translations local_t (P, 3) metres, with the plan's rest scales:
     out[k] = out[parent] @ T R S, rig.skeleton.forward_kinematics for one pose. out[P:] are
-    the bases' transforms (the caller writes them; none for a whole skeleton). Returns out."""
+    the bases' transforms (the caller writes them; none for a whole skeleton). Returns out.
+    Compiled (`fk_rows`) when rig.compiled.ENABLED: then `scratch` is not written."""
+    if compiled.ENABLED:
+        fk_rows(plan.order, plan.parent_row, plan.scale_rows, local_q, local_t, out)
+        return out
+    return fk_numpy(plan, local_q, local_t, out, scratch)
+
+
+def fk_numpy(
+    plan: FKPlan,
+    local_q: np.ndarray,
+    local_t: np.ndarray,
+    out: np.ndarray,
+    scratch: FKScratch,
+) -> np.ndarray:
+    """`fk` in numpy (one matmul per depth level): the fallback, and the reference the
+    compiled `fk_rows` is tested against. Writes scratch.local (the local transforms)."""
     local = scratch.local
     rot = quat_to_matrix(local_q, local[:, :3, :3])
     if plan.scales is not None:
@@ -414,20 +455,92 @@ def fk(
     return compose(plan, local, out)
 
 
+@compiled.jit
+def fk_rows(
+    order: np.ndarray,
+    parent_row: np.ndarray,
+    scale_rows: np.ndarray,
+    local_q: np.ndarray,
+    local_t: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Compiled FK, one slot after the other: for k in order (P,) (parents first),
+    out[k] = out[parent_row[k]] @ [R(local_q[k]) diag(scale_rows[k]) | local_t[k]], or that
+    local transform itself when parent_row[k] < 0. local_q (P, 4) unit quaternions (the
+    homogeneous rotation formula of `quat_to_matrix`), local_t (P, 3) metres, scale_rows
+    (P, 3), out (P + B, 4, 4) (rows P.. are the caller's bases)."""
+    r = np.empty((3, 4))
+    for idx in range(order.shape[0]):
+        k = order[idx]
+        x, y, z, w = local_q[k, 0], local_q[k, 1], local_q[k, 2], local_q[k, 3]
+        xx, yy, zz, ww = x * x, y * y, z * z, w * w
+        sx, sy, sz = scale_rows[k, 0], scale_rows[k, 1], scale_rows[k, 2]
+        r[0, 0] = (xx - yy - zz + ww) * sx
+        r[0, 1] = 2.0 * (x * y - z * w) * sy
+        r[0, 2] = 2.0 * (x * z + y * w) * sz
+        r[1, 0] = 2.0 * (x * y + z * w) * sx
+        r[1, 1] = (-xx + yy - zz + ww) * sy
+        r[1, 2] = 2.0 * (y * z - x * w) * sz
+        r[2, 0] = 2.0 * (x * z - y * w) * sx
+        r[2, 1] = 2.0 * (y * z + x * w) * sy
+        r[2, 2] = (-xx - yy + zz + ww) * sz
+        r[0, 3], r[1, 3], r[2, 3] = local_t[k, 0], local_t[k, 1], local_t[k, 2]
+        p = parent_row[k]
+        if p < 0:
+            for i in range(3):
+                for j in range(4):
+                    out[k, i, j] = r[i, j]
+            out[k, 3, 0], out[k, 3, 1], out[k, 3, 2], out[k, 3, 3] = 0.0, 0.0, 0.0, 1.0
+            continue
+        for i in range(4):
+            a0, a1, a2, a3 = out[p, i, 0], out[p, i, 1], out[p, i, 2], out[p, i, 3]
+            for j in range(3):
+                out[k, i, j] = a0 * r[0, j] + a1 * r[1, j] + a2 * r[2, j]
+            out[k, i, 3] = a0 * r[0, 3] + a1 * r[1, 3] + a2 * r[2, 3] + a3
+
+
 # ----------------------------------------------------------------------------- palettes
 
 
 def palette(world: np.ndarray, inverse_bind: np.ndarray, out: np.ndarray) -> np.ndarray:
     """Bone palette out (J, 4, 4) = world (J, 4, 4) @ inverse_bind (J, 4, 4):
-    rig.skeleton.skinning_palette into a buffer."""
+    rig.skeleton.skinning_palette into a buffer (compiled when rig.compiled.ENABLED)."""
+    if compiled.ENABLED:
+        palette_rows(world, inverse_bind, out)
+        return out
     return np.matmul(world, inverse_bind, out=out)
+
+
+@compiled.jit
+def palette_rows(world: np.ndarray, inverse_bind: np.ndarray, out: np.ndarray) -> None:
+    """Compiled `palette`: out[j] = world[j] @ inverse_bind[j], all (J, 4, 4) float64."""
+    for j in range(world.shape[0]):
+        for i in range(4):
+            a0, a1, a2, a3 = world[j, i, 0], world[j, i, 1], world[j, i, 2], world[j, i, 3]
+            for c in range(4):
+                out[j, i, c] = (
+                    a0 * inverse_bind[j, 0, c]
+                    + a1 * inverse_bind[j, 1, c]
+                    + a2 * inverse_bind[j, 2, c]
+                    + a3 * inverse_bind[j, 3, c]
+                )
 
 
 def palette_dq(m: np.ndarray, out: np.ndarray, scaled: bool = False) -> np.ndarray:
     """Rigid transforms m (J, 4, 4) -> unit dual quaternions out (J, 8), real (x, y, z, w) with
     w >= 0 then dual: rig.transforms.dq_from_matrix into a buffer. scaled=True: the rotation
     part may carry scale, divided out by its column norms first (as dq_from_matrix does;
-    scale is dropped); False: the columns are unit (a rigid palette). Returns out."""
+    scale is dropped); False: the columns are unit (a rigid palette). Returns out.
+    Compiled (`palette_dq_rows`) when rig.compiled.ENABLED."""
+    if compiled.ENABLED:
+        palette_dq_rows(m, out, scaled)
+        return out
+    return palette_dq_numpy(m, out, scaled)
+
+
+def palette_dq_numpy(m: np.ndarray, out: np.ndarray, scaled: bool = False) -> np.ndarray:
+    """`palette_dq` in numpy: the fallback, and the reference `palette_dq_rows` is tested
+    against."""
     r = m[:, :3, :3]
     if scaled:
         norms = np.sqrt(np.einsum("nij,nij->nj", r, r))
@@ -439,3 +552,66 @@ def palette_dq(m: np.ndarray, out: np.ndarray, scaled: bool = False) -> np.ndarr
     out[:, 4:7] = 0.5 * (w[:, None] * t + cross(t, v))
     out[:, 7] = -0.5 * np.einsum("ij,ij->i", t, v)
     return out
+
+
+@compiled.jit
+def palette_dq_rows(m: np.ndarray, out: np.ndarray, scaled: bool) -> None:
+    """Compiled `palette_dq`: m (J, 4, 4) float64 -> out (J, 8). Shepperd's method as
+    `matrix_to_quat` (the candidate of the largest of m00, m11, m22 and the trace; the first
+    on a tie), w >= 0; scaled: the columns of the rotation part divided by their norms."""
+    r = np.empty((3, 3))
+    for n in range(m.shape[0]):
+        for c in range(3):
+            norm = 1.0
+            if scaled:
+                norm = np.sqrt(m[n, 0, c] ** 2 + m[n, 1, c] ** 2 + m[n, 2, c] ** 2)
+                if norm == 0.0:
+                    norm = 1.0
+            for i in range(3):
+                r[i, c] = m[n, i, c] / norm
+        trace = r[0, 0] + r[1, 1] + r[2, 2]
+        pivot, best = 0, r[0, 0]
+        if r[1, 1] > best:
+            pivot, best = 1, r[1, 1]
+        if r[2, 2] > best:
+            pivot, best = 2, r[2, 2]
+        if trace > best:
+            pivot = 3
+        if pivot == 0:
+            x, y = 1.0 + 2.0 * r[0, 0] - trace, r[0, 1] + r[1, 0]
+            z, w = r[0, 2] + r[2, 0], r[2, 1] - r[1, 2]
+        elif pivot == 1:
+            x, y = r[0, 1] + r[1, 0], 1.0 + 2.0 * r[1, 1] - trace
+            z, w = r[1, 2] + r[2, 1], r[0, 2] - r[2, 0]
+        elif pivot == 2:
+            x, y = r[0, 2] + r[2, 0], r[1, 2] + r[2, 1]
+            z, w = 1.0 + 2.0 * r[2, 2] - trace, r[1, 0] - r[0, 1]
+        else:
+            x, y = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0]
+            z, w = r[1, 0] - r[0, 1], 1.0 + trace
+        scale = (-1.0 if w < 0.0 else 1.0) / np.sqrt(x * x + y * y + z * z + w * w)
+        x, y, z, w = x * scale, y * scale, z * scale, w * scale
+        out[n, 0], out[n, 1], out[n, 2], out[n, 3] = x, y, z, w
+        tx, ty, tz = m[n, 0, 3], m[n, 1, 3], m[n, 2, 3]
+        # dual = 0.5 (t, 0) q = 0.5 (w t + t x v, -t.v)
+        out[n, 4] = 0.5 * (w * tx + (ty * z - tz * y))
+        out[n, 5] = 0.5 * (w * ty + (tz * x - tx * z))
+        out[n, 6] = 0.5 * (w * tz + (tx * y - ty * x))
+        out[n, 7] = -0.5 * (tx * x + ty * y + tz * z)
+
+
+def warm() -> None:
+    """Load (or, the first time, compile) the compiled FK and palette kernels for the
+    float64 C-contiguous buffers the live loop passes, so its first frame does not compile.
+    Nothing to do for the numpy fallback."""
+    if not compiled.ENABLED:
+        return
+    plan = fk_plan([-1, 0])
+    world = np.empty((2, 4, 4))
+    q = np.zeros((2, 4))
+    q[:, 3] = 1.0
+    fk_rows(plan.order, plan.parent_row, plan.scale_rows, q, np.zeros((2, 3)), world)
+    bind = np.broadcast_to(np.eye(4), (2, 4, 4)).copy()
+    pal = np.empty((2, 4, 4))
+    palette_rows(world, bind, pal)
+    palette_dq_rows(pal, np.empty((2, 8)), False)

@@ -13,7 +13,12 @@ Shapes and units: joints (V, K) integer joint indices (K <= 8), weights (V, K) (
 normalized at build time; a vertex whose weights are all zero stays at its bind position),
 rest_positions (V, 3) metres, rest_normals (V, 3) unit. Everything per frame is float32.
 
-How it is fast (numpy only, one core; see bench/bench_skinning.py):
+Compiled: when rig.compiled.ENABLED (numba), one compiled loop per vertex
+(rig.skinning_compiled) does the sparse blend and the transform below in one pass, on the same
+CSR matrix; the numpy path described next is the fallback and the reference it is tested
+against. A skinner loads its compiled loop when it is built (not on the first frame).
+
+How the numpy path is fast (one core; see bench/bench_skinning.py):
 - The weights are one CSR matrix W (V x columns) built once. Per frame the palette becomes a
   small dense right-hand side (columns x 12 for LBS: the 3x4 matrix column by column; columns
   x 8 for DQS: the dual quaternions) and one sparse product gives every vertex's blended
@@ -49,8 +54,9 @@ try:  # private scipy module: the fast path only, see _check_sparse_kernel
 except ImportError:  # pragma: no cover - depends on the scipy release
     _sparsetools = None
 
-from rig import kernels
+from rig import compiled, kernels
 from rig.errors import RigError
+from rig.skinning_compiled import dqs_rows, lbs_rows
 
 __all__ = [
     "LinearBlendSkinner",
@@ -62,6 +68,7 @@ __all__ = [
 
 MAX_INFLUENCES = 8
 _CHUNK = 8192
+_NO_NORMALS = np.empty((0, 3), dtype=np.float32)  # the compiled loops' `normals` when skipped
 
 
 def _csr_matvecs(
@@ -303,6 +310,9 @@ class LinearBlendSkinner(_Skinner):
         self._o = np.empty((2, 3, c), dtype=np.float32)  # skinned positions, normals
         self._t = np.empty((2, 3, c), dtype=np.float32)
         self._s = np.empty(c, dtype=np.float32)
+        if compiled.ENABLED:  # load the compiled loop now, not on the first frame
+            self._skin(np.tile(np.eye(4, dtype=np.float32), (self.num_joints, 1, 1)),
+                       np.empty((v, 3), np.float32), np.empty((v, 3), np.float32))  # fmt: skip
 
     _what = "linear blend skinning"
 
@@ -311,6 +321,11 @@ class LinearBlendSkinner(_Skinner):
         rhs = self._rhs
         rhs[:-1] = palette[:, :3, :].transpose(0, 2, 1)
         rhs2 = rhs.reshape(-1, 12)
+        if compiled.ENABLED:
+            blend = self._blend
+            lbs_rows(blend.indptr, blend.indices, blend.data, rhs2, self._rest, positions,
+                     _NO_NORMALS if normals is None else normals, normals is not None)  # fmt: skip
+            return
         c = self._chunk
         for start in range(0, self.num_vertices, c):
             stop = min(start + c, self.num_vertices)
@@ -388,6 +403,9 @@ class DualQuaternionSkinner(_Skinner):
         self._o = np.empty((2, 3, c), dtype=np.float32)  # skinned positions, normals
         self._tr = np.empty((3, c), dtype=np.float32)
         self._s = np.empty((4, c), dtype=np.float32)
+        if compiled.ENABLED:  # load the compiled loop now, not on the first frame
+            self._skin(np.tile(np.eye(4), (self.num_joints, 1, 1)),
+                       np.empty((v, 3), np.float32), np.empty((v, 3), np.float32))  # fmt: skip
 
     @property
     def num_pairs(self) -> int:
@@ -400,6 +418,12 @@ class DualQuaternionSkinner(_Skinner):
         k = 1 if normals is None else 2  # rows of the stacked (position, normal) work
         dq = self._dq
         dq[:-1] = kernels.palette_dq(np.asarray(palette, dtype=np.float64), self._dq64, scaled=True)
+        if compiled.ENABLED:
+            blend = self._blend
+            dqs_rows(blend.indptr, blend.indices, blend.data, dq, self._pair_pivot,
+                     self._pair_joint, self._rhs, self._rest, positions,
+                     _NO_NORMALS if normals is None else normals, normals is not None)  # fmt: skip
+            return
         real = dq[:, :4]
         flip = np.einsum("ij,ij->i", real[self._pair_pivot], real[self._pair_joint]) < 0
         rhs = self._rhs

@@ -114,6 +114,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="where the R key saves takes (take-YYYYmmdd-HHMMSS.mcap; default: the current folder)",
     )
+    out = parser.add_argument_group("stream")
+    out.add_argument(
+        "--stream",
+        action="append",
+        default=[],
+        metavar="DEST",
+        help="also send each pose out, as `rig stream --to` does (repeatable): blender, "
+        "tcp://HOST:PORT, vmc, vmc://HOST:PORT",
+    )
+    out.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow a --stream address that is not this machine's loopback",
+    )
 
 
 def display_available() -> bool:
@@ -141,6 +155,14 @@ def run(args: argparse.Namespace) -> int:
             f"--mapping {args.mapping}: a mapping file maps a device; add --mock or --port PORT"
         )
 
+    destinations = []
+    if args.stream:
+        if not (args.mock or args.port):
+            raise RigError("--stream sends the device's poses: add --mock or --port PORT")
+        from rig.stream.destinations import parse_destinations
+
+        destinations = parse_destinations(args.stream, allow_remote=args.allow_remote)
+
     from rig.view.app import run_viewer
     from rig.view.cli_args import view_options
 
@@ -162,6 +184,13 @@ def run(args: argparse.Namespace) -> int:
                 fn()
             raise
         cleanup.append(finish_take)  # runs first: the take ends before the device closes
+        if destinations:
+            try:
+                on_frame = _streaming(source, destinations, args.fps or 60.0, on_frame, cleanup)
+            except BaseException:  # a taken port: the device and the take close again
+                for fn in reversed(cleanup):
+                    fn()
+                raise
     try:
         stats = run_viewer(
             character,
@@ -199,6 +228,40 @@ def _recorder(pipeline, folder: Path, announce):
             announce(f"take saved: {path}")
 
     return recorder, finish
+
+
+def _streaming(pipeline, destinations, rate_hz: float, on_frame, cleanup: list):
+    """The frame hook that sends each pose to `destinations` (rig.stream) before calling
+    `on_frame`; the sinks' clean-up goes into `cleanup`. The hook runs before each frame, so it
+    sends the previous frame's pose (the pipeline's last update): one frame behind the window.
+    """
+    import sys
+
+    from rig.stream.contracts import stream_pose
+    from rig.stream.destinations import open_sinks
+
+    sinks = open_sinks(destinations, pipeline.character, rate_hz)
+
+    def close() -> None:
+        for sink in sinks:
+            sink.close()
+            print(f"rig view: {sink.summary()}", file=sys.stderr)
+
+    cleanup.append(close)
+
+    def hook(i: int, viewer) -> None:
+        frame = pipeline.frame
+        if frame is not None:
+            pose = stream_pose(frame)
+            for sink in sinks:
+                sink.send(pose)
+                if i % 30 == 0:  # twice a second at 60 fps: clients come and go, drops
+                    for line in sink.report():
+                        viewer.notify(line)
+        if on_frame is not None:
+            on_frame(i, viewer)
+
+    return hook
 
 
 def _resolve_port(port: str | None) -> str | None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -319,11 +320,9 @@ def save_bvh(
     Root joints get 6 channels, other joints 3 unless their translation is animated; leaf
     joints named "*_end" become End Sites. BVH has no rest rotations: joints are re-expressed
     in frames aligned with the model axes at rest (so the file's rest pose is the skeleton's
-    and joint world positions are kept); scales are not written."""
+    and joint world positions are kept); scales are not written. `BvhWriter` writes the same
+    file frame block by frame block."""
     path = Path(path)
-    order = order.upper()
-    if len(order) != 3 or sorted(order) != ["X", "Y", "Z"]:
-        raise FormatError(f"{path}: BVH rotation order must be a permutation of XYZ, got {order!r}")
     if isinstance(motion, Animation):
         if fps is None:
             fps = _key_rate(motion) or 30.0
@@ -340,77 +339,199 @@ def save_bvh(
             if trans_in is None
             else np.asarray(trans_in, dtype=np.float64)
         )
-    t_count, j_count = rotations.shape[:2]
-    if j_count != skeleton.num_joints:
-        raise FormatError(
-            f"{path}: frames have {j_count} joints, the skeleton {skeleton.num_joints}"
-        )
-    # BVH has no rest rotations: express every joint in a frame that is model-axis aligned at
-    # rest (F'_j = F_j G_j^-1 with G_j the joint's rest world rotation), so that the file's rest
-    # pose is the skeleton's and world positions are unchanged:
-    # r'_j = G_p r_j G_j^-1, t'_j = G_p t_j.
-    rest_world = np.zeros((j_count, 4))
-    for j in range(j_count):
-        p = skeleton.parents[j]
-        r = skeleton.rest_rotations[j]
-        rest_world[j] = r if p < 0 else quat_mul(rest_world[p], r)
-    parent_q = np.where(
-        (skeleton.parents >= 0)[:, None],
-        rest_world[np.maximum(skeleton.parents, 0)],
-        [0, 0, 0, 1.0],
-    )
-    offsets = quat_rotate(parent_q, skeleton.rest_translations)
-    translations = quat_rotate(parent_q[None], translations)
-    rotations = quat_mul(quat_mul(parent_q[None], rotations), quat_conjugate(rest_world)[None])
-    size = max(float(np.abs(offsets).max(initial=0.0)), 1e-9)
-    moves = np.any(np.abs(translations - offsets[None]) > 1e-9 * size, axis=(0, 2))
-    euler = np.degrees(np.unwrap(quat_to_euler(rotations, order, intrinsic=True), axis=0))
-    rot_names = [f"{a}rotation" for a in order]
-    columns: list[np.ndarray] = []
-    out: list[str] = ["HIERARCHY"]
-
-    def fmt(v: float) -> str:
-        # 9 significant digits: a round trip well inside 1e-6 of the skeleton's size; plain
-        # decimals (no exponent), which every BVH reader parses.
-        s = f"{v:.9g}"
-        if "e" in s:
-            s = f"{v:.12f}".rstrip("0").rstrip(".")
-        return "0" if s in ("-0", "") else s
-
-    def write(j: int, depth: int) -> None:
-        pad = "\t" * depth
-        if _is_end_site(skeleton, j):
-            out.append(f"{pad}End Site")
-            out.append(pad + "{")
-            off = " ".join(fmt(v) for v in offsets[j])
-            out.append(f"{pad}\tOFFSET {off}")
-            out.append(pad + "}")
-            return
-        root = skeleton.parents[j] < 0
-        out.append(f"{pad}{'ROOT' if root else 'JOINT'} {skeleton.names[j]}")
-        out.append(pad + "{")
-        off = " ".join(fmt(v) for v in offsets[j])
-        out.append(f"{pad}\tOFFSET {off}")
-        if root or moves[j]:
-            out.append(f"{pad}\tCHANNELS 6 Xposition Yposition Zposition {' '.join(rot_names)}")
-            columns.append(translations[:, j])
-        else:
-            out.append(f"{pad}\tCHANNELS 3 {' '.join(rot_names)}")
-        columns.append(euler[:, j])
-        for c in skeleton.children(j):
-            write(c, depth + 1)
-        out.append(pad + "}")
-
-    for r in np.flatnonzero(skeleton.parents < 0):
-        write(int(r), 0)
-    data = np.concatenate(columns, axis=1) if columns else np.zeros((t_count, 0))
-    out.append("MOTION")
-    out.append(f"Frames: {t_count}")
-    out.append(f"Frame Time: {1.0 / fps:.8f}")
-    body = [" ".join(fmt(v) for v in row) for row in data]
+    frames = BvhFrames(path, skeleton, order)
+    frames.check(rotations)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(out + body) + "\n", encoding="utf-8")
+    with open(path, "w", encoding="utf-8", newline="\n") as file:
+        writer = BvhWriter(
+            file, frames, frames=len(rotations), fps=fps,
+            translated=frames.animated_translations(translations),
+        )  # fmt: skip
+        writer.write(translations, rotations)
     return path
+
+
+class BvhFrames:
+    """The joint frames of a skeleton in a BVH file, built once: BVH has no rest rotations, so
+    every joint is expressed in a frame that is model-axis aligned at rest (F'_j = F_j G_j^-1
+    with G_j the joint's rest world rotation), so that the file's rest pose is the skeleton's
+    and world positions are unchanged: r'_j = G_p r_j G_j^-1, t'_j = G_p t_j.
+
+    rest_world (J, 4) G_j; parent (J, 4) G_p (identity at roots); offsets (J, 3) metres, the
+    rest translations in the file's frames; order the rotation channel order ("ZYX": R = Rz
+    Ry Rx, intrinsic)."""
+
+    def __init__(self, path: Path, skeleton: Skeleton, order: str = "ZYX") -> None:
+        order = order.upper()
+        if len(order) != 3 or sorted(order) != ["X", "Y", "Z"]:
+            raise FormatError(
+                f"{path}: BVH rotation order must be a permutation of XYZ, got {order!r}"
+            )
+        self.path = path
+        self.skeleton = skeleton
+        self.order = order
+        j_count = skeleton.num_joints
+        rest_world = np.zeros((j_count, 4))
+        for j in range(j_count):
+            p = skeleton.parents[j]
+            r = skeleton.rest_rotations[j]
+            rest_world[j] = r if p < 0 else quat_mul(rest_world[p], r)
+        self.rest_world = rest_world
+        self.parent = np.where(
+            (skeleton.parents >= 0)[:, None],
+            rest_world[np.maximum(skeleton.parents, 0)],
+            [0, 0, 0, 1.0],
+        )
+        self.offsets = quat_rotate(self.parent, skeleton.rest_translations)
+
+    def check(self, rotations: np.ndarray) -> None:
+        """FormatError unless `rotations` is (T, J, 4) of this skeleton's J joints."""
+        j_count = rotations.shape[1] if rotations.ndim == 3 else -1
+        if j_count != self.skeleton.num_joints:
+            raise FormatError(
+                f"{self.path}: frames have {j_count} joints, the skeleton "
+                f"{self.skeleton.num_joints}"
+            )
+
+    def translations(self, local: np.ndarray) -> np.ndarray:
+        """Local translations (T, J, 3) -> the file's (T, J, 3)."""
+        return quat_rotate(self.parent[None], local)
+
+    def animated_translations(self, local: np.ndarray) -> np.ndarray:
+        """(J,) bool: the joints whose translation in the frames `local` (T, J, 3) leaves its
+        rest offset (they get position channels beside the roots')."""
+        size = max(float(np.abs(self.offsets).max(initial=0.0)), 1e-9)
+        moved = np.abs(self.translations(local) - self.offsets[None]) > 1e-9 * size
+        return np.any(moved, axis=(0, 2))
+
+    def euler_radians(self, rotations: np.ndarray) -> np.ndarray:
+        """Local rotations (T, J, 4) -> the file's Euler angles (T, J, 3) radians in
+        [-pi, pi], in channel order (not unwrapped)."""
+        r = quat_mul(quat_mul(self.parent[None], rotations), quat_conjugate(self.rest_world)[None])
+        return quat_to_euler(r, self.order, intrinsic=True)
+
+
+def _fmt(v: float) -> str:
+    # 9 significant digits: a round trip well inside 1e-6 of the skeleton's size; plain
+    # decimals (no exponent), which every BVH reader parses.
+    s = f"{v:.9g}"
+    if "e" in s:
+        s = f"{v:.12f}".rstrip("0").rstrip(".")
+    return "0" if s in ("-0", "") else s
+
+
+def _motion_lines(data: np.ndarray) -> str:
+    """Motion lines of `data` (n, K): each value as `_fmt` writes it, one line a row. The
+    values `f"{v:.9g}"` prints plainly (1e-4 <= |v| < 9e8: no exponent, no "-0") take the
+    fast way; zeros are "0"; the rest go through `_fmt`."""
+    n, width = data.shape
+    flat = data.ravel().tolist()  # Python floats format faster than numpy scalars
+    cells = [f"{v:.9g}" for v in flat]
+    size = np.abs(data.ravel())
+    for i in np.flatnonzero(~((size >= 1e-4) & (size < 9e8))).tolist():
+        v = flat[i]
+        cells[i] = "0" if v == 0 else _fmt(v)
+    return "".join(" ".join(cells[r * width : (r + 1) * width]) + "\n" for r in range(n))
+
+
+def unwrap_rows(
+    angles: np.ndarray, before: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """`np.unwrap(angles, axis=0)` (period 2 pi) of angles (T, ...) radians, taken in blocks:
+    `before` is the state the block before returned (None for the first), so the blocks give
+    the bytes of one call over all rows (the corrections are summed row after row, as
+    `np.cumsum` does). Returns (unwrapped (T, ...), the state for the next block: the last
+    row as given, the correction summed up to it)."""
+    period = 2.0 * np.pi
+    high, low = np.pi, -np.pi
+    rows = angles if before is None else np.concatenate([before[0][None], angles])
+    dd = np.diff(rows, axis=0)
+    ddmod = np.mod(dd - low, period) + low
+    # a step of exactly +pi stays +pi (np.unwrap's rule for the ambiguous boundary)
+    np.copyto(ddmod, high, where=(ddmod == low) & (dd > 0))
+    correction = ddmod - dd
+    np.copyto(correction, 0, where=abs(dd) < high)
+    out = np.array(angles, copy=True, dtype=np.float64)
+    if before is None:
+        summed = correction.cumsum(axis=0)
+        out[1:] = angles[1:] + summed
+        last = summed[-1] if len(summed) else np.zeros(angles.shape[1:])
+    else:
+        summed = np.concatenate([before[1][None], correction]).cumsum(axis=0)[1:]
+        out[:] = angles + summed
+        last = summed[-1] if len(summed) else before[1]
+    return out, (np.array(angles[-1]) if len(angles) else before[0], last)  # type: ignore[index]
+
+
+class BvhWriter:
+    """A BVH file written frame block by frame block onto an open text `file`: the
+    hierarchy and the MOTION header (`frames` frames at `fps`) now, the motion lines of
+    each `write(translations, rotations)` after it; the bytes are those of `save_bvh` of all
+    the frames at once (the Euler angles are unwrapped across blocks).
+
+    translated (J,) bool: joints that get position channels beside the roots (see
+    `BvhFrames.animated_translations`)."""
+
+    def __init__(
+        self,
+        file: TextIO,
+        joint_frames: BvhFrames,
+        *,
+        frames: int,
+        fps: float,
+        translated: np.ndarray,
+    ) -> None:
+        self._file = file
+        self._frames = joint_frames
+        skeleton = joint_frames.skeleton
+        offsets = joint_frames.offsets
+        rot_names = [f"{a}rotation" for a in joint_frames.order]
+        out: list[str] = ["HIERARCHY"]
+        # (joint, with its position) in file order: the columns of a motion line
+        self._columns: list[tuple[int, bool]] = []
+
+        def write(j: int, depth: int) -> None:
+            pad = "\t" * depth
+            off = " ".join(_fmt(v) for v in offsets[j])
+            if _is_end_site(skeleton, j):
+                out.extend([f"{pad}End Site", pad + "{", f"{pad}\tOFFSET {off}", pad + "}"])
+                return
+            root = skeleton.parents[j] < 0
+            out.append(f"{pad}{'ROOT' if root else 'JOINT'} {skeleton.names[j]}")
+            out.append(pad + "{")
+            out.append(f"{pad}\tOFFSET {off}")
+            positioned = bool(root or translated[j])
+            if positioned:
+                out.append(f"{pad}\tCHANNELS 6 Xposition Yposition Zposition {' '.join(rot_names)}")
+            else:
+                out.append(f"{pad}\tCHANNELS 3 {' '.join(rot_names)}")
+            self._columns.append((j, positioned))
+            for c in skeleton.children(j):
+                write(c, depth + 1)
+            out.append(pad + "}")
+
+        for r in np.flatnonzero(skeleton.parents < 0):
+            write(int(r), 0)
+        out += ["MOTION", f"Frames: {frames}", f"Frame Time: {1.0 / fps:.8f}"]
+        file.write("\n".join(out) + "\n")
+        self._unwrap: tuple[np.ndarray, np.ndarray] | None = None
+
+    def write(self, translations: np.ndarray, rotations: np.ndarray) -> None:
+        """The motion lines of n frames: local translations (n, J, 3) metres and rotations
+        (n, J, 4), the frames after those of the previous call."""
+        self._frames.check(rotations)
+        if not len(rotations):
+            return
+        moved = self._frames.translations(translations)
+        radians, self._unwrap = unwrap_rows(self._frames.euler_radians(rotations), self._unwrap)
+        euler = np.degrees(radians)
+        columns: list[np.ndarray] = []
+        for j, positioned in self._columns:
+            if positioned:
+                columns.append(moved[:, j])
+            columns.append(euler[:, j])
+        data = np.concatenate(columns, axis=1) if columns else np.zeros((len(rotations), 0))
+        self._file.write(_motion_lines(data))
 
 
 def _key_rate(anim: Animation) -> float | None:

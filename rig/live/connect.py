@@ -34,15 +34,16 @@ def open_device(
     """Open an armature: returns (started Driver, the simulator or None).
 
     spec: "mock" (the simulated humanoid running the real firmware under MicroPython, with
-    `motion`, behind a pty; `sim_kwargs` go to `SimulatedArmature`), a port path
+    `motion`, behind a pty; `sim_kwargs` go to `SimulatedArmature`; the driver's reader runs
+    in its own process, as for a port), a port path
     ("/dev/ttyACM0", "COM3"), "hid:SERIAL", "serial:SERIAL" or "sim:SERIAL" (an already
     running `rig sim`). Stop with `close_device(driver, sim)`."""
     from device.driver import Driver
 
     if spec == "mock":
         from device.errors import PortNotFoundError
+        from device.reader import PortProvider
         from device.sim import SimulatedArmature
-        from device.transport import SerialTransport
 
         kwargs = dict(sim_kwargs)
         if motion is not None:
@@ -51,15 +52,17 @@ def open_device(
         sim = SimulatedArmature(assembly="humanoid", **kwargs)
         sim.start()
 
-        def transport() -> SerialTransport:
-            # the pty path changes on every replug: ask the simulator each time
-            port = sim.port
-            if port is None:
+        def port() -> str:
+            # the pty path changes on every replug: ask the simulator each time (the driver's
+            # reader process asks through the driver, which calls this in this process)
+            path = sim.port
+            if path is None:
                 raise PortNotFoundError(f"simulated armature {sim.serial_number} is unplugged")
-            return SerialTransport(port, serial_number=sim.serial_number)
+            return path
 
         try:
-            driver = Driver(transport, rate_hz=rate_hz).start()
+            source = PortProvider(port, serial_number=sim.serial_number)
+            driver = Driver(source, rate_hz=rate_hz).start()
         except BaseException:
             close_device(None, sim)
             raise

@@ -35,6 +35,11 @@ class EventSource(Protocol):
         """The oldest event; raises `queue.Empty` when there is none."""
         ...
 
+    def empty(self) -> bool:
+        """True when there is no event (no lock: the frame loop asks every frame, and an
+        event put meanwhile is read at the next)."""
+        ...
+
 
 @runtime_checkable
 class LiveDriver(Protocol):
@@ -58,6 +63,14 @@ class LiveDriver(Protocol):
     @property
     def events(self) -> EventSource:
         """`Connected`, `TopologyChanged`, `Disconnected`, `Reconnected`, `DeviceLog`."""
+        ...
+
+    @property
+    def clock_offset_ns(self) -> int | None:
+        """The device clock minus the host's monotonic clock, in ns, from PING round trips
+        (`device.link_stats.ClockSync`): a sample was taken at host time
+        `device_time_us * 1000 - clock_offset_ns`. None until the first PING is answered
+        (and again after the device clock restarts)."""
         ...
 
     def latest(self) -> Sample | None:

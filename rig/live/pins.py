@@ -196,6 +196,8 @@ class PinSolver:
         self._rest_world = rest_world
         self._root = int(np.flatnonzero(skeleton.parents < 0)[0])
         self.plan: PinPlan | None = None
+        # the compiled FK and palettes load now, with the pipeline, not on its first frame
+        kernels.warm()
 
     def _fk(self, local: np.ndarray, t: np.ndarray, world: np.ndarray) -> np.ndarray:
         return kernels.fk(self._fk_plan, local, t, world, self._fk_scratch)

@@ -30,7 +30,7 @@ from rig.live.connect import open_device, sim_module_names
 from rig.live.frames import LiveFrame, PosedFrames
 from rig.live.pins import FLOOR, Pin, PinPlan, PinSolver, default_pins
 from rig.live.stage import SampleFaults, SampleStage
-from rig.live.status import STATS_INTERVAL_NS, LinkMonitor
+from rig.live.status import STATS_INTERVAL_NS, LinkMonitor, sample_taken_host_ns
 from rig.mapping import Mapping
 from rig.mapping_file import MappingOverrides, check_overrides, load_mapping_file
 from rig.skeleton import forward_kinematics
@@ -119,6 +119,10 @@ class LivePipeline:
         self._local = np.array(sk.rest_rotations, dtype=np.float64)
         self._mapped = np.array(sk.rest_rotations, dtype=np.float64)  # before IK
         self._translations = np.array(sk.rest_translations, dtype=np.float64)
+        # views made once, not per frame: the root's translation (floor grounding moves it)
+        # and its rest value (each pose starts from it)
+        self._root_translation = self._translations[self._root]
+        self._rest_root_translation = np.array(sk.rest_translations[self._root], np.float64)
         self._world = rest_world.copy()
         self._palette = np.zeros((j, 4, 4), dtype=np.float32)
         self._palette_dq = np.zeros((j, 8), dtype=np.float32)
@@ -300,7 +304,9 @@ class LivePipeline:
             return self._update(now_ns, driver)
         finally:
             driver.resume_decoding()
-            self._updated.set()  # the stats poller runs now, between updates
+            updated = self._updated
+            if not updated.is_set():  # set already (the poller is asleep): no lock taken
+                updated.set()  # the stats poller runs now, between updates
 
     def _update(self, now_ns: int | None, driver: LiveDriver | None) -> LiveFrame:
         now = time.monotonic_ns() if now_ns is None else int(now_ns)
@@ -329,17 +335,22 @@ class LivePipeline:
         if fault is not None:
             warnings = (f"{fault.count} samples failed in the live pipeline: {fault.first}",
                         *warnings)  # fmt: skip
+        shown = self._last_sample
+        taken_ns = None
+        if shown is not None and driver is not None:
+            # the offset now, not the sample's: it may have been estimated since (first PING)
+            taken_ns = sample_taken_host_ns(shown.device_time_us, driver.clock_offset_ns)
         status = self._monitor.status(
             now, self._topology, held_bones=self._held_names(),
             filter_enabled=self.filter_enabled, warnings=warnings, sensor_faults=self._faults,
-            sample_errors=0 if fault is None else fault.count,
+            sample_errors=0 if fault is None else fault.count, sample_taken_ns=taken_ns,
         )  # fmt: skip
         self._frame = LiveFrame(
             joint_world=self._world,
             palette=self._palette,
             palette_dq=self._palette_dq,
             local_rotations=self._local,
-            root_translation=self._translations[self._root],
+            root_translation=self._root_translation,
             sample=self._last_sample,
             raw_angles=self._raw,
             filtered_angles=self._filtered,
@@ -356,6 +367,8 @@ class LivePipeline:
 
     def _drain_events(self, driver: LiveDriver) -> None:
         events = driver.events
+        if events.empty():
+            return  # most frames: no lock, no queue.Empty raised and caught
         while True:
             try:
                 event = events.get_nowait()
@@ -440,7 +453,7 @@ class LivePipeline:
                 self._monitor.sample_used(None)
                 self._pose(palette=False)
             out.local_rotations[f] = self._local
-            out.root_translation[f] = self._translations[self._root]
+            out.root_translation[f] = self._root_translation
             out.filtered_angles[f] = self._filtered
         if every_sample:
             for i in range(stepped, n):
@@ -513,7 +526,7 @@ class LivePipeline:
         sk = self.skeleton
         local = self._local
         local[:] = self._mapped
-        self._translations[self._root] = sk.rest_translations[self._root]
+        self._root_translation[:] = self._rest_root_translation
         plan = self._pin_solver.layout(self.pins)
         if plan.empty:
             kernels.fk(sk.fk_plan, local, self._translations, self._world, self._fk_scratch)

@@ -29,10 +29,32 @@ if TYPE_CHECKING:
     from device.topology import Topology
     from rig.live.contracts import LiveDriver
 
-__all__ = ["STALL_S", "STATS_INTERVAL_NS", "LinkMonitor", "LinkState", "LiveStatus"]
+__all__ = [
+    "STALL_S",
+    "STATS_INTERVAL_NS",
+    "LinkMonitor",
+    "LinkState",
+    "LiveStatus",
+    "sample_taken_host_ns",
+]
 
 STALL_S = 0.5  # no new sample for this long while connected: "stalled"
 STATS_INTERVAL_NS = 250_000_000  # driver.stats() (percentiles) at most 4 times a second
+
+
+def sample_taken_host_ns(device_time_us: int, clock_offset_ns: int | None) -> int | None:
+    """When the device took a sample, on the host's `time.monotonic_ns()` clock (ns).
+
+    device_time_us   the sample's device clock (us)
+    clock_offset_ns  device clock minus host clock (ns), the driver's PING estimate
+                     (`device.link_stats.ClockSync`, `LiveDriver.clock_offset_ns`: off by at
+                     most half a round trip); None before the first PING is answered
+    Returns `device_time_us * 1000 - clock_offset_ns`, or None without an offset (no
+    estimate is better than a wrong one).
+    """
+    if clock_offset_ns is None:
+        return None
+    return int(device_time_us) * 1000 - int(clock_offset_ns)
 
 
 class LinkState(StrEnum):
@@ -58,6 +80,11 @@ class LiveStatus:
                     pose", "unplugged - holding last pose", "reconnecting", "failed: ..."
     device_rate_hz, dropped, crc_errors, latency_p50_ms, latency_p99_ms  from LinkStats
     sample_age_ms   since the last new sample was used (None before the first)
+    sample_taken_ns when the device took the sample shown, on the host's monotonic clock
+                    (ns; `sample_taken_host_ns`: its device time through the driver's clock
+                    offset at this update); None before the first sample, and while the
+                    driver has no clock offset (no PING answered yet). A viewer measures
+                    device-to-frame latency from it, which a late receive cannot hide
     warnings        mapping and calibration warnings, and failed samples (sample_errors)
     sensor_faults   channels of the last sample whose sensor reports a fault
     sample_errors   samples the pipeline's sample step failed on (the first is logged on
@@ -79,6 +106,7 @@ class LiveStatus:
     held_bones: tuple[str, ...] = ()
     filter_enabled: bool = True
     sample_age_ms: float | None = None
+    sample_taken_ns: int | None = None
     warnings: tuple[str, ...] = ()
     sensor_faults: int = 0
     sample_errors: int = 0
@@ -150,8 +178,9 @@ class LinkMonitor:
         warnings: tuple[str, ...],
         sensor_faults: int,
         sample_errors: int,
+        sample_taken_ns: int | None = None,
     ) -> LiveStatus:
-        """The status at `now` ns (the update's clock)."""
+        """The status at `now` ns (the update's clock); `sample_taken_ns` as in LiveStatus."""
         driver = self.driver
         if driver is None:
             return LiveStatus(
@@ -212,6 +241,7 @@ class LinkMonitor:
             held_bones=held_bones,
             filter_enabled=filter_enabled,
             sample_age_ms=age,
+            sample_taken_ns=sample_taken_ns,
             warnings=warnings,
             sensor_faults=sensor_faults,
             sample_errors=sample_errors,

@@ -7,9 +7,10 @@ those into what the live pipeline showed, and describes and exports them.
     metadata.py   the settings and attachments a take is recorded with (`recorded_metadata`)
     recorder.py   the viewer's recorder hook (`live_recorder`, the R key)
     character.py  the character a take is exported or replayed with (`load_take_character`)
-    poses.py      channel columns, frame times and the poses at them (`take_poses`, through
-                  `LivePipeline.pose_samples`: the live pipeline's own code path)
-    export.py     BVH, glTF/GLB and CSV (`export_take`)
+    poses.py      channel columns, frame times and the poses at them (`TakePoser`: block by
+                  block, through `LivePipeline.pose_samples`: the live pipeline's own code
+                  path; `take_poses`: a decoded take, whole)
+    export.py     BVH, glTF/GLB and CSV (`export_take`), written block by block
     info.py       `rig session info` (`session_info`, `format_info`)
 """
 
@@ -18,6 +19,8 @@ from rig.session.export import ExportResult, describe_export, export_take, parse
 from rig.session.info import Gap, SessionInfo, format_info, session_info
 from rig.session.metadata import recorded_attachments, recorded_metadata
 from rig.session.poses import (
+    PosedBlock,
+    TakePoser,
     TakePoses,
     channel_names,
     frame_times_ns,
@@ -31,7 +34,9 @@ from rig.session.settings import TakeSettings, live_settings, recorded_ik, take_
 __all__ = [
     "ExportResult",
     "Gap",
+    "PosedBlock",
     "SessionInfo",
+    "TakePoser",
     "TakePoses",
     "TakeSettings",
     "channel_names",

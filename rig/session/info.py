@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from device.recording import DecodedTake, Recovery, SessionError, Take, decode_take
+from device.recording import Recovery, SessionError, Take, TakeDecoder, TakeSegment
 from rig.session.settings import take_settings
 
 __all__ = ["Gap", "SessionInfo", "format_info", "session_info"]
@@ -53,18 +53,25 @@ class SessionInfo:
         return asdict(self)
 
 
-def _sequence_gaps(decoded: DecodedTake) -> list[Gap]:
-    gaps: list[Gap] = []
-    previous_seq: int | None = None
-    for segment in decoded.segments:
-        seq = segment.samples.sequence.astype(np.int64)
-        t = segment.samples.host_time_ns
+class _SequenceGaps:
+    """The holes in the device's sequence numbers, from `TakeDecoder` pieces in order
+    (`add(piece, start_ns)`; `gaps` then): a piece that continues a segment, or one after a
+    topology change, continues the count; a reboot restarts the sequence (no loss)."""
+
+    def __init__(self) -> None:
+        self.gaps: list[Gap] = []
+        self._previous: int | None = None  # the sequence of the last sample so far
+
+    def add(self, piece: TakeSegment, start_ns: int) -> None:
+        """The samples of `piece`; start_ns: the take's first sample (gap times from it)."""
+        seq = piece.samples.sequence.astype(np.int64)
+        t = piece.samples.host_time_ns
         if seq.size == 0:
-            continue
-        if segment.after_reboot:
-            previous_seq = None  # the sequence restarted with the reboot: no loss to count
-        if previous_seq is not None:
-            seq_all = np.concatenate([[previous_seq], seq])
+            return
+        if piece.after_reboot:
+            self._previous = None  # the sequence restarted with the reboot: no loss to count
+        if self._previous is not None:
+            seq_all = np.concatenate([[self._previous], seq])
             t_all = np.concatenate([[t[0]], t])
         else:
             seq_all, t_all = seq, t
@@ -72,15 +79,14 @@ def _sequence_gaps(decoded: DecodedTake) -> list[Gap]:
         for i in np.flatnonzero(step != 1):
             if step[i] == 0 or step[i] > (1 << 31):
                 continue  # a repeat or a reboot (restart at 0), not a loss
-            gaps.append(
+            self.gaps.append(
                 Gap(
-                    time_s=round((int(t_all[i + 1]) - decoded.start_ns) / 1e9, 6),
+                    time_s=round((int(t_all[i + 1]) - start_ns) / 1e9, 6),
                     after_sequence=int(seq_all[i]),
                     missing=int(step[i] - 1),
                 )
             )
-        previous_seq = int(seq[-1])
-    return gaps
+        self._previous = int(seq[-1])
 
 
 def session_info(path: str | os.PathLike[str], progress: bool = False) -> SessionInfo:
@@ -88,7 +94,15 @@ def session_info(path: str | os.PathLike[str], progress: bool = False) -> Sessio
     from rig.progress import Progress
 
     with Take.open(path) as take, Progress("reading", total=1.0, enabled=progress) as bar:
-        decoded = decode_take(take, progress=lambda f: bar.update(completed=f))
+        # piece by piece (memory bounded by a chunk, however long the take)
+        decoder = TakeDecoder(take, progress=lambda f: bar.update(completed=f))
+        counter = _SequenceGaps()
+        samples = 0
+        for piece in decoder:
+            assert decoder.first_sample_ns is not None  # set by the samples of any piece
+            counter.add(piece, decoder.first_sample_ns)
+            samples += len(piece.samples)
+        decoded = decoder.decoded([])
         recovery = take.recovery
         if decoded.frame_count == 0 and not recovery.complete:
             raise SessionError(
@@ -96,10 +110,9 @@ def session_info(path: str | os.PathLike[str], progress: bool = False) -> Sessio
                 "nothing of the take can be recovered"
             )
         decoded_error = ""
-        samples = sum(len(s.samples) for s in decoded.segments)
         duration = (decoded.end_ns - decoded.start_ns) / 1e9 if samples else 0.0
         rate = (samples - 1) / duration if samples > 1 and duration > 0 else 0.0
-        gaps = _sequence_gaps(decoded)
+        gaps = counter.gaps
         hello: dict[str, Any] = {}
         if take.hello_frame is not None:
             from device.messages import decode_message, message_to_json

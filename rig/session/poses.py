@@ -6,20 +6,26 @@ mapping, pins and FK as live and in replays).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from device.recording import DecodedTake, Take
+from device.recording import DecodedTake, Take, TakeSegment
 from rig.session.settings import live_settings, recorded_ik
 
 if TYPE_CHECKING:
+    from device.topology import Topology
     from rig.character import Character
+    from rig.live import LivePipeline
 
 __all__ = [
+    "POSE_BLOCK_FRAMES",
+    "PosedBlock",
+    "TakePoser",
     "TakePoses",
+    "channel_keys",
     "channel_names",
     "frame_times_ns",
     "resample_angles",
@@ -51,7 +57,8 @@ def channel_names(topology: Any, module_names: dict[int, str] | None = None) -> 
     return names
 
 
-def _channel_keys(topology: Any) -> list[tuple[int, int]]:
+def channel_keys(topology: Any) -> list[tuple[int, int]]:
+    """(module id, axis index) of each of a topology's channels, in channel order."""
     return [(m.module_id, k) for m in topology.modules for k in range(len(m.axes))]
 
 
@@ -70,7 +77,7 @@ def take_channels(
     names: list[str] = []
     for segment in decoded.segments:
         for key, name in zip(
-            _channel_keys(segment.topology),
+            channel_keys(segment.topology),
             channel_names(segment.topology, module_names),
             strict=True,
         ):
@@ -108,14 +115,17 @@ def resample_angles(
         if frames.size == 0:
             continue
         index = resample_indices(segment.host_time_ns, frame_ns[frames])
-        cols = np.array([column[k] for k in _channel_keys(segment.topology)], np.int64)
+        cols = np.array([column[k] for k in channel_keys(segment.topology)], np.int64)
         angles[np.ix_(frames, cols)] = segment.angles[index]
         ranges.append((segment.topology, frames))
     return (frame_ns - start_ns) / 1e9, keys, names, angles, ranges
 
 
-# frames posed per `LivePipeline.pose_samples` call (the progress bar moves between calls)
+# frames posed per `LivePipeline.pose_samples` call, at most (a block's samples are buffered)
 POSE_BLOCK_FRAMES = 256
+# samples buffered before the frames they already show are posed, block full or not (at a
+# low frame rate 256 frames span minutes of samples); a block's bounds change no pose
+_BUFFERED_SAMPLES = 1 << 16
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -130,6 +140,192 @@ class TakePoses:
     local_rotations: np.ndarray
     root_translation: np.ndarray
     angles: np.ndarray
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class PosedBlock:
+    """Frames `first` .. `first + n - 1` of the frame times a `TakePoser` poses (n frames, J
+    joints, the C channels of `topology`, the topology in force).
+
+    local_rotations (n, J, 4) after mapping and IK; root_translation (n, 3) metres, the
+    root's local translation (moved by floor grounding); filtered_angles (n, C) radians
+    after calibration and the filter. New arrays (the caller's).
+    """
+
+    first: int
+    topology: Topology
+    local_rotations: np.ndarray
+    root_translation: np.ndarray
+    filtered_angles: np.ndarray
+
+
+class _SegmentBuffer:
+    """The samples of one segment not yet handed to the pipeline, from the segment's sample
+    `offset` on: host ns (M,), device us (M,), angles (M, C) radians, faults (M, C), kept
+    in the pieces they came in and joined when a block is posed."""
+
+    def __init__(self, topology: Topology, first_frame: int) -> None:
+        self.topology = topology
+        self.first_frame = first_frame  # blocks of frames are counted from here
+        self.offset = 0
+        self.count = 0  # samples buffered
+        self.last_ns = -1  # host time of the newest sample seen
+        self._host_ns: list[np.ndarray] = []
+        self._device_us: list[np.ndarray] = []
+        self._angles: list[np.ndarray] = []
+        self._faults: list[np.ndarray] = []
+
+    def add(self, piece: TakeSegment) -> None:
+        samples = piece.samples
+        self._host_ns.append(samples.host_time_ns)
+        self._device_us.append(samples.device_time_us)
+        self._angles.append(piece.angles)
+        self._faults.append(samples.faults)
+        self.last_ns = int(samples.host_time_ns[-1])
+        self.count += len(samples.host_time_ns)
+
+    def joined(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """host ns (M,), device us (M,), angles (M, C), faults (M, C) of the buffered samples."""
+        parts = (self._host_ns, self._device_us, self._angles, self._faults)
+        for part in parts:
+            if len(part) > 1:
+                part[:] = [np.concatenate(part)]
+        return parts[0][0], parts[1][0], parts[2][0], parts[3][0]
+
+    def drop(self, count: int) -> None:
+        """The first `count` buffered samples went to the pipeline."""
+        for part, array in zip(
+            (self._host_ns, self._device_us, self._angles, self._faults), self.joined(), strict=True
+        ):
+            part[:] = [array[count:]]
+        self.offset += count
+        self.count -= count
+
+
+class TakePoser:
+    """The poses a `rig.live.LivePipeline` shows for a take's samples at the frame times
+    `frame_ns` (T,) host ns, from the pieces of a `device.recording.TakeDecoder` in order,
+    block by block (memory bounded by a block, not the take): `blocks(pieces)` yields
+    `PosedBlock`s that cover every frame once, in order.
+
+    The recorded mapping, calibration, filter settings, IK pins and grounding, as the viewer
+    showed them live (`use_filter`, `pins`: see `take_poses`). Each frame shows the newest
+    sample at or before it of the segment in force (the last one that began at or before
+    it; the first segment for frames before every sample); the samples go through
+    `LivePipeline.pose_samples` (the sample step the driver's reader thread runs live, then
+    the posing of `update()`), in blocks of at most `block_frames` frames of one segment,
+    the pipeline's state (filter history, held bones) carried from block to block. A
+    segment that shows no frame never reaches the pipeline.
+
+    channel_keys / channel_names: the channel columns (module id, axis index) and their
+    names (`channel_names`) over the topologies of the pieces so far, in order of
+    appearance (those of `take_channels` once every piece is in).
+    """
+
+    def __init__(
+        self,
+        character: Character,
+        take: Take,
+        frame_ns: np.ndarray,
+        *,
+        use_filter: bool | None = None,
+        pins: bool = True,
+        module_names: dict[int, str] | None = None,
+        block_frames: int = POSE_BLOCK_FRAMES,
+    ) -> None:
+        if block_frames < 1:
+            raise ValueError(f"TakePoser: block_frames {block_frames} must be at least 1")
+        self.frame_ns = np.asarray(frame_ns, np.int64)
+        self.block_frames = block_frames
+        self.module_names = dict(module_names or {})
+        self.channel_keys: list[tuple[int, int]] = []
+        self.channel_names: list[str] = []
+        self.segments = 0  # segments of samples seen
+        self._pipeline = _take_pipeline(character, take, use_filter, pins)
+
+    def blocks(self, pieces: Iterable[TakeSegment]) -> Iterator[PosedBlock]:
+        """The posed frames, block by block, from the decoder's pieces in order (all frames
+        once the pieces are done; none without a piece)."""
+        frame_ns = self.frame_ns
+        segment: _SegmentBuffer | None = None
+        done = 0  # frames posed
+        for piece in pieces:
+            if not piece.continues:
+                if segment is not None:
+                    # frames before the new segment's first sample are the old one's
+                    end = int(np.searchsorted(frame_ns, piece.host_time_ns[0], side="left"))
+                    yield from self._pose(segment, done, end, whole=True)
+                    done = max(done, end)
+                segment = _SegmentBuffer(piece.topology, done)
+                self._add_channels(piece.topology)
+            assert segment is not None  # a take's first piece begins a segment
+            segment.add(piece)
+            # frames before the newest sample have all theirs (later ones may tie with it)
+            ready = int(np.searchsorted(frame_ns, segment.last_ns, side="left"))
+            many = segment.count > _BUFFERED_SAMPLES  # pose what is ready, block full or not
+            for block in self._pose(segment, done, ready, whole=many):
+                done = block.first + len(block.local_rotations)
+                yield block
+        if segment is not None:
+            yield from self._pose(segment, done, len(frame_ns), whole=True)
+
+    def _add_channels(self, topology: Topology) -> None:
+        self.segments += 1
+        names = channel_names(topology, self.module_names)
+        for key, name in zip(channel_keys(topology), names, strict=True):
+            if key not in self.channel_keys:
+                self.channel_keys.append(key)
+                self.channel_names.append(name)
+
+    def _pose(
+        self, segment: _SegmentBuffer, done: int, end: int, whole: bool
+    ) -> Iterator[PosedBlock]:
+        """Frames done .. end-1 of `segment` in blocks of `block_frames` counted from the
+        segment's first frame; `whole`: the last block may be short (the segment has all its
+        samples, or too many are buffered), else it waits for more frames."""
+        size = self.block_frames
+        while done < end:
+            stop = segment.first_frame + ((done - segment.first_frame) // size + 1) * size
+            if stop > end:
+                if not whole:
+                    return
+                stop = end
+            yield self._pose_block(segment, done, stop)
+            done = stop
+
+    def _pose_block(self, segment: _SegmentBuffer, a: int, b: int) -> PosedBlock:
+        """Frames a .. b-1 from the buffered samples: each the newest at or before it (a row
+        of the segment; -1 relative to the buffer is the sample the block before ended on)."""
+        host_ns, device_us, angles, faults = segment.joined()
+        rows = np.searchsorted(host_ns, self.frame_ns[a:b], side="right") - 1
+        if segment.offset == 0:
+            rows = np.maximum(rows, 0)  # frames before the segment's first sample: that one
+        stop = int(rows[-1]) + 1
+        posed = self._pipeline.pose_samples(
+            segment.topology, device_us[:stop], angles[:stop], faults[:stop], rows
+        )
+        segment.drop(stop)
+        return PosedBlock(
+            first=a,
+            topology=segment.topology,
+            local_rotations=posed.local_rotations,
+            root_translation=posed.root_translation,
+            filtered_angles=posed.filtered_angles,
+        )
+
+
+def _take_pipeline(
+    character: Character, take: Take, use_filter: bool | None, pins: bool
+) -> LivePipeline:
+    """A driverless `LivePipeline` with the take's recorded settings (see `take_poses`)."""
+    from rig.live import LivePipeline
+
+    settings = live_settings(take)
+    if use_filter is None:
+        use_filter = settings.get("filter_enabled", True)  # what the viewer showed
+    settings["filter_enabled"] = bool(use_filter)
+    pin_set, ground = recorded_ik(take, character.skeleton) if pins else ({}, False)
+    return LivePipeline(character, None, pins=pin_set, ground=ground, **settings)
 
 
 def take_poses(
@@ -153,49 +349,20 @@ def take_poses(
     posing of `update()`; each frame shows the newest sample at or before it (the first one
     for frames before it). `pins=False`: no pins, no grounding. `decoded` holds the raw
     angles (the pipeline applies the calibration itself); `keys` are the channel columns of
-    `TakePoses.angles` (see `take_channels`)."""
-    from rig.live import LivePipeline
-
-    settings = live_settings(take)
-    if use_filter is None:
-        use_filter = settings.get("filter_enabled", True)  # what the viewer showed
-    settings["filter_enabled"] = bool(use_filter)
-    pin_set, ground = recorded_ik(take, character.skeleton) if pins else ({}, False)
-    pipeline = LivePipeline(character, None, pins=pin_set, ground=ground, **settings)
+    `TakePoses.angles` (see `take_channels`). The whole take at once: `TakePoser` poses
+    one block at a time (what the export uses)."""
+    poser = TakePoser(character, take, frame_ns, use_filter=use_filter, pins=pins)
     count = len(frame_ns)
     local = np.empty((count, character.skeleton.num_joints, 4))
     root = np.empty((count, 3))
     angles = np.full((count, len(keys)), np.nan)
     column = {key: i for i, key in enumerate(keys)}
-    segments = decoded.segments
-    starts = np.array([seg.host_time_ns[0] for seg in segments], np.int64)
-    owner = np.clip(np.searchsorted(starts, frame_ns, side="right") - 1, 0, None)
-    done = 0
-    # the segments that own frames, in order (one with no frame is never shown)
-    for index in np.unique(owner).tolist():
-        segment = segments[index]
-        frames = np.flatnonzero(owner == index)
-        rows = resample_indices(segment.host_time_ns, frame_ns[frames])
-        cols = np.array([column[k] for k in _channel_keys(segment.topology)], np.int64)
-        samples = segment.samples
-        consumed = 0  # samples of the segment the pipeline has had
-        # in blocks of frames (each with the samples up to its last frame's), for progress
-        for lo in range(0, len(frames), POSE_BLOCK_FRAMES):
-            block = slice(lo, lo + POSE_BLOCK_FRAMES)
-            stop = int(rows[block][-1]) + 1
-            posed = pipeline.pose_samples(
-                segment.topology,
-                samples.device_time_us[consumed:stop],
-                segment.angles[consumed:stop],
-                samples.faults[consumed:stop],
-                rows[block] - consumed,
-            )
-            consumed = stop
-            at = frames[block]
-            local[at] = posed.local_rotations
-            root[at] = posed.root_translation
-            angles[np.ix_(at, cols)] = posed.filtered_angles
-            done += len(at)
-            if progress is not None:
-                progress(done / max(count, 1))
+    for block in poser.blocks(decoded.segments):
+        at = np.arange(block.first, block.first + len(block.local_rotations))
+        cols = np.array([column[k] for k in channel_keys(block.topology)], np.int64)
+        local[at] = block.local_rotations
+        root[at] = block.root_translation
+        angles[np.ix_(at, cols)] = block.filtered_angles
+        if progress is not None:
+            progress(int(at[-1] + 1) / max(count, 1))
     return TakePoses(local_rotations=local, root_translation=root, angles=angles)

@@ -310,8 +310,11 @@ class Viewer:
         frame = self.frame
         sample = frame.sample if frame is not None and not self.paused else None
         frame_index = self.stats.seen
-        self.stats.add(self._frame_start_ns, draw_ns, done_ns, sample, self._loop_cpu_ns)
         status = None if frame is None else frame.status
+        # when the device took the sample (host clock); not for a take's playback, whose
+        # device clock is the recording's (rig.view.stats)
+        taken_ns = None if status is None or self.playback is not None else status.sample_taken_ns
+        self.stats.add(self._frame_start_ns, draw_ns, done_ns, sample, self._loop_cpu_ns, taken_ns)
         state = None if status is None else status.link_state.value  # what --stats holds
         if state is not None and (not self.states or self.states[-1][0] != state):
             self.states.append((state, frame_index))

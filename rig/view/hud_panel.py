@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from rig.view.keys import help_rows
+from rig.view.stats import device_to_frame_unavailable
 
 if TYPE_CHECKING:
     from rig.live.status import LiveStatus
@@ -126,13 +127,8 @@ def _link_lines(viewer: Viewer, status: LiveStatus) -> list[Line]:
         rate_text = f"sample rate {float(take_rate):6.0f} Hz (take)"
     else:
         rate_text = f"sample rate {float(status.device_rate_hz):6.0f} Hz"
-    latency = viewer.stats.latencies(last=120)
-    lat = (
-        f"latency {np.median(latency):.1f} ms p50 / {np.percentile(latency, 99):.1f} p99"
-        if len(latency) and connected and viewer.frame_exact_fps is None
-        else "latency -"
-    )
-    lines.append((f"{rate_text}   {lat}", WHITE))
+    lines.append((rate_text, WHITE))
+    lines.append((_latency_line(viewer, connected), WHITE))
     topo = status.topology_generation or 0
     lines.append(
         (
@@ -155,6 +151,26 @@ def _link_lines(viewer: Viewer, status: LiveStatus) -> list[Line]:
         text = str(warning)
         lines.append((f"warning: {text[:90]}{'...' if len(text) > 90 else ''}", WARN))
     return lines
+
+
+def _latency_line(viewer: Viewer, connected: bool) -> str:
+    """Device-to-frame and receive-to-frame latency, p50 / p99 ms over the last 120 new
+    samples (rig.view.stats says what each measures); n/a with the reason when there is no
+    device time on the host clock, "-" before the first value. Nothing measured on the wall
+    clock in frame-exact playback (its HUD is the same in every run)."""
+    if viewer.frame_exact_fps is not None:
+        return "latency: n/a in frame-exact playback"
+    stats = viewer.stats
+
+    def p50_p99(values: np.ndarray) -> str:
+        if not len(values) or not connected:
+            return "-"
+        return f"{np.median(values):.1f} / {np.percentile(values, 99):.1f}"
+
+    unavailable = device_to_frame_unavailable(viewer)
+    device = f"n/a ({unavailable})" if unavailable else p50_p99(stats.device_latencies(last=120))
+    receive = p50_p99(stats.latencies(last=120))
+    return f"latency ms p50/p99   device-to-frame {device}   receive-to-frame {receive}"
 
 
 def draw_hud(viewer: Viewer) -> None:

@@ -1,6 +1,21 @@
 """The viewer's measurements: `FrameStats` (preallocated per-frame records of the frame
-interval, the sample-to-drawn latency and the loop's own time) and the stats dict a run
-returns and `--stats` writes as JSON (`stats_dict`, `write_stats`).
+interval, the two sample-to-frame latencies, the loop's own time and the render time) and
+the stats dict a run returns and `--stats` writes as JSON (`stats_dict`, `write_stats`).
+
+Two latencies end at the frame's completion (offscreen: after glFinish; in a window: after
+the buffer swap), in ms, recorded once per new sample shown:
+
+    device-to-frame   from when the device took the sample (its device time mapped to host
+                      time through the driver's PING clock offset: `LiveStatus.sample_taken_ns`)
+    receive-to-frame  from when the sample's bytes reached the host (`Sample.host_time_ns`,
+                      the driver's receive stamp)
+
+Device-to-frame is the honest one: a reader thread that stamps late (it could not run while
+the render thread held the GIL) makes receive-to-frame look short, not device-to-frame. It
+is n/a without a clock offset (no PING answered yet) and for a take's playback: the device
+clock of a recording is not now (the replay answers PINGs with the recorded clock, so the
+figure would be the replay's own pacing); receive-to-frame then still says how long the
+viewer took from the replayed sample to its frame.
 """
 
 from __future__ import annotations
@@ -18,19 +33,24 @@ if TYPE_CHECKING:
 
 
 class FrameStats:
-    """Preallocated per-frame records: frame interval, sample-to-drawn latency, loop time (ms).
-    Latency is only recorded for frames that show a sample newer than the previous frame's."""
+    """Preallocated per-frame records (ms): frame interval, loop time, render time, and the
+    device-to-frame and receive-to-frame latencies (module docstring), recorded only for
+    frames that show a sample newer than the previous frame's (device-to-frame also needs the
+    sample's device time on the host clock). Each ring holds the last `capacity` values."""
 
     def __init__(self, capacity: int = 1 << 16, warmup: int = 2) -> None:
         self.capacity = capacity
         self.warmup = warmup  # first frames compile shaders and fill caches: not recorded
         self.seen = 0
         self.frame_ms = np.zeros(capacity)
-        self.latency_ms = np.zeros(capacity)
+        self.latency_ms = np.zeros(capacity)  # receive-to-frame
+        self.device_latency_ms = np.zeros(capacity)  # device-to-frame
+        self.render_ms = np.zeros(capacity)  # draw call issued -> frame complete
         self.loop_ms = np.zeros(capacity)
         self.loop_cpu_ms = np.zeros(capacity)  # the same span in this thread's CPU time
         self.frames = 0
         self.latency_count = 0
+        self.device_latency_count = 0
         self.first_ns: int | None = None
         self.last_ns: int | None = None
         self.last_sequence: int | None = None
@@ -45,9 +65,13 @@ class FrameStats:
         done_ns: int,
         sample: TimedSample | None,
         loop_cpu_ns: int = 0,
+        sample_taken_ns: int | None = None,
     ) -> None:
         """One frame: started (pose taken) at start_ns, drawing began at draw_ns, on screen or
-        finished at done_ns (monotonic ns), showing `sample` (None: no sample, or paused)."""
+        finished at done_ns (monotonic ns), showing `sample` (None: no sample, or paused),
+        which the device took at `sample_taken_ns` (host monotonic ns; None: unknown, no
+        device-to-frame latency is recorded). loop_cpu_ns: this thread's CPU time (ns)
+        from start_ns to draw_ns."""
         self.seen += 1
         if self.seen_first_ns is None:
             self.seen_first_ns = done_ns
@@ -58,6 +82,7 @@ class FrameStats:
         i = self.frames % self.capacity
         self.frame_ms[i] = (done_ns - self.last_ns) * 1e-6 if self.last_ns is not None else math.nan
         self.loop_ms[i] = (draw_ns - start_ns) * 1e-6
+        self.render_ms[i] = (done_ns - draw_ns) * 1e-6
         self.loop_cpu_ms[i] = loop_cpu_ns * 1e-6
         if self.first_ns is None:
             self.first_ns = done_ns
@@ -70,6 +95,10 @@ class FrameStats:
                 arrived = sample.host_time_ns
                 self.latency_ms[self.latency_count % self.capacity] = (done_ns - arrived) * 1e-6
                 self.latency_count += 1
+                if sample_taken_ns is not None:
+                    k = self.device_latency_count % self.capacity
+                    self.device_latency_ms[k] = (done_ns - sample_taken_ns) * 1e-6
+                    self.device_latency_count += 1
             self.last_sequence = seq
 
     @staticmethod
@@ -88,7 +117,18 @@ class FrameStats:
         return self._recent(self.frame_ms, self.frames, self.capacity, last)
 
     def latencies(self, last: int | None = None) -> np.ndarray:
+        """Receive-to-frame latencies (ms) of the last `last` new samples (None: all kept)."""
         return self._recent(self.latency_ms, self.latency_count, self.capacity, last)
+
+    def device_latencies(self, last: int | None = None) -> np.ndarray:
+        """Device-to-frame latencies (ms) of the last `last` new samples that had a device
+        time on the host clock (None: all kept)."""
+        return self._recent(self.device_latency_ms, self.device_latency_count, self.capacity, last)
+
+    def render_times(self, last: int | None = None) -> np.ndarray:
+        """Render times (ms, draw call issued to frame complete: GPU submit + glFinish, or
+        + swap) of the last `last` frames (None: all kept)."""
+        return self._recent(self.render_ms, self.frames, self.capacity, last)
 
     def loop_times(self, last: int | None = None) -> np.ndarray:
         return self._recent(self.loop_ms, self.frames, self.capacity, last)
@@ -118,14 +158,45 @@ def _percentile(values: np.ndarray, q: float) -> float | None:
     return float(np.percentile(values, q)) if len(values) else None
 
 
+def device_to_frame_unavailable(viewer: Viewer) -> str:
+    """Why the frame `viewer` shows now has no device-to-frame latency ("" when it has one):
+    a take's playback (its device clock is not now), no device, no sample yet, or no clock
+    offset yet (the driver's first PING is unanswered)."""
+    if viewer.playback is not None:
+        return "playback: a take's device clock is not now"
+    frame = viewer.frame
+    status = None if frame is None else frame.status
+    if frame is None or status is None:
+        return "no device"
+    if frame.sample is None:
+        return "no sample yet"
+    if status.sample_taken_ns is None:
+        return "no clock offset yet: no PING answered"
+    return ""
+
+
 def stats_dict(viewer: Viewer) -> dict[str, Any]:
-    """Frames, fps, device sample rate, sample-to-draw latency and loop time p50/p99 (ms),
-    dropped frames and the last status of `viewer`'s run, JSON-ready."""
+    """Frames, fps, device sample rate, the latencies and the loop and render times p50/p99
+    (ms, over the whole run: the last `FrameStats.capacity` values), dropped frames and the
+    last status of `viewer`'s run, JSON-ready.
+
+    Latency keys (module docstring): device_to_frame_ms_p50/p99 (None when never measured;
+    device_to_frame_unavailable says why it is not measured at the end of the run, "" when
+    it is), receive_to_frame_ms_p50/p99 (latency_ms_p50/p99 is the same figure under its
+    older name), device_to_receive_ms_p50/p99 (the driver's link latency, LinkStats; None
+    for a take's playback), and
+    render_ms_p50/p99 (draw call issued to frame complete)."""
     status = None if viewer.frame is None else viewer.frame.status
     stats = viewer.stats
     frame_ms = stats.frame_times()
     latency = stats.latencies()
+    device_latency = stats.device_latencies()
+    render = stats.render_times()
     loop = stats.loop_times()
+    p50 = _percentile(latency, 50)
+    p99 = _percentile(latency, 99)
+    # a replay's link latency is measured against the recorded device clock: not a figure
+    link = None if viewer.playback is not None else status
     out: dict[str, Any] = {
         "frames": stats.seen,
         "measured_frames": stats.frames,
@@ -133,9 +204,19 @@ def stats_dict(viewer: Viewer) -> dict[str, Any]:
         "frame_ms_p50": _percentile(frame_ms, 50),
         "frame_ms_p99": _percentile(frame_ms, 99),
         "device_rate_hz": 0.0 if status is None else float(status.device_rate_hz),
-        "latency_ms_p50": _percentile(latency, 50),
-        "latency_ms_p99": _percentile(latency, 99),
+        "latency_ms_p50": p50,
+        "latency_ms_p99": p99,
         "latency_samples": int(min(stats.latency_count, stats.capacity)),
+        "device_to_frame_ms_p50": _percentile(device_latency, 50),
+        "device_to_frame_ms_p99": _percentile(device_latency, 99),
+        "device_to_frame_samples": int(min(stats.device_latency_count, stats.capacity)),
+        "device_to_frame_unavailable": device_to_frame_unavailable(viewer),
+        "receive_to_frame_ms_p50": p50,
+        "receive_to_frame_ms_p99": p99,
+        "device_to_receive_ms_p50": None if link is None else link.latency_p50_ms,
+        "device_to_receive_ms_p99": None if link is None else link.latency_p99_ms,
+        "render_ms_p50": _percentile(render, 50),
+        "render_ms_p99": _percentile(render, 99),
         "loop_ms_p50": _percentile(loop, 50),
         "loop_ms_p99": _percentile(loop, 99),
         "loop_cpu_ms_p50": _percentile(stats.loop_cpu_times(), 50),

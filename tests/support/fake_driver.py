@@ -38,6 +38,9 @@ class ScriptedDriver:
         self.events: StrictQueue = StrictQueue()
         self.connected = topology is not None
         self.error: BaseException | None = None
+        # device clock minus host clock (ns), as the real driver's PING sync estimates it;
+        # None: no PING answered yet (a test sets it to a known offset)
+        self.clock_offset_ns: int | None = None
         self.listeners: list[Callable[[Sample], None]] = []
         self.pauses = 0
         self.paused = False
@@ -78,8 +81,16 @@ class ScriptedDriver:
     def samples(self, timeout=None):
         raise AssertionError("update() must not iterate samples()")
 
-    def make_sample(self, angles, t_us: int | None = None, generation: int | None = None):
-        """A Sample of the current topology (or `generation`) with `angles` (C,) radians."""
+    def make_sample(
+        self,
+        angles,
+        t_us: int | None = None,
+        generation: int | None = None,
+        host_ns: int | None = None,
+    ):
+        """A Sample of the current topology (or `generation`) with `angles` (C,) radians, taken
+        at device time `t_us` (default: the sequence at 60 Hz) and received at host time
+        `host_ns` (monotonic ns; default: the sequence number)."""
         self.seq += 1
         angles = np.asarray(angles, dtype=np.float64)
         c = angles.shape[0]
@@ -87,7 +98,7 @@ class ScriptedDriver:
         return Sample(
             sequence=self.seq,
             device_time_us=t_us if t_us is not None else self.seq * 16_667,
-            host_time_ns=self.seq,
+            host_time_ns=self.seq if host_ns is None else host_ns,
             topology_generation=self.topology.generation if generation is None else generation,
             counts=np.zeros(c, np.uint16),
             angles=angles,
@@ -95,9 +106,10 @@ class ScriptedDriver:
             flags=0,
         )
 
-    def push(self, angles, t_us: int | None = None) -> Sample:
-        """A new sample of `angles` (C,) radians, delivered as the reader thread does."""
-        sample = self.make_sample(angles, t_us)
+    def push(self, angles, t_us: int | None = None, host_ns: int | None = None) -> Sample:
+        """A new sample of `angles` (C,) radians, delivered as the reader thread does
+        (`t_us`, `host_ns` as in `make_sample`)."""
+        sample = self.make_sample(angles, t_us, host_ns=host_ns)
         self.deliver(sample)
         return sample
 

@@ -238,10 +238,15 @@ def write_take(path: Path, samples: int = 3000, flush_every: int = 50) -> list[t
     return frames
 
 
-def write_humanoid_take(path, seconds: float, rate_hz: int = 1000, metadata=None) -> None:
-    """A take of the humanoid moving for `seconds` at `rate_hz`, written in blocks."""
+def write_humanoid_take(
+    path, seconds: float, rate_hz: int = 1000, metadata=None, chunk_size: int = 64 * 1024
+) -> None:
+    """A take of the humanoid moving for `seconds` at `rate_hz`, written in blocks into MCAP
+    chunks of about `chunk_size` bytes (the same frames whatever the chunks)."""
     t0 = 10_000_000_000
-    writer = SessionWriter(path, metadata=metadata or {"character": {"path": "default"}})
+    writer = SessionWriter(
+        path, metadata=metadata or {"character": {"path": "default"}}, chunk_size=chunk_size
+    )
     writer.add_frame(hello_payload(), t0 - 2_000_000)
     for p in humanoid_topology_payloads():
         writer.add_frame(p, t0 - 1_000_000)
@@ -252,4 +257,31 @@ def write_humanoid_take(path, seconds: float, rate_hz: int = 1000, metadata=None
         n = min(step, total - first)
         times = t0 + (first + np.arange(n, dtype=np.int64)) * period
         writer.add_frame_block(humanoid_sample_block(first, n), times)
+    writer.close()
+
+
+def write_reboot_take(
+    path: Path, samples: int = 2000, resend_topology: bool = False, chunk_size: int = 64 * 1024
+) -> None:
+    """The humanoid at 1 kHz for `samples` SAMPLEs, a reboot (a new HELLO 5 ms later; the
+    topology sent again when `resend_topology`, else the same one stays in force), then
+    `samples` more with the sequence and device clock restarted."""
+    t0 = 10_000_000_000
+    writer = SessionWriter(path, metadata={"character": {"path": "default"}}, chunk_size=chunk_size)
+    writer.add_frame(hello_payload(), t0 - 2_000_000)
+    for p in humanoid_topology_payloads():
+        writer.add_frame(p, t0 - 1_000_000)
+    period = 1_000_000
+    writer.add_frame_block(
+        humanoid_sample_block(0, samples), t0 + np.arange(samples, dtype=np.int64) * period
+    )
+    t1 = t0 + samples * period + 5_000_000
+    writer.add_frame(hello_payload(), t1)
+    if resend_topology:
+        for p in humanoid_topology_payloads():
+            writer.add_frame(p, t1 + 1000)
+    writer.add_frame_block(
+        humanoid_sample_block(0, samples),
+        t1 + 2_000_000 + np.arange(samples, dtype=np.int64) * period,
+    )
     writer.close()

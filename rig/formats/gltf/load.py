@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import gc
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +25,7 @@ from rig.formats.gltf.accessors import mat4_from_columns, read_accessor
 from rig.formats.gltf.animations import animated_nodes, read_animation
 from rig.formats.gltf.container import parse_document, read_document
 from rig.formats.gltf.document import GltfDocument
+from rig.formats.gltf.materials import base_color_images, prefetch_images
 from rig.formats.gltf.meshes import read_primitive
 from rig.formats.gltf.nodes import NodeTable, preorder, read_nodes, skeleton_nodes, unique_names
 from rig.skeleton import Skeleton
@@ -97,6 +99,20 @@ class _JointNodes:
 
 
 def _load_document(doc: GltfDocument, name: str, source: Path | None) -> Character:
+    # the base colour textures decode on other threads while the nodes, skins and animations
+    # are read (leaving the `with` waits for them, also when loading fails)
+    image_cache: dict = {}
+    images = base_color_images(doc)
+    if not images:
+        return _read_character(doc, name, source, image_cache)
+    with ThreadPoolExecutor(min(len(images), 2), thread_name_prefix="gltf-image") as pool:
+        prefetch_images(doc, images, pool, image_cache)
+        return _read_character(doc, name, source, image_cache)
+
+
+def _read_character(
+    doc: GltfDocument, name: str, source: Path | None, image_cache: dict
+) -> Character:
     nodes = read_nodes(doc)
     skin_joint_lists = [
         doc.refs(skin, "joints", f"skins[{si}]", "nodes")
@@ -108,7 +124,6 @@ def _load_document(doc: GltfDocument, name: str, source: Path | None) -> Charact
     skeleton, joint_node = _skeleton(doc, nodes, joints, rest, bind_world)
     node_to_joint = np.full(len(nodes.parents), -1, dtype=np.int64)
     node_to_joint[joint_node] = np.arange(len(joint_node))
-    meshes = _meshes(doc, nodes, skeleton, joint_node, node_to_joint, skin_joint_lists, bake)
     # skeleton roots carry their (non-joint) ancestors' transform in their rest pose; their
     # animation channels get it too
     parents, position = nodes.parents, joints.position
@@ -121,6 +136,9 @@ def _load_document(doc: GltfDocument, name: str, source: Path | None) -> Charact
         read_animation(doc, ai, anim, node_to_joint, skeleton, baked)
         for ai, anim in enumerate(doc.table("animations"))
     ]
+    meshes = _meshes(
+        doc, nodes, skeleton, joint_node, node_to_joint, skin_joint_lists, bake, image_cache
+    )
     return Character(name, skeleton, meshes, [a for a in animations if a.channels], source)
 
 
@@ -260,6 +278,7 @@ def _meshes(
     node_to_joint: np.ndarray,
     skin_joint_lists: list[list[int]],
     bake: np.ndarray,
+    cache: dict,
 ) -> list[SkinnedMesh]:
     """The primitives of every mesh node, in node order: a skinned node's bound by its skin
     (vertices in bind-pose model space through `bake`), an unskinned node's bound rigidly to
@@ -268,7 +287,8 @@ def _meshes(
     joint_rest_world = world[joint_node]
     joint_bind_world = np.linalg.inv(skeleton.inverse_bind)
     meshes: list[SkinnedMesh] = []
-    cache: dict = {}  # materials and decoded images, shared by the primitives using them
+    # `cache`: materials and decoded images (or their pending decodes), shared by the
+    # primitives using them
     mesh_table = doc.table("meshes")
     for ni in range(len(parents)):
         mi = nodes.mesh[ni]

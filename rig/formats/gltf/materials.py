@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import io
 import math
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,10 +23,14 @@ MAX_TEXTURE_PIXELS = 8192 * 8192  # 256 MiB as RGBA
 
 
 def _image(doc: GltfDocument, image_index: int, cache: dict) -> np.ndarray | None:
-    """Image `image_index` decoded (see `_decode_image`), once per file."""
-    if image_index not in cache:
-        cache[image_index] = _decode_image(doc, image_index)
-    return cache[image_index]
+    """Image `image_index` decoded (see `_decode_image`), once per file: the result of its
+    `prefetch_images` decode when one was started, else decoded now."""
+    found = cache.get(image_index)
+    if isinstance(found, Future):
+        found = cache[image_index] = found.result()  # its FormatError, if any, raised here
+    elif image_index not in cache:
+        found = cache[image_index] = _decode_image(doc, image_index)
+    return found
 
 
 def _decode_image(doc: GltfDocument, image_index: int) -> np.ndarray | None:
@@ -61,6 +66,33 @@ def _decode_image(doc: GltfDocument, image_index: int) -> np.ndarray | None:
         raise
     except Exception as exc:  # Pillow raises many types for undecodable data
         raise doc.fail(f"{what} cannot be decoded ({exc})") from None
+
+
+def base_color_images(doc: GltfDocument) -> list[int]:
+    """The images the materials use as base colour textures (the only images the viewer
+    shows), for decoding ahead: see `prefetch_images`. References are only followed here where
+    well-formed; `read_material` checks them and reports what is wrong."""
+    images = doc.table("images")
+    textures = doc.table("textures")
+    found: list[int] = []
+    for mat in doc.table("materials"):
+        pbr = mat.get("pbrMetallicRoughness") if type(mat) is dict else None
+        info = pbr.get("baseColorTexture") if type(pbr) is dict else None
+        tex = info.get("index") if type(info) is dict else None
+        if type(tex) is not int or not 0 <= tex < len(textures) or type(textures[tex]) is not dict:
+            continue
+        source = textures[tex].get("source")
+        if type(source) is int and 0 <= source < len(images) and source not in found:
+            found.append(source)
+    return found
+
+
+def prefetch_images(doc: GltfDocument, images: list[int], pool: Executor, cache: dict) -> None:
+    """Start decoding `images` on `pool`, their futures in `cache` for `_image`. Pillow decodes
+    and converts without the GIL, so the decoding overlaps the reading of nodes, skins and
+    animations (CesiumMan: a 1024 x 1024 JPEG, ~10 ms, most of its load)."""
+    for index in images:
+        cache[index] = pool.submit(_decode_image, doc, index)
 
 
 @dataclass

@@ -10,33 +10,42 @@ from __future__ import annotations
 import io
 import json
 import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from rig.animation import Animation
+from rig.animation import Animation, hemisphere_signs
 from rig.character import Character, SkinnedMesh
 from rig.errors import FormatError
 from rig.formats.gltf.accessors import COMPONENT_DTYPES
 from rig.formats.gltf.container import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC
+from rig.skeleton import Skeleton
+from rig.transforms import quat_normalize
 
 
 class _BinWriter:
-    """Accumulates bufferViews and accessors of one GLB buffer (every view 4-byte aligned)."""
+    """Accumulates bufferViews and accessors of one GLB buffer (every view 4-byte aligned).
+    The views' bytes are kept as given (bytes, or contiguous arrays: not copied, and not to
+    be changed until `_write_glb` has written them) and written once, at the end."""
 
     def __init__(self, gltf) -> None:
         self.gltf = gltf
-        self.blob = bytearray()
+        self.pieces: list[bytes | np.ndarray] = []
+        self.size = 0  # bytes of the buffer so far
 
-    def view(self, data: bytes, target: int | None = None) -> int:
+    def view(self, data: bytes | np.ndarray, target: int | None = None) -> int:
         import pygltflib
 
-        offset = len(self.blob)
-        self.blob += data
-        self.blob += b"\0" * ((4 - len(self.blob) % 4) % 4)
+        offset = self.size
+        length = data.nbytes if isinstance(data, np.ndarray) else len(data)
+        pad = (4 - (offset + length) % 4) % 4
+        self.pieces += [data, b"\0" * pad] if pad else [data]
+        self.size += length + pad
         self.gltf.bufferViews.append(
-            pygltflib.BufferView(buffer=0, byteOffset=offset, byteLength=len(data), target=target)
+            pygltflib.BufferView(buffer=0, byteOffset=offset, byteLength=length, target=target)
         )
         return len(self.gltf.bufferViews) - 1
 
@@ -54,7 +63,7 @@ class _BinWriter:
         arr = np.ascontiguousarray(array, dtype=COMPONENT_DTYPES[component])
         count = len(arr)
         flat = arr.reshape(count, -1)
-        view = self.view(arr.tobytes(), target)
+        view = self.view(arr, target)
         acc = pygltflib.Accessor(
             bufferView=view,
             byteOffset=0,
@@ -111,11 +120,12 @@ def _export_influences(joints: np.ndarray, weights: np.ndarray, sets: int):
 def save_gltf(
     path: str | Path,
     character: Character,
-    animations: list[Animation] | None = None,
+    animations: Sequence[Animation | SampledClip] | None = None,
     embed_texture: bool = True,
 ) -> Path:
     """Write `character` (skeleton, skinned meshes, materials) and its animation clips
-    (`animations`, or the character's own) as a binary glTF (.glb). Returns the path."""
+    (`animations`: `Animation`s, or `SampledClip`s of sampled frames, or the character's own)
+    as a binary glTF (.glb). Returns the path."""
     import pygltflib
 
     path = Path(path)
@@ -147,9 +157,12 @@ def save_gltf(
         roots = roots + [len(g.nodes) - 1]
     g.scenes.append(pygltflib.Scene(nodes=roots))
     for anim in anims:
-        _write_animation(g, w, path, character, anim)
+        if isinstance(anim, SampledClip):
+            _write_sampled_clip(g, w, path, character, anim)
+        else:
+            _write_animation(g, w, path, character, anim)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(_glb(g, bytes(w.blob)))
+    _write_glb(path, g, w)
     return path
 
 
@@ -239,55 +252,184 @@ def _write_animation(
     sk = character.skeleton
     j_count = sk.num_joints
     index = {n: i for i, n in enumerate(sk.names)}
-    samplers, channels = [], []
+    samplers: list[Any] = []
+    channels: list[Any] = []
     for ch in anim.channels:
         j = ch.joint if isinstance(ch.joint, (int, np.integer)) else index.get(ch.joint)
         if j is None or not 0 <= int(j) < j_count:
             continue
-        times = ch.times.astype(np.float32)
-        if len(times) > 1 and not np.all(np.diff(times) > 0):
-            raise FormatError(
-                f"{path}: animation {anim.name!r} channel {ch.joint}/{ch.path}: key times "
-                "collapse in float32; resample the clip at a lower rate"
-            )
+        times = _key_times(path, anim.name, f"channel {ch.joint}/{ch.path}", ch.times)
         values = ch.values
         if ch.path == "rotation":
             values = _unit_f32(values, [0.0, 0.0, 0.0, 1.0])
         k = values.shape[-1]
         out = np.asarray(values, np.float32).reshape(-1, k)
-        inp = w.accessor(times, "SCALAR", 5126, bounds=True)
-        outp = w.accessor(out, "VEC4" if k == 4 else "VEC3", 5126)
-        samplers.append(
-            pygltflib.AnimationSampler(input=inp, output=outp, interpolation=ch.interpolation)
-        )
-        channels.append(
-            pygltflib.AnimationChannel(
-                sampler=len(samplers) - 1,
-                target=pygltflib.AnimationChannelTarget(node=int(j), path=ch.path),
-            )
-        )
+        _add_channel(w, samplers, channels, times, out, int(j), ch.path, ch.interpolation)
     if channels:
         g.animations.append(
             pygltflib.Animation(name=anim.name, samplers=samplers, channels=channels)
         )
 
 
-def _glb(g: Any, blob: bytes) -> bytes:
-    """The GLB container of glTF `g` (its one buffer declared here) with the BIN chunk `blob`."""
+def _key_times(path: Path, clip: str, what: str, times: np.ndarray) -> np.ndarray:
+    """Key times (N,) seconds as float32; FormatError when they collapse in float32."""
+    times32 = times.astype(np.float32)
+    if len(times32) > 1 and not np.all(np.diff(times32) > 0):
+        raise FormatError(
+            f"{path}: animation {clip!r} {what}: key times collapse in float32; resample the "
+            "clip at a lower rate"
+        )
+    return times32
+
+
+def _add_channel(
+    w: _BinWriter,
+    samplers: list[Any],
+    channels: list[Any],
+    times: np.ndarray,
+    values: np.ndarray,
+    node: int,
+    path: str,
+    interpolation: str,
+) -> None:
+    """One sampler (key times (N,) float32, values (N, k) float32) and its channel on `node`."""
     import pygltflib
 
-    g.buffers.append(pygltflib.Buffer(byteLength=len(blob)))
+    inp = w.accessor(times, "SCALAR", 5126, bounds=True)
+    outp = w.accessor(values, "VEC4" if values.shape[-1] == 4 else "VEC3", 5126)
+    samplers.append(pygltflib.AnimationSampler(input=inp, output=outp, interpolation=interpolation))
+    channels.append(
+        pygltflib.AnimationChannel(
+            sampler=len(samplers) - 1,
+            target=pygltflib.AnimationChannelTarget(node=node, path=path),
+        )
+    )
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class SampledClip:
+    """A clip sampled at `fps` (T frames of J joints) in the float32 keys a .glb stores, the
+    bytes `save_gltf` writes for `Animation.from_frames` of the same frames (LINEAR keys),
+    built frame block by frame block by `SampledClipBuilder` (a long take's clip without its
+    float64 frames).
+
+    rotations     (J, T, 4) float32 unit local rotations, each on the hemisphere of the
+                  joint's one in the frame before
+    translations  ((joint index, (T, 3) float32 metres), ...) the joints whose translation
+                  moves
+    """
+
+    name: str
+    fps: float
+    rotations: np.ndarray
+    translations: tuple[tuple[int, np.ndarray], ...]
+
+
+class SampledClipBuilder:
+    """Builds a `SampledClip` of `frames` frames from blocks of frames in order: `add(local
+    rotations, translations)` per block, then `clip()`.
+
+    skeleton    the character's (its joint names are the channels' nodes)
+    translated  the joints whose translations each block gives (every other joint keeps one
+                translation throughout, as in an export where the root alone moves)
+    """
+
+    def __init__(
+        self, name: str, fps: float, skeleton: Skeleton, frames: int, translated: Sequence[int]
+    ) -> None:
+        if frames < 1:
+            raise FormatError(f"animation {name!r}: no frames")
+        self.name = name
+        self.fps = fps
+        self.skeleton = skeleton
+        self.frames = frames
+        self.translated = [int(j) for j in translated]
+        self._rotations = np.empty((skeleton.num_joints, frames, 4), np.float32)
+        self._translations = np.empty((frames, len(self.translated), 3))
+        self._done = 0
+        self._before: tuple[np.ndarray, np.ndarray] | None = None  # hemisphere carry
+
+    def add(self, rotations: np.ndarray, translations: np.ndarray) -> None:
+        """The next n frames: local rotations (n, J, 4) and the translations (n, K, 3) metres
+        of the K `translated` joints."""
+        n = len(rotations)
+        a = self._done
+        if a + n > self.frames:
+            raise FormatError(f"animation {self.name!r}: more than {self.frames} frames")
+        if not (np.all(np.isfinite(rotations)) and np.all(np.isfinite(translations))):
+            raise FormatError(f"animation {self.name!r}: non-finite keys in frames {a}..{a + n}")
+        unit = quat_normalize(rotations)
+        signs = hemisphere_signs(unit, self._before)
+        self._before = (unit[-1], signs[-1]) if n else self._before
+        keys = _unit_f32(unit * signs[..., None], [0.0, 0.0, 0.0, 1.0])
+        self._rotations[:, a : a + n] = keys.transpose(1, 0, 2)
+        self._translations[a : a + n] = translations
+        self._done = a + n
+
+    def clip(self) -> SampledClip:
+        if self._done != self.frames:
+            raise FormatError(
+                f"animation {self.name!r}: {self._done} of {self.frames} frames were given"
+            )
+        moving = np.any(np.abs(self._translations - self._translations[:1]) > 1e-12, axis=(0, 2))
+        translations = tuple(
+            (j, self._translations[:, k].astype(np.float32))
+            for k, j in enumerate(self.translated)
+            if moving[k]
+        )
+        return SampledClip(
+            name=self.name, fps=self.fps, rotations=self._rotations, translations=translations
+        )
+
+
+def _write_sampled_clip(
+    g: Any, w: _BinWriter, path: Path, character: Character, clip: SampledClip
+) -> None:
+    """`clip` as a glTF animation, channel for channel as `_write_animation` writes
+    `Animation.from_frames` of the same frames: every joint's rotation, then the moving
+    translations."""
+    import pygltflib
+
+    sk = character.skeleton
+    j_count, t_count = clip.rotations.shape[:2]
+    if j_count != sk.num_joints:
+        raise FormatError(
+            f"{path}: clip {clip.name!r} has {j_count} joints, the skeleton {sk.num_joints}"
+        )
+    index = {n: i for i, n in enumerate(sk.names)}  # a name's node (the last one of that name)
+    # one array of key times for every sampler (each gets an accessor of its own, as before)
+    times = _key_times(
+        path, clip.name, f"channel {sk.names[0]}/rotation",
+        np.arange(t_count, dtype=np.float64) / clip.fps,
+    )  # fmt: skip
+    samplers: list[Any] = []
+    channels: list[Any] = []
+    for j in range(j_count):
+        node = index[sk.names[j]]
+        _add_channel(w, samplers, channels, times, clip.rotations[j], node, "rotation", "LINEAR")
+    for j, values in clip.translations:
+        node = index[sk.names[j]]
+        _add_channel(w, samplers, channels, times, values, node, "translation", "LINEAR")
+    g.animations.append(pygltflib.Animation(name=clip.name, samplers=samplers, channels=channels))
+
+
+def _write_glb(path: Path, g: Any, w: _BinWriter) -> None:
+    """The GLB container of glTF `g` (its one buffer declared here) with the BIN chunk of
+    `w`'s pieces, written to `path` piece by piece."""
+    import pygltflib
+
+    g.buffers.append(pygltflib.Buffer(byteLength=w.size))
     json_bytes = _clean_json(g).encode("utf-8")
     json_bytes += b" " * ((4 - len(json_bytes) % 4) % 4)
-    total = 12 + 8 + len(json_bytes) + (8 + len(blob) if blob else 0)
-    out = io.BytesIO()
-    out.write(struct.pack("<4sII", GLB_MAGIC, 2, total))
-    out.write(struct.pack("<II", len(json_bytes), CHUNK_JSON))
-    out.write(json_bytes)
-    if blob:
-        out.write(struct.pack("<II", len(blob), CHUNK_BIN))
-        out.write(blob)
-    return out.getvalue()
+    total = 12 + 8 + len(json_bytes) + (8 + w.size if w.size else 0)
+    with open(path, "wb") as out:
+        out.write(struct.pack("<4sII", GLB_MAGIC, 2, total))
+        out.write(struct.pack("<II", len(json_bytes), CHUNK_JSON))
+        out.write(json_bytes)
+        if w.size:
+            out.write(struct.pack("<II", w.size, CHUNK_BIN))
+            for piece in w.pieces:
+                out.write(piece if isinstance(piece, bytes) else piece.data)
 
 
 def _clean_json(g) -> str:

@@ -1,0 +1,120 @@
+"""The compiled per-vertex loops of CPU skinning (rig.skinning), used when rig.compiled.ENABLED.
+
+Each loop fuses what rig.skinning's numpy path does in chunks, for one vertex at a time: the
+sparse blend of the vertex's influences (the skinner's CSR matrix W, built once: indptr (V + 1,)
+int32, indices (nnz,) int32, data (nnz,) float32 normalized weights, duplicates summed, zero
+weights dropped) with the frame's right-hand side, then the transform of its bind position and
+normal. Same formulas and the same order of operations as the numpy path, in float32, so the
+two agree to float32 rounding (tests/rig/test_skinning_compiled.py).
+
+Bind positions and normals are read in the skinners' own layouts (LBS: rest (3 coordinates,
+2 = position/normal, V); DQS: rest (2 = position/normal, 5 rows x y z x y, V)); outputs are
+(V, 3) float32 C-contiguous. `with_normals` False skips the normals (`normals` may then be any
+(0, 3) float32 array). Stateless (the caller's buffers only) and nogil (rig.compiled).
+
+Kept apart from rig.skinning so that module stays the skinners and their numpy reference.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rig import compiled
+
+__all__ = ["lbs_rows", "dqs_rows"]
+
+
+@compiled.jit
+def lbs_rows(
+    indptr: np.ndarray,
+    indices: np.ndarray,
+    data: np.ndarray,
+    rhs: np.ndarray,
+    rest: np.ndarray,
+    positions: np.ndarray,
+    normals: np.ndarray,
+    with_normals: bool,
+) -> None:
+    """Linear blend skinning: rhs (columns, 12) float32 per column (joint) the 3x4 matrix
+    column by column (x axis, y axis, z axis, translation); per vertex v the blend
+    m = sum_p data[p] rhs[indices[p]] over indptr[v]..indptr[v + 1], then
+    positions[v] = m0 x + m1 y + m2 z + t and normals[v] = the normalized m0 nx + m1 ny + m2 nz
+    (rest (3, 2, V) float32)."""
+    m = np.empty(12, dtype=np.float32)
+    for v in range(positions.shape[0]):
+        for c in range(12):
+            m[c] = 0.0
+        for p in range(indptr[v], indptr[v + 1]):
+            w = data[p]
+            row = rhs[indices[p]]
+            for c in range(12):
+                m[c] += w * row[c]
+        x, y, z = rest[0, 0, v], rest[1, 0, v], rest[2, 0, v]
+        for i in range(3):
+            positions[v, i] = m[i] * x + m[3 + i] * y + m[6 + i] * z + m[9 + i]
+        if with_normals:
+            x, y, z = rest[0, 1, v], rest[1, 1, v], rest[2, 1, v]
+            nx = m[0] * x + m[3] * y + m[6] * z
+            ny = m[1] * x + m[4] * y + m[7] * z
+            nz = m[2] * x + m[5] * y + m[8] * z
+            s = np.float32(max(np.sqrt(nx * nx + ny * ny + nz * nz), np.float32(1e-30)))
+            normals[v, 0], normals[v, 1], normals[v, 2] = nx / s, ny / s, nz / s
+
+
+@compiled.jit
+def dqs_rows(
+    indptr: np.ndarray,
+    indices: np.ndarray,
+    data: np.ndarray,
+    dq: np.ndarray,
+    pair_pivot: np.ndarray,
+    pair_joint: np.ndarray,
+    rhs: np.ndarray,
+    rest: np.ndarray,
+    positions: np.ndarray,
+    normals: np.ndarray,
+    with_normals: bool,
+) -> None:
+    """Dual quaternion skinning: dq (J + 1, 8) float32 the frame's unit dual quaternions (the
+    identity last); the CSR columns are (pivot joint, influence joint) pairs (P,) whose
+    right-hand side rhs (P, 8) float32 (written here) is dq[joint] flipped to the pivot's
+    hemisphere. Per vertex: the blend b = (r, d) of its pairs, s2 = 2 / |r|^2, and Kavan's
+    transform with the translation folded into the cross product:
+        p' = p + s2 (u x (u x p + w p + d_v) + w d_v - d_w u),  n' = n + s2 (u x (u x n + w n))
+    (r = (u, w), d = (d_v, d_w); rest (2, 5, V) float32)."""
+    for k in range(rhs.shape[0]):
+        a, b = dq[pair_pivot[k]], dq[pair_joint[k]]
+        dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+        sign = np.float32(-1.0) if dot < 0 else np.float32(1.0)
+        for c in range(8):
+            rhs[k, c] = sign * b[c]
+    y = np.empty(8, dtype=np.float32)
+    for v in range(positions.shape[0]):
+        for c in range(8):
+            y[c] = 0.0
+        for p in range(indptr[v], indptr[v + 1]):
+            w = data[p]
+            row = rhs[indices[p]]
+            for c in range(8):
+                y[c] += w * row[c]
+        ux, uy, uz, uw = y[0], y[1], y[2], y[3]
+        dx, dy, dz, dw = y[4], y[5], y[6], y[7]
+        # the blend is not normalized: with s2 = 2 / |r|^2 the unit formulas are exact
+        s2 = np.float32(2.0) / np.float32(max(ux * ux + uy * uy + uz * uz + uw * uw, 1e-30))
+        px, py, pz = rest[0, 0, v], rest[0, 1, v], rest[0, 2, v]
+        ax = uy * pz - uz * py + px * uw + dx
+        ay = uz * px - ux * pz + py * uw + dy
+        az = ux * py - uy * px + pz * uw + dz
+        ox = uy * az - uz * ay + dx * uw - ux * dw
+        oy = uz * ax - ux * az + dy * uw - uy * dw
+        oz = ux * ay - uy * ax + dz * uw - uz * dw
+        positions[v, 0], positions[v, 1], positions[v, 2] = ox * s2 + px, oy * s2 + py, oz * s2 + pz
+        if with_normals:
+            nx, ny, nz = rest[1, 0, v], rest[1, 1, v], rest[1, 2, v]
+            ax = uy * nz - uz * ny + nx * uw
+            ay = uz * nx - ux * nz + ny * uw
+            az = ux * ny - uy * nx + nz * uw
+            ox = uy * az - uz * ay
+            oy = uz * ax - ux * az
+            oz = ux * ay - uy * ax
+            normals[v, 0], normals[v, 1], normals[v, 2] = ox * s2 + nx, oy * s2 + ny, oz * s2 + nz

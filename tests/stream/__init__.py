@@ -1,0 +1,1 @@
+"""Tests of rig.stream (the pose stream, VMC, --to) and `rig stream`."""
