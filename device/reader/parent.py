@@ -292,14 +292,21 @@ class ProcessReader:
         """Relay `child` until it exits (False) or the reader stops (True)."""
         hooks = self._hooks
         ctrl_fd = child.conn.fileno()
+        # Two poll sets made once (a select() list and multiprocessing's Connection.poll build
+        # theirs on every call, a measurable share of the consumer's CPU per sample).
+        either, control = select.poll(), select.poll()
+        either.register(ctrl_fd, select.POLLIN)
+        either.register(child.wake_r, select.POLLIN)
+        control.register(ctrl_fd, select.POLLIN)
+        idle_ms = int(_IDLE_S * 1000)
         while not self._stopping.is_set():
             try:
-                ready, _, _ = select.select([ctrl_fd, child.wake_r], [], [], _IDLE_S)
+                ready = either.poll(idle_ms)
             except (OSError, ValueError):
                 return False
-            if child.wake_r in ready:
+            if any(fd == child.wake_r for fd, _ in ready):
                 try:
-                    os.read(child.wake_r, 65536)
+                    os.read(child.wake_r, 4096)  # what is left wakes the next poll
                 except BlockingIOError:
                     pass
             if not hooks.decoding.is_set():
@@ -310,7 +317,7 @@ class ProcessReader:
             # Rows written after the state they depend on: take the counts first, then the
             # control messages (the state sent before those rows), then the rows.
             samples_done, frames_done = samples.written, frames.written
-            alive = self._drain_control(child)
+            alive = self._drain_control(child, control)
             self._drain_frames(frames, frames_done)
             self._drain_samples(samples, samples_done)
             # A dead reader closes its end of the control socket (end of file); waitpid only
@@ -321,11 +328,14 @@ class ProcessReader:
                 return False
         return True
 
-    def _drain_control(self, child: _Child) -> bool:
-        """Handle every control message waiting; False at end of file (the child died)."""
+    def _drain_control(self, child: _Child, control: select.poll) -> bool:
+        """Handle every control message waiting (`control`: a poll set of the control
+        socket alone); False at end of file (the child died)."""
         conn = child.conn
         try:
-            while conn.poll(0):
+            # A Connection buffers nothing between messages: the socket being readable is
+            # exactly "a message (or end of file) is waiting", as Connection.poll(0) says.
+            while control.poll(0):
                 self._on_message(child, conn.recv())
         except (EOFError, OSError):
             return False
