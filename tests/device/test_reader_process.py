@@ -183,9 +183,13 @@ def _hold_and_watch(driver: Driver, received: list[Sample], hold_s: float) -> tu
     ticker.start()
     time.sleep(0.05)
     items = _gil_items(hold_s)
-    t0 = time.monotonic_ns()
-    sum(range(items))  # holds the GIL throughout: one C call
-    t1 = time.monotonic_ns()
+    for _ in range(4):  # the calibration is noisy on a loaded machine: hold longer if short
+        t0 = time.monotonic_ns()
+        sum(range(items))  # holds the GIL throughout: one C call
+        t1 = time.monotonic_ns()
+        if t1 - t0 >= 15_000_000:
+            break
+        items = int(items * 1.5)
     time.sleep(0.05)  # the samples of the hold reach the listener
     stop.set()
     ticker.join()
