@@ -99,7 +99,6 @@ def test_port_taken_is_a_clean_error():
 
 
 def test_view_streams_beside_its_window_offscreen():
-    pytest.importorskip("moderngl")
     port = _free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "rig", "view", "--mock", "--offscreen", "--size", "64x64",

@@ -21,7 +21,8 @@ from tests.support.characters import cylinder_character
 
 @pytest.fixture(scope="session")
 def gl():
-    moderngl = pytest.importorskip("moderngl")
+    import moderngl  # a dependency: only a missing EGL skips (and fails under CI)
+
     try:
         ctx = moderngl.create_standalone_context(require=330, backend="egl")
     except Exception as exc:  # no EGL / Mesa on this machine

@@ -85,7 +85,8 @@ def test_a_jump_in_the_source_stays_in_the_air(assets, skinner):
 
 
 def test_pose_with_a_motion_stands_on_the_floor(assets, tmp_path):
-    trimesh = pytest.importorskip("trimesh")
+    import trimesh  # a dependency: its absence is a failure, not a skip
+
     out = tmp_path / "walk.obj"
     result = subprocess.run(
         [sys.executable, "-m", "rig", "pose", "default", "--motion",
