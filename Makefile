@@ -4,9 +4,10 @@ PYTEST = $(PYTHON) -m pytest -p no:cacheprovider
 # What the type check covers: the armature link and the modules split out in the restructure
 # (a path that no longer exists is an error, not silently skipped).
 TYPED = device rig/ik rig/kernels.py rig/skeleton.py rig/transforms.py rig/live \
-        rig/mapping.py rig/mapping_file.py rig/correspondence.py rig/session \
+        rig/mapping.py rig/mapping_compiled.py rig/mapping_file.py rig/correspondence.py rig/session \
         rig/formats rig/weights rig/view rig/fileio.py rig/compiled.py rig/skinning.py \
-        rig/skinning_compiled.py rig/filters.py rig/blender/addon_zip.py rig/stream rig/library
+        rig/skinning_compiled.py rig/filters.py rig/blender/addon_zip.py rig/stream rig/library \
+        rig/deform rig/animate
 
 .PHONY: help install lint format typecheck test test-fast bench ci
 

@@ -10,6 +10,16 @@ tolerance, not a distance, so the table reports the errors actually reached: com
 error columns, not only the times. Times are the best of `--repeat` runs over all targets
 (the machine may be shared: figures are noisy).
 
+The default character's rows (two-bone, DLS, FAST): one limb at a time (hands and feet,
+chains of two above them) from random puppet poses toward targets 3 to 12 cm away (in reach):
+rig.ik.solve_two_bone_chain, a prepared DLSSolver, and FAST (rig.ik.FASTSolver, elastic
+energy): cold (no warm start: seeded by DLS, 20 local/global steps), cold run to convergence
+(200 steps at most), and warm as in a drag (the target moved 1 cm since the last solve, 20
+steps at most). Each row gives the time per solve, the iterations (FAST: local/global steps +
+DLS polish steps), the largest error and the skin distortion (area-weighted mean over the
+triangles of |sigma - 1|, the singular values of each triangle's deformation gradient, the
+skin linear-blend skinned with the result). The FAST model's build time is printed too.
+
 The two-bone rows: rig.ik.solve_two_bone_batch (the live pipeline's pins: four independent
 chains from one FK) against rig.ik.solve_two_bone_chain called once per chain (each with its
 own FK), on random poses and targets (some out of reach); the batch's local rotations are
@@ -19,6 +29,7 @@ checked against the chain solver's.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 import warnings
 
@@ -28,12 +39,15 @@ from rig.formats import default_character
 from rig.ik import (
     DLS_LAYOUT_CACHE,
     DLSSolver,
+    FASTModel,
+    FASTSolver,
     IKTarget,
     TwoBoneChains,
     solve_ccd,
     solve_dls,
     solve_two_bone_batch,
     solve_two_bone_chain,
+    triangle_distortion,
 )
 from rig.skeleton import Skeleton, forward_kinematics
 from rig.transforms import quat_from_axis_angle, quat_from_euler, quat_identity, quat_mul
@@ -243,6 +257,94 @@ def main() -> None:
             f"{ms['ikpy, warm 1 cm (FK evals)'] / ms['rig.ik DLSSolver.solve, warm 1 cm']:.1f}x"
         )
     two_bone_rows(args.repeat)
+    character_rows(args.repeat)
+
+
+def character_rows(repeat: int, poses: int = 12) -> None:
+    """Two-bone, DLS and FAST on the default character, one limb at a time (module docstring)."""
+    character = default_character()
+    sk = character.skeleton
+    t0 = time.perf_counter()
+    model = FASTModel.build(character)
+    build_s = time.perf_counter() - t0
+    limbs = ("l_hand", "r_hand", "l_foot", "r_foot")
+    rng = np.random.default_rng(5)
+    cases = []
+    for k in range(poses):
+        q = quat_mul(sk.rest_rotations, quat_from_euler(rng.uniform(-0.3, 0.3, (sk.num_joints, 3))))
+        limb = limbs[k % len(limbs)]
+        world = forward_kinematics(sk, q)
+        tip = sk.index(limb)
+        mid = int(sk.parents[tip])
+        root = int(sk.parents[mid])
+        pos = world[:, :3, 3]
+        reach = np.linalg.norm(pos[tip] - pos[mid]) + np.linalg.norm(pos[mid] - pos[root])
+        while True:  # a target the two-bone chain reaches (not straight, not folded)
+            step = rng.normal(size=3)
+            goal = pos[tip] + rng.uniform(0.03, 0.12) * step / np.linalg.norm(step)
+            if 0.3 * reach < np.linalg.norm(goal - pos[root]) < 0.95 * reach:
+                break
+        cases.append((q, limb, goal))
+    dls = {limb: DLSSolver(sk, IKTarget(limb, np.zeros(3)), 2) for limb in limbs}
+    fast = {limb: FASTSolver(model, [limb], chain_length=2) for limb in limbs}
+
+    def two_bone(q, limb, goal):
+        return solve_two_bone_chain(sk, q, None, limb, goal), 1
+
+    def dls_solve(q, limb, goal):
+        r = dls[limb].solve(q, None, [IKTarget(limb, goal)])
+        return r, r.iterations
+
+    def fast_solve(q, limb, goal, iterations=20, warm=False):
+        solver = fast[limb]
+        r = solver.solve(q, None, [IKTarget(limb, goal)], iterations=iterations, warm=warm)
+        return r, r.iterations
+
+    def fast_converged(q, limb, goal):
+        return fast_solve(q, limb, goal, iterations=200)
+
+    def fast_warm(q, limb, goal):
+        # as in a drag: solved 1 cm back (untimed by the caller's clock: see below), then here
+        return fast_solve(q, limb, goal, warm=True)
+
+    methods = [
+        ("two-bone (solve_two_bone_chain)", two_bone),
+        ("DLS (DLSSolver, prepared)", dls_solve),
+        ("FAST cold, 20 steps", fast_solve),
+        ("FAST cold, to convergence", fast_converged),
+        ("FAST warm (drag: target moved 1 cm)", fast_warm),
+    ]
+    best = np.full((len(methods), poses), np.inf)
+    results: list[list] = [[None] * poses for _ in methods]
+    for _ in range(repeat):
+        for m, (_, solve) in enumerate(methods):
+            for i, (q, limb, goal) in enumerate(cases):
+                if solve is fast_warm:  # the previous frame's solve, 1 cm back, converged
+                    back = goal - 0.01 * (goal - forward_kinematics(sk, q)[sk.index(limb), :3, 3])
+                    fast_solve(q, limb, back, iterations=200)
+                t0 = time.perf_counter()
+                results[m][i] = solve(q, limb, goal)
+                best[m, i] = min(best[m, i], time.perf_counter() - t0)
+
+    def distortion(q):
+        palette = forward_kinematics(sk, q) @ sk.inverse_bind
+        return triangle_distortion(model.positions, model.skin(palette), model.faces)
+
+    print()
+    print(
+        f"default character ({model.positions.shape[0]} vertices, {model.faces.shape[0]} "
+        f"triangles, {model.num_clusters} rotation clusters; FAST model built in {build_s:.2f} s), "
+        f"{poses} targets 3-12 cm away, one limb each, best of {repeat}; "
+        f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f}"
+    )
+    head = f"{'solver':38s} {'ms/solve':>9s} {'iters':>7s} {'max err m':>10s} {'distortion':>11s}"
+    print(head)
+    print("-" * len(head))
+    for m, (name, _) in enumerate(methods):
+        errs = [r.error for r, _ in results[m]]
+        its = np.mean([n for _, n in results[m]])
+        dist = np.mean([distortion(r.local_rotations) for r, _ in results[m]])
+        print(f"{name:38s} {1e3 * best[m].mean():9.3f} {its:7.1f} {max(errs):10.2e} {dist:11.5f}")
 
 
 def two_bone_rows(repeat: int, poses: int = 50) -> None:

@@ -2,7 +2,8 @@
 export peak memory by take length.
 
     python bench/bench_session.py [--seconds 10] [--hour-minutes 60]
-        [--export-minutes 1,10,60] [--source LABEL=SRC ...] [--only export-memory]
+        [--export-minutes 1,10,60] [--source LABEL=SRC ...] [--only export-memory|take-size]
+        [--size-minutes 1]
 
 Export memory: one take per length in --export-minutes (the humanoid at 1 kHz, 31 channels),
 each exported in a subprocess of its own (BVH, glTF, CSV at the default 30 fps) whose peak RSS
@@ -10,6 +11,14 @@ each exported in a subprocess of its own (BVH, glTF, CSV at the default 30 fps) 
 --source LABEL=SRC also runs every export with the code of the source tree SRC first on
 sys.path (e.g. `git archive HEAD | tar -x -C /tmp/before`: --source before=/tmp/before),
 interleaved with the checkout's, so the rows of one take share the machine's load.
+
+Take size: MB per minute of the humanoid at 1 kHz (31 channels), written frame by frame
+(`SessionWriter.add_frame`, the recorder's path) with and without the channels other MCAP
+tools show: the frames only (format 1, as `SessionWriter` writes by default, now with message
+indexes), + the joints and topology JSON channels (100 Hz), + the skeleton as
+foxglove.FrameTransforms (30 Hz, the default character's 21 joints in a smooth synthetic
+pose), which together are a format 2 take as `rig record` writes it. Each --source tree writes
+the frames-only take with its own code (e.g. the tree before the new channels), interleaved.
 
 Recording: a feeder thread plays the driver's reader thread, calling the recorder's frame
 listener with 31-channel SAMPLE payloads (the humanoid) at 1 kHz; we measure the listener's
@@ -251,6 +260,96 @@ def bench_seek(folder: Path, minutes: float) -> list[tuple[str, str]]:
     ]
 
 
+_SIZE_SCRIPT = """
+import sys, time
+from pathlib import Path
+sys.path.insert(0, sys.argv[1]); sys.path.insert(1, sys.argv[2])
+from armature_data import hello_payload, humanoid_topology_payloads, motion_rows
+from device.recording import SessionWriter
+path, seconds = Path(sys.argv[3]), float(sys.argv[4])
+writer = SessionWriter(path)
+t0 = 10_000_000_000
+writer.add_frame(hello_payload(), t0 - 2)
+for p in humanoid_topology_payloads():
+    writer.add_frame(p, t0 - 1)
+for i, row in enumerate(motion_rows(0, int(seconds * 1000))):
+    writer.add_frame(row.tobytes(), t0 + i * 1_000_000)
+writer.close()
+"""
+
+
+def write_size_take(
+    path: Path, seconds: float, *, joints_rate_hz: float, skeleton_rate_hz: float
+) -> None:
+    """The humanoid at 1 kHz for `seconds`, frame by frame, with the joints channel at
+    `joints_rate_hz` (0: none, format 1 clock) and the skeleton at `skeleton_rate_hz`."""
+    from device.recording import SessionWriter
+    from rig.formats import default_character
+    from rig.session.foxglove import SkeletonTransforms, skeleton_channel
+    from rig.skeleton import forward_kinematics
+    from rig.transforms import quat_from_axis_angle
+
+    wall = joints_rate_hz > 0 or skeleton_rate_hz > 0
+    writer = SessionWriter(path, wall_clock=wall, joints_rate_hz=joints_rate_hz)
+    skeleton = default_character().skeleton
+    transforms = SkeletonTransforms(skeleton)
+    channel = writer.add_channel(skeleton_channel()) if skeleton_rate_hz else -1
+    axes = np.random.default_rng(1).normal(size=(skeleton.num_joints, 3))
+    t0 = time.monotonic_ns()
+    writer.add_frame(hello_payload(), t0 - 2)
+    for p in humanoid_topology_payloads():
+        writer.add_frame(p, t0 - 1)
+    pose_every = int(1000 / skeleton_rate_hz) if skeleton_rate_hz else 0
+    for i, row in enumerate(motion_rows(0, int(seconds * 1000))):
+        t = t0 + i * 1_000_000
+        writer.add_frame(row.tobytes(), t)
+        if pose_every and i % pose_every == 0:
+            angle = 0.5 * np.sin(2 * np.pi * 0.3 * i / 1000 + np.arange(skeleton.num_joints))
+            world = forward_kinematics(skeleton, quat_from_axis_angle(axes, angle))
+            writer.write(channel, t, transforms.encode(world, t + writer.log_time_offset_ns))
+    writer.close()
+
+
+def bench_take_size(
+    folder: Path, minutes: float, sources: list[tuple[str, str]], rounds: int = 2
+) -> list[tuple[str, str]]:
+    """MB per minute of each kind of take; `rounds` interleaved rounds (sizes do not depend
+    on the load; the write time, printed beside, does)."""
+    seconds = minutes * 60
+    kinds = [
+        ("frames only (format 1 layout, message indexes)", 0.0, 0.0),
+        ("+ joints and topology (JSON, 100 Hz)", 100.0, 0.0),
+        ("+ skeleton FrameTransforms (30 Hz): rig record's take", 100.0, 30.0),
+    ]
+    here = str(Path(__file__).resolve().parent)
+    rows: list[tuple[str, str]] = []
+    results: dict[str, list[tuple[float, float]]] = {}
+    for _ in range(rounds):
+        for label, src in sources:
+            path = folder / f"size-{label}.mcap"
+            path.unlink(missing_ok=True)
+            start = time.monotonic()
+            subprocess.run(
+                [sys.executable, "-c", _SIZE_SCRIPT, here, src, str(path), str(seconds)],
+                check=True,
+            )
+            spent = time.monotonic() - start
+            results.setdefault(f"{label}: frames only ({src})", []).append(
+                (path.stat().st_size, spent)
+            )
+        for label, joints, skeleton in kinds:
+            path = folder / "size.mcap"
+            path.unlink(missing_ok=True)
+            start = time.monotonic()
+            write_size_take(path, seconds, joints_rate_hz=joints, skeleton_rate_hz=skeleton)
+            results.setdefault(label, []).append((path.stat().st_size, time.monotonic() - start))
+    for label, runs in results.items():
+        size = statistics.median(r[0] for r in runs)
+        spent = statistics.median(r[1] for r in runs)
+        rows.append((label, f"{size / minutes / 1e6:.2f} MB per minute (written in {spent:.1f} s)"))
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="recording run length")
@@ -262,23 +361,30 @@ def main() -> None:
         "--source", metavar="LABEL=SRC", action="append", default=[],
         help="a source tree to run the export memory bench with beside the checkout",
     )  # fmt: skip
-    parser.add_argument("--only", choices=["export-memory"], help="run this part only")
+    parser.add_argument("--only", choices=["export-memory", "take-size"], help="run this part only")
+    parser.add_argument(
+        "--size-minutes", type=float, default=1.0, help="take length of the take size bench"
+    )
     args = parser.parse_args()
     os.environ.setdefault("RIG_NO_PROGRESS", "1")
     minutes = [float(m) for m in args.export_minutes.split(",") if m.strip()]
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         rows = []
+        sources = [tuple(item.split("=", 1)) for item in args.source]
+        if any(len(source) != 2 for source in sources):
+            parser.error("--source: give LABEL=SRC, e.g. before=/tmp/before")
+        if args.only in (None, "take-size"):
+            rows += [("== take size per minute (humanoid, 1 kHz)", "")]
+            rows += bench_take_size(folder, args.size_minutes, sources)  # type: ignore[arg-type]
         if args.only is None:
             rows += [("== recording", "")]
             rows += bench_recording(args.seconds, folder)
             rows += [("== export", "")]
             rows += bench_export(folder)
-        rows += [("== export memory (peak RSS of a process per export)", "")]
-        sources = [tuple(item.split("=", 1)) for item in args.source]
-        if any(len(source) != 2 for source in sources):
-            parser.error("--source: give LABEL=SRC, e.g. before=/tmp/before")
-        rows += bench_export_memory(folder, minutes, sources)  # type: ignore[arg-type]
+        if args.only != "take-size":
+            rows += [("== export memory (peak RSS of a process per export)", "")]
+            rows += bench_export_memory(folder, minutes, sources)  # type: ignore[arg-type]
         if args.only is None:
             rows += [("== seek", "")]
             rows += bench_seek(folder, args.hour_minutes)

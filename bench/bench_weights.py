@@ -1,13 +1,21 @@
-"""Automatic weights benchmark: bone heat (rig.weights) on the MakeHuman base body.
+"""Automatic weights benchmark: bone heat (rig.weights) on the MakeHuman base body, then bone
+heat against bounded biharmonic weights on the default character.
 
     python bench/bench_weights.py [--obj ../shared/assets/mesh/makehuman_base_hm08.obj]
-                                  [--repeats 3] [--voxels 128]
+                                  [--repeats 3] [--voxels 128] [--bbw-repeats 1]
+                                  [--tet-size 0.03] [--no-bbw]
 
 The `body` group of the OBJ (quads, read as triangles) is the skin; the joint
 positions are the centroids of the `joint-*` helper groups; the skeleton is a 23-joint body
 (spine, neck, head, clavicles, arms, legs, no fingers or toes). Prints seconds per stage
 (laplacian, visibility, solve) as the median of the repeats. Times are noisy on a shared
 machine.
+
+The second table: the default character (rig/data) weighted by bone heat and by bounded
+biharmonic weights (rig.weights.bbw), interleaved (heat, bbw, heat, ...), seconds per stage as
+the median of the repeats, and each method's smoothness: the surface Dirichlet energy
+sum_j w_j^T L w_j (rig.weights.energy; lower is smoother), beside the shipped weights'. The load
+average is printed before and after.
 """
 
 from __future__ import annotations
@@ -22,7 +30,7 @@ import numpy as np
 
 from rig.formats.mesh import group_centroids, read_obj
 from rig.skeleton import Skeleton
-from rig.weights import bone_heat, bone_segments
+from rig.weights import bone_heat, bone_segments, bounded_biharmonic, dirichlet_energy
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OBJ = ROOT / ".." / "shared" / "assets" / "mesh" / "makehuman_base_hm08.obj"
@@ -45,6 +53,9 @@ def main() -> None:
     ap.add_argument("--obj", type=Path, default=DEFAULT_OBJ)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--voxels", type=int, default=128, help="voxel_resolution")
+    ap.add_argument("--bbw-repeats", type=int, default=1, help="repeats of the bbw comparison")
+    ap.add_argument("--tet-size", type=float, default=0.03, help="bbw edge_length_fraction")
+    ap.add_argument("--no-bbw", action="store_true", help="skip the bbw comparison")
     args = ap.parse_args()
 
     t = time.perf_counter()
@@ -77,6 +88,60 @@ def main() -> None:
     print(f"| {'total':<12} | {med['total']:8.3f} |  (best of {args.repeats}: {best:.3f} s)")
     print(f"\nfallbacks: {'; '.join(notes)}; goal: under 2 s")
     print(f"(load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus)")
+    if not args.no_bbw:
+        compare_bbw(args.bbw_repeats, args.tet_size)
+
+
+def compare_bbw(repeats: int, tet_size: float) -> None:
+    """Bone heat and bounded biharmonic weights on the default character, interleaved."""
+    from rig.formats import default_character
+
+    character = default_character()
+    mesh, skeleton = character.meshes[0], character.skeleton
+    load_before = os.getloadavg()
+    heat_runs, bbw_runs = [], []
+    for _ in range(repeats):
+        heat_runs.append(bone_heat(mesh.positions, mesh.faces, skeleton, progress=False))
+        bbw_runs.append(
+            bounded_biharmonic(
+                mesh.positions, mesh.faces, skeleton, edge_length_fraction=tet_size,
+                progress=False,
+            )
+        )  # fmt: skip
+    load_after = os.getloadavg()
+
+    def energy(joints: np.ndarray, weights: np.ndarray) -> float:
+        return dirichlet_energy(mesh.positions, mesh.faces, joints, weights, skeleton.num_joints)
+
+    first = bbw_runs[0]
+    print(
+        f"\nbone heat vs bounded biharmonic weights, default character: {mesh.num_vertices:,} "
+        f"vertices, {len(mesh.faces):,} triangles, {skeleton.num_joints} joints, 4 influences; "
+        f"bbw tet mesh {first.tet_vertices:,} vertices / {first.tets:,} tets "
+        f"(edge {tet_size:g} of the diagonal), {first.handles} handle vertices; median of "
+        f"{repeats}, interleaved\n"
+    )
+    stages = ("laplacian", "visibility", "tetrahedralise", "handles", "solve", "transfer")
+    print(f"| {'method':<20} | " + " | ".join(f"{k:>14}" for k in stages) + f" | {'total s':>8} "
+          f"| {'Dirichlet energy':>16} |")  # fmt: skip
+    print("|" + "|".join("-" * (w + 2) for w in (20, *(14,) * len(stages), 8, 16)) + "|")
+    for name, runs in (("bone heat", heat_runs), ("bounded biharmonic", bbw_runs)):
+        cells = [
+            f"{statistics.median(r.timings[k] for r in runs):14.3f}"
+            if k in runs[0].timings
+            else f"{'-':>14}"
+            for k in stages
+        ]
+        total = statistics.median(r.timings["total"] for r in runs)
+        e = energy(runs[0].joints, runs[0].weights)
+        print(f"| {name:<20} | " + " | ".join(cells) + f" | {total:8.2f} | {e:16.2f} |")
+    shipped = energy(mesh.joints, mesh.weights)
+    print(f"\nshipped weights (bone heat with measured leaf tips, 1% floor): energy {shipped:.2f}")
+    print(f"bbw notes: {'; '.join(first.notes) or 'none'}")
+    print(
+        f"(load average {load_before[0]:.2f} before, {load_after[0]:.2f} after, on "
+        f"{os.cpu_count()} cpus)"
+    )
 
 
 if __name__ == "__main__":

@@ -56,7 +56,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import replace
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
@@ -71,6 +71,7 @@ from device.errors import (
     TopologyError,
 )
 from device.events import (
+    ButtonPressed,
     Connected,
     DeviceEvent,
     DeviceLog,
@@ -89,6 +90,7 @@ from device.messages import (
     Ack,
     AckStatus,
     Attached,
+    Button,
     Detached,
     Hello,
     HelloRequest,
@@ -110,7 +112,9 @@ from device.messages import (
     decode_samples_of_layout,
     encode_message,
     message_type,
+    sample_payload_size,
 )
+from device.messages.samples import SAMPLE_HEAD
 from device.reader.parent import ProcessReader, ReaderHooks, process_reader_available
 from device.reader.wire import PortProvider, ReaderConfig, ReaderState, Resume
 from device.records import LinkStats, Sample, SampleBatch
@@ -133,6 +137,45 @@ BATCH_DECODE_MIN = 8
 # How long START_STREAM is retried while the device answers BUSY (a topology scan), and how
 # often: the scan of a healthy armature ends within a few hundred milliseconds.
 BUSY_RETRY_S = 0.1
+
+
+class ReadSink(Protocol):
+    """Where a driver puts each read's samples instead of delivering them one by one (a
+    reader process's publisher, device.reader.child; see `Driver.set_read_sink`). All three
+    run on the reader thread, in the order of the read's frames."""
+
+    def on_sample_rows(
+        self, rows: np.ndarray, topology: Topology, host_time_ns: int
+    ) -> tuple[int, Sample | None]:
+        """Publish the read's SAMPLE payloads, rows (N, L) uint8 (L: the payload size of the
+        topology's channel count), all received at `host_time_ns`: decode and publish the
+        leading rows that fit `topology` (its generation and channel count). Returns (how
+        many, the newest of them as a Sample: the driver's `latest()`; None when none)."""
+        ...
+
+    def on_batch(self, batch: SampleBatch) -> None:
+        """Publish samples the driver decoded itself (what `on_sample_rows` did not take)."""
+        ...
+
+    def on_read_done(self) -> None:
+        """Everything of one read was handed over (one wake-up of the consumer per read)."""
+        ...
+
+
+class _BatchOnlySink:
+    """A `ReadSink` over a plain batch callable (`Driver.set_batch_sink`): every sample goes
+    through the driver's own decoding into `on_batch`."""
+
+    def __init__(self, fn: Callable[[SampleBatch], None]) -> None:
+        self.on_batch = fn
+
+    def on_sample_rows(
+        self, rows: np.ndarray, topology: Topology, host_time_ns: int
+    ) -> tuple[int, Sample | None]:
+        return 0, None
+
+    def on_read_done(self) -> None:
+        pass
 
 
 def _version_advice(device_major: int) -> str:
@@ -290,8 +333,9 @@ class Driver:
             "read_interval_s": self.read_interval_s,
         }
         # Set by a reader process's publisher: each read's samples go there in one batch
-        # instead of one Sample per listener call (see set_batch_sink).
-        self._batch_sink: Callable[[SampleBatch], None] | None = None
+        # instead of one Sample per listener call (see set_read_sink).
+        self._read_sink: ReadSink | None = None
+        self._sample_size = (0, 0)  # (channel count, its SAMPLE payload size)
 
     def _placement(self, reader: str) -> Literal["thread", "process"]:
         """Where the reader runs for `reader` ("auto", "thread", "process") and the source."""
@@ -402,6 +446,14 @@ class Driver:
         """The reader process's id (reader="process", while running), else None."""
         process = self._process
         return None if process is None else process.pid
+
+    @property
+    def consumer_wakeups(self) -> int | None:
+        """How many times the consumer thread was woken to drain the reader process's rings
+        (reader="process", while running; the reader process wakes it once per read that
+        brought anything), else None."""
+        process = self._process
+        return None if process is None else process.wakeups
 
     # -- reader="process": the parent's side ----------------------------------------------
 
@@ -559,8 +611,16 @@ class Driver:
     def set_batch_sink(self, sink: Callable[[SampleBatch], None] | None) -> None:
         """Deliver each read's samples to `sink(SampleBatch)` (on the reader thread) instead of
         building one Sample per sample for the listeners and `samples()` (`latest()` is still
-        kept): a reader process publishing into shared memory. Set before start()."""
-        self._batch_sink = sink
+        kept). Set before start()."""
+        self._read_sink = None if sink is None else _BatchOnlySink(sink)
+
+    def set_read_sink(self, sink: ReadSink | None) -> None:
+        """Hand each read's samples to `sink` (on the reader thread) instead of delivering
+        them one by one: its SAMPLE payloads as rows, which the sink decodes in one call, and
+        whatever else in `SampleBatch`es; then `on_read_done()` once. `latest()` is still
+        kept; listeners and `samples()` get nothing. A reader process publishing into shared
+        memory (device.reader.child). Set before start()."""
+        self._read_sink = sink
 
     def pause_decoding(self) -> None:
         """Until resume_decoding() (at most PAUSE_MAX_S), the reader thread stamps the bytes it
@@ -856,9 +916,10 @@ class Driver:
         payloads = self._decoder.feed(data)
         if not payloads:
             return
-        sink = self._batch_sink
+        sink = self._read_sink
         if sink is not None:
             self._handle_batched(payloads, now, sink)
+            sink.on_read_done()
             return
         frame_listeners = self._frame_listeners
         for payload in payloads:
@@ -874,13 +935,19 @@ class Driver:
             else:
                 self._on_message(payload, now)
 
-    def _handle_batched(
-        self, payloads: list[bytes], now: int, sink: Callable[[SampleBatch], None]
-    ) -> None:
-        """`_pump` with a batch sink: frames to the frame listeners, then each run of SAMPLEs
-        between other messages as one batch, the others in order between them."""
-        for payload in payloads:
-            self._deliver_frame(payload, now)
+    def _handle_batched(self, payloads: list[bytes], now: int, sink: ReadSink) -> None:
+        """`_pump` with a read sink: frames to the frame listeners; a read of SAMPLEs only
+        (the common case) as rows to the sink in one call; else each run of SAMPLEs between
+        other messages as one batch, the others in order between them."""
+        if self._frame_listeners:
+            for payload in payloads:
+                self._deliver_frame(payload, now)
+        topology = self._topology
+        if topology is not None and self._reconnect_gap is None:
+            taken = self._publish_sample_rows(payloads, topology, now, sink)
+            if taken == len(payloads):
+                return
+            payloads = payloads[taken:]
         run: list[bytes] = []
         for payload in payloads:
             if payload[0] == _SAMPLE:
@@ -1116,9 +1183,36 @@ class Driver:
             self._report_reconnect_gap(sample)
         self._deliver_sample(sample)
 
-    def _on_sample_batch(
-        self, payloads: list[bytes], host_ns: int, sink: Callable[[SampleBatch], None]
-    ) -> None:
+    def _publish_sample_rows(
+        self, payloads: list[bytes], topology: Topology, host_ns: int, sink: ReadSink
+    ) -> int:
+        """A read whose frames are all SAMPLEs of the topology's size: one call of the sink
+        decodes and publishes them (`ReadSink.on_sample_rows`); here only the counters, from
+        each head. Returns how many leading payloads were taken (0: the read holds other
+        frames or sizes; the sink stops at the first SAMPLE that does not fit)."""
+        c = topology.channel_count
+        if self._sample_size[0] != c:
+            self._sample_size = (c, sample_payload_size(c))
+        size = self._sample_size[1]
+        n = len(payloads)
+        joined = payloads[0] if n == 1 else b"".join(payloads)
+        if len(joined) != n * size:
+            return 0
+        rows = np.frombuffer(joined, np.uint8).reshape(n, size)
+        taken, latest = sink.on_sample_rows(rows, topology, host_ns)
+        if not taken:
+            return 0
+        count = self._counters.count_sample
+        rate = self.rate_hz
+        unpack = SAMPLE_HEAD.unpack_from
+        for k in range(taken):
+            seq, t_us = unpack(payloads[k])[1:3]
+            if count(seq, t_us, host_ns, rate):
+                self._next_ping_ns = 0  # the device clock stepped back: the stream loop pings
+        self._latest = latest
+        return taken
+
+    def _on_sample_batch(self, payloads: list[bytes], host_ns: int, sink: ReadSink) -> None:
         """The SAMPLEs of one read, for the batch sink: the same checks and counters as
         `_on_sample`, one counts_to_radians over (N, C), one Sample (the newest, `latest`)."""
         topology = self._topology
@@ -1131,7 +1225,7 @@ class Driver:
         if self._reconnect_gap is not None:
             self._report_reconnect_gap(self._batch_sample(batch, 0))
         self._latest = self._batch_sample(batch, -1)
-        sink(batch)
+        sink.on_batch(batch)
 
     def _decode_few(self, payloads: list[bytes], host_ns: int) -> SampleBatch | None:
         """A few SAMPLEs (one, mostly): decoded one by one, converted together."""
@@ -1280,6 +1374,8 @@ class Driver:
                 self._handshake_hello = msg
         elif isinstance(msg, Log):
             self._on_log(msg, host_ns)
+        elif isinstance(msg, Button):
+            self.events.put(ButtonPressed(msg.button, msg.presses, msg.device_time_us, host_ns))
         elif isinstance(msg, Attached | Detached):
             pass  # the full topology of the new generation follows
         else:

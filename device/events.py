@@ -2,7 +2,7 @@
 
 The reader thread puts events; any one application thread takes them (`get`, `get_nowait`).
 Consumers tell events apart with `isinstance` (`Connected`, `TopologyChanged`,
-`Disconnected`, `Reconnected`, `DeviceLog`).
+`Disconnected`, `Reconnected`, `DeviceLog`, `ButtonPressed`).
 """
 
 from __future__ import annotations
@@ -55,6 +55,25 @@ class Reconnected(DeviceEvent):
 class DeviceLog(DeviceEvent):
     level: int
     text: str
+
+
+@dataclass(frozen=True)
+class ButtonPressed(DeviceEvent):
+    """A debounced press of a hub button (a BUTTON message, PROTOCOL.md 6.1).
+
+    button          0: the capture button
+    presses         the device's press count since boot (wraps at 2^16)
+    device_time_us  the device clock at the press's first edge (SAMPLE's clock)
+    host_time_ns    time.monotonic_ns() when its frame reached the host (as Sample.host_time_ns)
+    """
+
+    button: int
+    presses: int
+    device_time_us: int
+    host_time_ns: int
+
+
+CAPTURE_BUTTON = 0  # `ButtonPressed.button` of the hub's capture button
 
 
 class EventQueue:

@@ -12,6 +12,12 @@ Sampling gives the local pose of a skeleton (shapes as in `rig.skeleton`):
     translations (J, 3), rotations (J, 4), scales (J, 3)        for one time
     translations (T, J, 3), rotations (T, J, 4), scales (T, J, 3)   for T times
 
+Morph target (blend shape) weights are animated by `MorphChannel`s, glTF's `weights` path:
+one channel drives M named targets, values (N, M), or (N, 3, M) for CUBICSPLINE (in-tangent,
+value and out-tangent of every target per key, as glTF stores them), sampled into (T, M)
+weights by `Animation.sample_morph_weights`; a target without a channel keeps its mesh's
+default weight.
+
 Joints without a channel keep their rest values. Outside a channel's time range the first
 or last key holds (clamping). LINEAR rotations take the shortest-path slerp; CUBICSPLINE
 rotations are normalised after the Hermite blend (glTF 2.0 spec, appendix C).
@@ -55,6 +61,36 @@ def hemisphere_signs(
     return signs if before is None else signs[1:]
 
 
+def _checked_keys(
+    label: str, times: np.ndarray, values: np.ndarray, width: int, interpolation: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """(times (N,), values (N, width) or (N, 3, width) for CUBICSPLINE) as read-only float64,
+    checked: at least one key, finite, strictly increasing times (RigError naming `label`)."""
+    if interpolation not in INTERPOLATIONS:
+        raise RigError(
+            f"animation channel {label}: interpolation {interpolation!r} is not one of "
+            f"{INTERPOLATIONS}"
+        )
+    times = np.array(times, dtype=np.float64).reshape(-1)
+    values = np.array(values, dtype=np.float64)
+    n = len(times)
+    want = (n, 3, width) if interpolation == "CUBICSPLINE" else (n, width)
+    if values.shape != want:
+        raise RigError(
+            f"animation channel {label}: values have shape {values.shape}, expected {want} "
+            f"for {n} keys"
+        )
+    if n == 0:
+        raise RigError(f"animation channel {label}: no keyframes")
+    if not np.all(np.isfinite(times)) or not np.all(np.isfinite(values)):
+        raise RigError(f"animation channel {label}: non-finite keys")
+    if n > 1 and not np.all(np.diff(times) > 0):
+        raise RigError(f"animation channel {label}: key times must strictly increase")
+    times.setflags(write=False)
+    values.setflags(write=False)
+    return times, values
+
+
 @dataclass(frozen=True, eq=False)
 class Channel:
     """One animated path of one joint.
@@ -75,31 +111,13 @@ class Channel:
     def __post_init__(self) -> None:
         if self.path not in PATHS:
             raise RigError(f"animation channel: path {self.path!r} is not one of {PATHS}")
-        if self.interpolation not in INTERPOLATIONS:
-            raise RigError(
-                f"animation channel {self.joint!r}/{self.path}: interpolation "
-                f"{self.interpolation!r} is not one of {INTERPOLATIONS}"
-            )
-        times = np.array(self.times, dtype=np.float64).reshape(-1)
-        values = np.array(self.values, dtype=np.float64)
-        k = _WIDTH[self.path]
-        n = len(times)
-        want = (n, 3, k) if self.interpolation == "CUBICSPLINE" else (n, k)
-        if values.shape != want:
-            raise RigError(
-                f"animation channel {self.joint!r}/{self.path}: values have shape "
-                f"{values.shape}, expected {want} for {n} keys"
-            )
-        if n == 0:
-            raise RigError(f"animation channel {self.joint!r}/{self.path}: no keyframes")
-        if not np.all(np.isfinite(times)) or not np.all(np.isfinite(values)):
-            raise RigError(f"animation channel {self.joint!r}/{self.path}: non-finite keys")
-        if n > 1 and not np.all(np.diff(times) > 0):
-            raise RigError(
-                f"animation channel {self.joint!r}/{self.path}: key times must strictly increase"
-            )
-        times.setflags(write=False)
-        values.setflags(write=False)
+        times, values = _checked_keys(
+            f"{self.joint!r}/{self.path}",
+            self.times,
+            self.values,
+            _WIDTH[self.path],
+            self.interpolation,
+        )
         object.__setattr__(self, "times", times)
         object.__setattr__(self, "values", values)
 
@@ -143,7 +161,7 @@ class _Packed:
     values: np.ndarray
 
     @staticmethod
-    def build(channels: Sequence[Channel]) -> _Packed:
+    def build(channels: Sequence[Channel | MorphChannel]) -> _Packed:
         first = np.array([ch.start for ch in channels])
         last = np.array([ch.end for ch in channels])
         stride = float(last.max() - first.min()) + 1.0
@@ -194,8 +212,62 @@ class _Packed:
         return quat_normalize(out) if self.path == "rotation" else out
 
 
-def _sample_channel(ch: Channel, t: np.ndarray) -> np.ndarray:
+def _sample_channel(ch: Channel | MorphChannel, t: np.ndarray) -> np.ndarray:
     return _Packed.build([ch]).sample(t)[:, 0]
+
+
+@dataclass(frozen=True, eq=False)
+class MorphChannel:
+    """Weights of morph targets over time (glTF's `weights` path), the targets by name.
+
+    targets        (M,) the names of the morph targets the value columns drive (M >= 1)
+    times          (N,) float64 seconds, strictly increasing (N >= 1)
+    values         (N, M) float64 weights, or (N, 3, M) for CUBICSPLINE (in-tangent, value,
+                   out-tangent of every target)
+    interpolation  "STEP" | "LINEAR" | "CUBICSPLINE"
+    """
+
+    targets: tuple[str, ...]
+    times: np.ndarray
+    values: np.ndarray
+    interpolation: str = "LINEAR"
+
+    path = "weights"  # what _Packed groups by (a class constant, not a field)
+
+    def __post_init__(self) -> None:
+        targets = tuple(str(t) for t in self.targets)
+        if not targets or len(set(targets)) != len(targets):
+            raise RigError(f"morph weights channel: targets {targets} must be unique and non-empty")
+        object.__setattr__(self, "targets", targets)
+        times, values = _checked_keys(
+            f"weights of {', '.join(targets)}",
+            self.times,
+            self.values,
+            len(targets),
+            self.interpolation,
+        )
+        object.__setattr__(self, "times", times)
+        object.__setattr__(self, "values", values)
+
+    @property
+    def joint(self) -> str:
+        """What _Packed keys a channel by: the first target's name."""
+        return self.targets[0]
+
+    @property
+    def start(self) -> float:
+        return float(self.times[0])
+
+    @property
+    def end(self) -> float:
+        return float(self.times[-1])
+
+    def sample(self, t: np.ndarray | float) -> np.ndarray:
+        """The weights at times `t` (T,) -> (T, M); a scalar `t` gives (M,)."""
+        scalar = np.ndim(t) == 0
+        tt = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        out = _sample_channel(self, tt)
+        return out[0] if scalar else out
 
 
 @dataclass(frozen=True, eq=False)
@@ -208,9 +280,16 @@ class Animation:
     name: str
     channels: tuple[Channel, ...]
     duration: float = field(default=-1.0)
+    morph_channels: tuple[MorphChannel, ...] = ()
 
     def __post_init__(self) -> None:
         channels = tuple(self.channels)
+        morph_channels = tuple(self.morph_channels)
+        driven = [t for ch in morph_channels for t in ch.targets]
+        if len(set(driven)) != len(driven):
+            twice = sorted({t for t in driven if driven.count(t) > 1})
+            raise RigError(f"animation {self.name!r}: two channels drive morph targets {twice}")
+        object.__setattr__(self, "morph_channels", morph_channels)
         seen: set[tuple[str | int, str]] = set()
         for ch in channels:
             key = (ch.joint, ch.path)
@@ -221,13 +300,46 @@ class Animation:
             seen.add(key)
         object.__setattr__(self, "channels", channels)
         if self.duration is None or self.duration < 0:
-            end = max((ch.end for ch in channels), default=0.0)
+            ends = [ch.end for ch in channels] + [ch.end for ch in morph_channels]
+            end = max(ends, default=0.0)
             object.__setattr__(self, "duration", float(end))
 
     @property
     def start(self) -> float:
         """The earliest key time (glTF clips may start after 0)."""
-        return min((ch.start for ch in self.channels), default=0.0)
+        starts = [ch.start for ch in self.channels] + [ch.start for ch in self.morph_channels]
+        return min(starts, default=0.0)
+
+    def morph_targets(self) -> list[str]:
+        """The morph targets this clip's weights channels drive, in channel order."""
+        return [t for ch in self.morph_channels for t in ch.targets]
+
+    def sample_morph_weights(
+        self,
+        targets: Sequence[str],
+        defaults: np.ndarray | Sequence[float],
+        times: np.ndarray | Sequence[float] | float,
+    ) -> np.ndarray:
+        """Weights (T, M) float64 of the morph targets named `targets` (M,) at `times` (T,)
+        (a scalar time gives (M,)): each target's weights channel where this clip has one,
+        its `defaults` (M,) entry (the mesh's default weight) where it has none."""
+        scalar = np.ndim(times) == 0
+        tt = np.atleast_1d(np.asarray(times, dtype=np.float64)).reshape(-1)
+        base = np.asarray(defaults, dtype=np.float64).reshape(-1)
+        if len(base) != len(targets):
+            raise RigError(
+                f"animation {self.name!r}: {len(base)} default weights for {len(targets)} "
+                "morph targets"
+            )
+        out = np.repeat(base[None], len(tt), axis=0)
+        column = {name: i for i, name in enumerate(targets)}
+        for ch in self.morph_channels:
+            picked = [(c, column[t]) for c, t in enumerate(ch.targets) if t in column]
+            if picked and len(tt):
+                values = ch.sample(tt)
+                src, dst = zip(*picked, strict=True)
+                out[:, list(dst)] = values[:, list(src)]
+        return out[0] if scalar else out
 
     def joint_names(self) -> list[str | int]:
         """The joints this clip animates, in channel order, without repeats."""

@@ -34,6 +34,17 @@ class SkinnedMesh:
     base_color_texture (H, W, 4) uint8 RGBA or None (sRGB; row 0 at the top, glTF's v = 0)
     colors           (V, 4) float32 or None, linear RGBA vertex colours in [0, 1] multiplying
                      the base colour (glTF COLOR_0)
+    tangents         (V, 4) float32 or None, bind-pose tangents (xyz unit, w = +-1 handedness)
+
+    Morph targets (blend shapes), applied to the bind-pose data before skinning (glTF 2.0:
+    position = base + sum_m w_m * delta_m; see `rig.morphs`), M = 0 when the mesh has none:
+    morph_positions  (M, V, 3) float32 position deltas (metres, model space), or None (M = 0)
+    morph_normals    (M, V, 3) float32 normal deltas, or None (no target moves the normals)
+    morph_tangents   (M, V, 3) float32 tangent deltas (xyz), or None
+    morph_names      (M,) target names, unique (glTF mesh extras.targetNames, else
+                     "<mesh>.target<m>"); animation weights channels address targets by name
+    morph_default_weights (M,) float32 weights at rest (glTF mesh.weights; empty: zeros)
+    All morph arrays are made read-only when the mesh is built.
     """
 
     name: str
@@ -48,9 +59,20 @@ class SkinnedMesh:
     )
     base_color_texture: np.ndarray | None = None
     colors: np.ndarray | None = None
+    tangents: np.ndarray | None = None
+    morph_positions: np.ndarray | None = None
+    morph_normals: np.ndarray | None = None
+    morph_tangents: np.ndarray | None = None
+    morph_names: tuple[str, ...] = ()
+    morph_default_weights: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
 
     def __post_init__(self) -> None:
         v = len(self.positions)
+        if self.tangents is not None and np.shape(self.tangents) != (v, 4):
+            raise RigError(
+                f"mesh {self.name!r}: tangents {np.shape(self.tangents)} must be (V={v}, 4)"
+            )
+        self._check_morphs(v)
         if self.colors is not None and np.shape(self.colors) != (v, 4):
             raise RigError(
                 f"mesh {self.name!r}: colors {np.shape(self.colors)} must be (V={v}, 4) RGBA"
@@ -63,9 +85,59 @@ class SkinnedMesh:
         if self.joints.ndim != 2 or not 1 <= self.joints.shape[1] <= 8:
             raise RigError(f"mesh {self.name!r}: 1 to 8 influences per vertex are supported")
 
+    def _check_morphs(self, v: int) -> None:
+        """Morph arrays of matching shapes (RigError naming the mesh otherwise), as read-only
+        float32; names and default weights filled in when not given."""
+        if self.morph_positions is None:
+            if self.morph_normals is not None or self.morph_tangents is not None:
+                raise RigError(f"mesh {self.name!r}: morph normals need morph_positions")
+            if self.morph_names or len(self.morph_default_weights):
+                raise RigError(f"mesh {self.name!r}: morph names or weights without targets")
+            self.morph_default_weights = np.zeros(0, np.float32)
+            self.morph_default_weights.setflags(write=False)
+            return
+        m = int(np.shape(self.morph_positions)[0]) if np.ndim(self.morph_positions) == 3 else -1
+        self.morph_positions = self._morph_deltas("morph_positions", self.morph_positions, m, v)
+        if self.morph_normals is not None:
+            self.morph_normals = self._morph_deltas("morph_normals", self.morph_normals, m, v)
+        if self.morph_tangents is not None:
+            self.morph_tangents = self._morph_deltas("morph_tangents", self.morph_tangents, m, v)
+        names = tuple(self.morph_names) or tuple(f"{self.name}.target{i}" for i in range(m))
+        if len(names) != m or len(set(names)) != m:
+            raise RigError(
+                f"mesh {self.name!r}: {len(names)} morph_names for {m} morph targets; each "
+                "target needs its own unique name"
+            )
+        self.morph_names = names
+        defaults = np.array(self.morph_default_weights, dtype=np.float32).reshape(-1)
+        if not len(defaults):
+            defaults = np.zeros(m, np.float32)
+        if defaults.shape != (m,) or not np.all(np.isfinite(defaults)):
+            raise RigError(
+                f"mesh {self.name!r}: morph_default_weights must be {m} finite numbers, "
+                f"got shape {np.shape(self.morph_default_weights)}"
+            )
+        defaults.setflags(write=False)
+        self.morph_default_weights = defaults
+
+    def _morph_deltas(self, what: str, value: np.ndarray, m: int, v: int) -> np.ndarray:
+        """`value` checked to be (M, V, 3) finite, as a read-only float32 copy."""
+        if np.shape(value) != (m, v, 3):
+            raise RigError(f"mesh {self.name!r}: {what} {np.shape(value)} must be (M, V={v}, 3)")
+        array = np.array(value, dtype=np.float32)
+        if not np.all(np.isfinite(array)):
+            raise RigError(f"mesh {self.name!r}: {what} must be finite")
+        array.setflags(write=False)
+        return array
+
     @property
     def num_vertices(self) -> int:
         return len(self.positions)
+
+    @property
+    def num_morphs(self) -> int:
+        """M, the number of morph targets (0 without any)."""
+        return 0 if self.morph_positions is None else len(self.morph_positions)
 
 
 @dataclass(eq=False)
@@ -82,11 +154,19 @@ class Character:
     def num_vertices(self) -> int:
         return sum(m.num_vertices for m in self.meshes)
 
+    def morph_names(self) -> tuple[str, ...]:
+        """Every mesh's morph target names, in mesh order, without repeats (meshes sharing a
+        name are driven by one weight, as the primitives of one glTF mesh are)."""
+        return tuple(dict.fromkeys(n for m in self.meshes for n in m.morph_names))
+
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned bounds (min (3,), max (3,)) metres of the meshes skinned to the rest
-        pose: what the character looks like before it moves. This differs from the bind-pose
-        vertices when the rest pose is not the bind pose (e.g. one mesh bound by many skins
-        whose joints place the copies apart); an empty character gives zeros."""
+        pose: what the character looks like before it moves (morph targets at their default
+        weights). This differs from the bind-pose vertices when the rest pose is not the bind
+        pose (e.g. one mesh bound by many skins whose joints place the copies apart); an empty
+        character gives zeros."""
+        from rig.morphs import morph_vertices
+
         if not self.meshes or not self.num_vertices:
             z = np.zeros(3)
             return z, z
@@ -96,7 +176,7 @@ class Character:
         for m in self.meshes:
             if not m.num_vertices:
                 continue
-            p = skin_points(palette, m.joints, m.weights, m.positions)
+            p = skin_points(palette, m.joints, m.weights, morph_vertices(m)[0])
             lower = np.minimum(lower, p.min(axis=0))
             upper = np.maximum(upper, p.max(axis=0))
         return lower, upper

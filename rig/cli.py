@@ -32,6 +32,7 @@ from typing import Any
 # Order is the order in `rig --help`.
 COMMANDS: dict[str, str] = {
     "view": "rig.commands.view",
+    "animate": "rig.commands.animate",
     "stream": "rig.commands.stream",
     "blender-addon": "rig.commands.blender_addon",
     "devices": "rig.commands.devices",
@@ -46,6 +47,8 @@ COMMANDS: dict[str, str] = {
     "convert": "rig.commands.convert",
     "info": "rig.commands.info",
     "library": "rig.commands.library",
+    "weights": "rig.commands.weights",
+    "mapping": "rig.commands.mapping",
 }
 
 

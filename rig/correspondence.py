@@ -23,14 +23,26 @@ character articulation", whose registration lets one device joint drive a chain 
    modules than bones the modules are split into contiguous groups (dynamic programming) and
    the modules of one bone's group compose.
 
+Any device tree against any skeleton: a hub with two or more arms sits at the skeleton's
+first branch (a humanoid's pelvis below an "Armature" root chain), or at its root when the
+skeleton has no branch (a snake); a hub with one arm at the root. Arms left without a partner
+(the device has a tail, the character none) drive nothing: `rig.mapping.Mapping` reports them.
+
+Names are hints, never required: bone names in the common schemes (Mixamo
+`mixamorig:LeftArm`, the CMU skeleton's `lhumerus`, Unity and VRM `LeftUpperArm`, Blender
+`upper_arm.L`) are read through `rig.formats.retarget.joint_role`, so their side and part
+words break ties between arms of equal geometry like our own names do.
+
 `device_tree` and `skeleton_rest_world` give the zero-pose geometry of both trees (the
-mapping's axis remaps use it too); `auto_correspondence` returns the groups. Name helpers
-(`name_tokens`, `name_side`) are shared with `rig.live.pins.default_pins`.
+mapping's axis remaps use it too); `correspondence_groups` returns the groups, each with the
+reason it was chosen (a mapping file's comments), `auto_correspondence` the bare groups. Name
+helpers (`name_tokens`, `name_side`) are shared with `rig.live.pins.default_pins`.
 """
 
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from collections.abc import Mapping as MappingABC
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -38,6 +50,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from rig.formats.retarget import joint_role
 from rig.transforms import quat_mul, quat_rotate
 
 if TYPE_CHECKING:
@@ -45,8 +58,10 @@ if TYPE_CHECKING:
     from rig.skeleton import Skeleton
 
 __all__ = [
+    "CorrespondenceGroup",
     "DeviceNode",
     "auto_correspondence",
+    "correspondence_groups",
     "device_tree",
     "name_side",
     "name_tokens",
@@ -81,6 +96,12 @@ class _Arm:
     names: list[str]
     first_dir: np.ndarray
     end_dir: np.ndarray
+    side: int = field(init=False)  # name hints, read once per arm: +1 left, -1 right, 0
+    words: set[str] = field(init=False)  # the names' part words (hint_tokens, no sides)
+
+    def __post_init__(self) -> None:
+        self.side = name_side(self.names, hint_tokens)
+        self.words = _part_words(self.names)
 
 
 def device_tree(topology: Topology, hub_rotation: np.ndarray | None) -> list[DeviceNode]:
@@ -146,11 +167,19 @@ def name_tokens(name: str) -> set[str]:
     return {t for t in re.split(r"[^a-z]+", re.sub(r"([a-z])([A-Z])", r"\1_\2", name).lower()) if t}
 
 
-def name_side(names: list[str]) -> int:
-    """+1 left, -1 right, 0 unknown, from name tokens ("l_hip", "LeftArm", "arm.R")."""
+def hint_tokens(name: str) -> set[str]:
+    """`name_tokens` of a name and of the canonical joint it stands for in a known naming
+    scheme ("lhumerus" -> also {"l", "upper", "arm"}: `rig.formats.retarget.joint_role`)."""
+    role = joint_role(name)
+    return name_tokens(name) | (name_tokens(role) if role else set())
+
+
+def name_side(names: list[str], tokens: Callable[[str], set[str]] = name_tokens) -> int:
+    """+1 left, -1 right, 0 unknown, from name tokens ("l_hip", "LeftArm", "arm.R");
+    `tokens` = hint_tokens also reads the schemes' names ("lhumerus")."""
     s = 0
     for n in names:
-        t = name_tokens(n)
+        t = tokens(n)
         if t & _SIDE_LEFT:
             s += 1
         if t & _SIDE_RIGHT:
@@ -237,18 +266,21 @@ def _arm_cost(d: _Arm, s: _Arm) -> float:
         cost += 0.25 * abs(d.n_branches - s.n_branches)
     cost += 0.02 * abs(len(d.items) - len(s.items))
     # names only break ties
-    ds, ss = name_side(d.names), name_side(s.names)
+    ds, ss = d.side, s.side
     if ds and ss:
         cost += 0.0 if ds == ss else 0.01
-    dt = (
-        set().union(*(name_tokens(n) for n in d.names)) - _SIDE_LEFT - _SIDE_RIGHT
-        if d.names
-        else set()
-    )
-    st = set().union(*(name_tokens(n) for n in s.names)) - _SIDE_LEFT - _SIDE_RIGHT
+    dt, st = d.words, s.words
     if dt and st:
         cost += 0.005 * (1.0 - len(dt & st) / len(dt | st))
     return cost
+
+
+def _part_words(names: list[str]) -> set[str]:
+    """The words of `names` other than side markers (hint_tokens)."""
+    words: set[str] = set()
+    for n in names:
+        words |= hint_tokens(n)
+    return words - _SIDE_LEFT - _SIDE_RIGHT
 
 
 def _fractions(pivots: np.ndarray, end: np.ndarray | None) -> np.ndarray:
@@ -353,24 +385,56 @@ def _segments(
     return [list(range(a, b)) for a, b in zip(starts, ends, strict=True)]
 
 
+@dataclass(frozen=True)
+class CorrespondenceGroup:
+    """Device modules (indices into `device_tree`'s list) and the skeleton joints (indices)
+    they drive, upstream first; `reason` says in words why they were paired."""
+
+    modules: tuple[int, ...]
+    bones: tuple[int, ...]
+    reason: str
+
+
 def auto_correspondence(
     dev: list[DeviceNode], sk: Skeleton, pos: np.ndarray, names: MappingABC[int, str]
 ) -> list[tuple[list[int], list[int]]]:
     """Groups (device module indices, skeleton joint indices) paired by the matching."""
+    return [(list(g.modules), list(g.bones)) for g in correspondence_groups(dev, sk, pos, names)]
+
+
+def _start_joint(sk: Skeleton, children: list[list[int]], hub_arm_count: int) -> int:
+    """The skeleton joint the hub sits at: with two or more hub arms the first branch below
+    the root (an "Armature" root chain leads to a humanoid's pelvis), the root itself when
+    the skeleton never branches (a snake) or the hub has one arm."""
+    root = next(j for j in range(sk.num_joints) if sk.parents[j] < 0)
+    if hub_arm_count < 2:
+        return root
+    node = root
+    while len(children[node]) == 1:
+        node = children[node][0]
+    return node if children[node] else root
+
+
+def _label(dev: list[DeviceNode], i: int, names: MappingABC[int, str]) -> str:
+    mid = int(dev[i].module.module_id)
+    return names.get(mid) or f"0x{mid:08X}"
+
+
+def correspondence_groups(
+    dev: list[DeviceNode], sk: Skeleton, pos: np.ndarray, names: MappingABC[int, str]
+) -> list[CorrespondenceGroup]:
+    """The automatic correspondence (module docstring) of the device tree `dev` in its zero
+    pose and the skeleton `sk` with rest positions `pos` (J, 3), module names `names` (id ->
+    name, hints only) -> the groups, each with its reason."""
     children: list[list[int]] = [[] for _ in range(sk.num_joints)]
     for j, p in enumerate(sk.parents):
         if p >= 0:
             children[int(p)].append(j)
-    roots = [j for j in range(sk.num_joints) if sk.parents[j] < 0]
-    if not roots or not dev:
+    if sk.num_joints == 0 or not dev:
         return []
     hub_arms = [c for c in dev[0].children if dev[c].has_joints]
-    s_start = roots[0]
-    if len(hub_arms) >= 2:
-        while len(children[s_start]) == 1:  # the hub sits at the first branch (the pelvis)
-            s_start = children[s_start][0]
-    groups: list[tuple[list[int], list[int]]] = []
-    stack = [(0, s_start)]
+    groups: list[CorrespondenceGroup] = []
+    stack = [(0, _start_joint(sk, children, len(hub_arms)))]
     while stack:
         d_node, s_node = stack.pop()
         d_arms = _device_arms(dev, d_node, names)
@@ -382,21 +446,56 @@ def auto_correspondence(
         for r, c in zip(rows, cols, strict=True):
             d, s = d_arms[r], s_arms[c]
             if d.items:
-                d_end = d.end_position if d.end is not None else None
-                s_end = s.end_position if s.end is not None else None
-                fd = _fractions(d.pivots, d_end)
-                fs = _fractions(s.pivots, s_end)
-                if s.end is not None:
-                    fs[-1] = 1.0
-                if len(d.items) <= len(s.items):
-                    # the device's tip (end_position of a leaf arm) is where a skeleton
-                    # leaf joint sits: both chains measured to their very end
-                    segs = _segments(d.pivots, d.end_position, s.pivots, s_end)
-                    for i, g in enumerate(segs):
-                        groups.append(([d.items[i]], [s.items[k] for k in g]))
-                else:
-                    for jj, g in enumerate(_partition(fs, fd)):
-                        groups.append(([d.items[k] for k in g], [s.items[jj]]))
+                groups += _chain_groups(dev, sk, d, s, _pair_reason(dev, sk, d_node, d, s, names))
             if d.end is not None and s.end is not None:
                 stack.append((d.end, s.end))
     return groups
+
+
+def _pair_reason(
+    dev: list[DeviceNode],
+    sk: Skeleton,
+    d_node: int,
+    d: _Arm,
+    s: _Arm,
+    names: MappingABC[int, str],
+) -> str:
+    """Why device arm `d` (leaving branch module `d_node`) was paired with skeleton arm `s`."""
+    port = int(dev[d.nodes[0]].module.parent_port)
+    first, end = float(d.first_dir @ s.first_dir), float(d.end_dir @ s.end_dir)
+    text = (
+        f"the chain on {_label(dev, d_node, names)} port {port} pairs with "
+        f"{sk.names[s.nodes[0]]}..{sk.names[s.nodes[-1]]} (rest directions agree: "
+        f"{first:+.2f} to the first joint, {end:+.2f} to the end"
+    )
+    if d.side and d.side == s.side:
+        text += ", names agree on the side"
+    return text + ")"
+
+
+def _chain_groups(
+    dev: list[DeviceNode], sk: Skeleton, d: _Arm, s: _Arm, pair: str
+) -> list[CorrespondenceGroup]:
+    """Along one paired chain: which modules drive which joints (module docstring, 3.)."""
+    s_end = s.end_position if s.end is not None else None
+    fd = _fractions(d.pivots, d.end_position if d.end is not None else None)
+    fs = _fractions(s.pivots, s_end)
+    if s.end is not None:
+        fs[-1] = 1.0
+    out = []
+    if len(d.items) <= len(s.items):
+        # the device's tip (end_position of a leaf arm) is where a skeleton leaf joint sits:
+        # both chains measured to their very end
+        segs = _segments(d.pivots, d.end_position, s.pivots, s_end)
+        for i, g in enumerate(segs):
+            why = f"{pair}; the module sits at {fd[i]:.0%} of its chain, the bone at {fs[g[0]]:.0%}"
+            if len(g) > 1:
+                why += f", and turns the {len(g) - 1} bone(s) after it the device has no module for"
+            out.append(CorrespondenceGroup((d.items[i],), tuple(s.items[k] for k in g), why))
+    else:
+        for jj, g in enumerate(_partition(fs, fd)):
+            why = f"{pair}; the bone sits at {fs[jj]:.0%} of its chain"
+            if len(g) > 1:
+                why += f", where {len(g)} modules of the device compose on it"
+            out.append(CorrespondenceGroup(tuple(d.items[k] for k in g), (s.items[jj],), why))
+    return out

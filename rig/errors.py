@@ -15,3 +15,7 @@ class ConfigError(RigError):
 
 class DisplayError(RigError):
     """No display is available for a window."""
+
+
+class GeometryError(RigError):
+    """A mesh cannot be processed as asked (e.g. an open surface cannot be tetrahedralised)."""

@@ -24,12 +24,14 @@ both are axis aligned, e.g. `axes = ["x", "-z", "y"]`).
 
 Per channel, before the rotation: angle' = clip(sign * gain * angle + offset, limits).
 
-`apply` is one compiled loop (`_apply_rows`, rig.compiled) when rig.compiled.ENABLED, loaded
-when the mapping is built; `apply_numpy` is the fallback and the reference it is tested against.
+`apply` is one compiled loop (`_apply_rows`, rig.mapping_compiled) when rig.compiled.ENABLED,
+loaded when the mapping is built; `apply_numpy` is the fallback and the reference it is tested
+against.
 """
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Mapping as MappingABC
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
@@ -38,8 +40,15 @@ import numpy as np
 import tomli_w
 
 from rig import compiled, kernels
-from rig.correspondence import DeviceNode, auto_correspondence, device_tree, skeleton_rest_world
+from rig.correspondence import (
+    CorrespondenceGroup,
+    DeviceNode,
+    correspondence_groups,
+    device_tree,
+    skeleton_rest_world,
+)
 from rig.errors import ConfigError
+from rig.mapping_compiled import _apply_rows
 from rig.mapping_file import AXIS_NAMES, MappingOverrides, module_key, override_bones
 from rig.skeleton import Skeleton
 from rig.transforms import quat_to_matrix
@@ -60,6 +69,7 @@ class JointMapping:
     axes       the remap as axis names (e.g. ("x", "-z", "y")) when it is a signed permutation
     sign, gain, offset (A,) per module axis (offset radians); limits (A, 2) radians (+-inf if none)
     source     "auto" or "file" (an override changed it)
+    reason     why the automatic correspondence chose these bones (or that a file did)
     """
 
     module_id: int
@@ -74,6 +84,7 @@ class JointMapping:
     offset: np.ndarray
     limits: np.ndarray
     source: str = "auto"
+    reason: str = ""
 
     def describe(self) -> str:
         who = self.name or module_key(self.module_id)
@@ -92,6 +103,10 @@ class Mapping:
 
     joints          tuple[JointMapping] in module index order (the modules that drive bones)
     unmapped_modules  ids of joint modules that drive nothing
+    unmatched_modules ids of joint modules the automatic correspondence found no bones for
+                    (the device has more arms there than the character: a tail on a
+                    character without one); also in `warnings`, and they drive nothing
+                    unless a file gives them bones
     driven_bones    (J,) bool: bones `apply` writes
     warnings        tuple[str] (e.g. an override naming a module that is not plugged in)
 
@@ -120,7 +135,11 @@ class Mapping:
         dev = device_tree(topology, overrides.device_rotation if overrides else None)
         rest_pos, rest_rot = skeleton_rest_world(skeleton)
         self._rest_pos, self._rest_rot = rest_pos, rest_rot
+        # rest world frames G (J, 3, 3) and device port frames F (M, 3, 3), built once
+        self._rest_mat = quat_to_matrix(rest_rot)
+        self._frame_mat = quat_to_matrix(np.array([n.frame for n in dev]).reshape(-1, 4))
         survivors = _survivors(previous, topology) if previous is not None else None
+        self.unmatched_modules: tuple[int, ...] = ()
         if survivors is not None and previous is not None and previous.overrides is overrides:
             # modules were unplugged and nothing else changed: the rest of the puppet keeps
             # its registration (re-registering would stretch a shortened arm over the
@@ -128,11 +147,18 @@ class Mapping:
             joints = [replace(m, module_index=survivors[m.module_id]) for m in previous.joints
                       if m.module_id in survivors]  # fmt: skip
             self._warnings.extend(previous.warnings)
+            self.unmatched_modules = tuple(
+                mid for mid in previous.unmatched_modules if mid in survivors
+            )
         else:
-            groups = auto_correspondence(dev, skeleton, rest_pos, self.module_names)
+            groups = correspondence_groups(dev, skeleton, rest_pos, self.module_names)
             joints = self._build_joints(dev, groups)
+            unmatched = _unmatched(dev, groups)
             if overrides is not None:
                 joints = self._apply_overrides(dev, joints, overrides)
+            given = {m.module_id for m in joints}  # a file may give unmatched modules bones
+            self.unmatched_modules = tuple(mid for mid in unmatched if mid not in given)
+            self._warn_unmatched()
         self.joints: tuple[JointMapping, ...] = tuple(sorted(joints, key=lambda m: m.module_index))
         mapped = {m.module_id for m in self.joints}
         self.unmapped_modules: tuple[int, ...] = tuple(
@@ -150,28 +176,38 @@ class Mapping:
 
     def _basis(self, dev: list[DeviceNode], mi: int, bone: int) -> np.ndarray:
         """B = G^-1 F (3, 3): module `mi`'s port frame -> `bone`'s rest world frame."""
-        g = quat_to_matrix(self._rest_rot[bone])
-        f = quat_to_matrix(dev[mi].frame)
-        return g.T @ f
+        return self._rest_mat[bone].T @ self._frame_mat[mi]
 
     def _build_joints(
-        self, dev: list[DeviceNode], groups: list[tuple[list[int], list[int]]]
+        self, dev: list[DeviceNode], groups: list[CorrespondenceGroup]
     ) -> list[JointMapping]:
         sk = self.skeleton
         has_children = np.zeros(sk.num_joints, dtype=bool)
         has_children[sk.parents[sk.parents >= 0]] = True
         out = []
-        for modules, bones in groups:
-            if len(modules) == 1:
+        for g in groups:
+            bones = list(g.bones)
+            if len(g.modules) == 1:
                 # one module drives a chain: equal shares over the bones that move something
                 movers = [b for b in bones if has_children[b]] or bones
                 w = [1.0 / len(movers) if b in movers else 0.0 for b in bones]
-                out.append(self._joint(dev, modules[0], bones, w, "auto"))
+                out.append(self._joint(dev, g.modules[0], bones, w, "auto", reason=g.reason))
             else:
                 # several modules, one bone: each module's full rotation, composed in order
-                for mi in modules:
-                    out.append(self._joint(dev, mi, bones, [1.0], "auto"))
+                for mi in g.modules:
+                    out.append(self._joint(dev, mi, bones, [1.0], "auto", reason=g.reason))
         return out
+
+    def _warn_unmatched(self) -> None:
+        """A warning naming the modules the correspondence left without bones."""
+        out = self.unmatched_modules
+        if out:
+            who = ", ".join(self.module_names.get(mid) or module_key(mid) for mid in out)
+            self._warnings.append(
+                f"{len(out)} joint module(s) match no part of the character and drive "
+                f"nothing: {who} (the device has more arms or modules there than the "
+                "character has bones; a mapping file can give them bones)"
+            )
 
     def _joint(
         self,
@@ -181,6 +217,7 @@ class Mapping:
         weights: list[float],
         source: str,
         basis: np.ndarray | None = None,
+        reason: str = "",
     ) -> JointMapping:
         module = dev[mi].module
         a = len(module.axes)
@@ -201,6 +238,7 @@ class Mapping:
             offset=np.zeros(a),
             limits=limits,
             source=source,
+            reason=reason,
         )
 
     def _apply_overrides(
@@ -259,10 +297,14 @@ class Mapping:
                 weights = [w / total for w in weights]
                 # the bones now belong to this module only
                 taken = set(o.bones)
+                # (from the automatic mapping: two file entries naming one bone compose on
+                # it, as the automatic mapping composes a wrist's twist and bend modules)
                 for other, lst in by_module.items():
                     if other != mi:
-                        by_module[other] = [m for m in lst if not taken.intersection(m.bones)]
-                base = self._joint(dev, mi, bones, weights, "file")
+                        by_module[other] = [
+                            m for m in lst if m.source == "file" or not taken.intersection(m.bones)
+                        ]
+                base = self._joint(dev, mi, bones, weights, "file", reason="the mapping file")
             elif current:
                 base = current[0]
             else:
@@ -311,6 +353,7 @@ class Mapping:
                 offset=per_axis(o.offset, base.offset, "offset_deg"),
                 limits=limits,
                 source="file",
+                reason=base.reason if o.bones is None else "the mapping file",
             )
             by_module[mi] = [new]
         return [m for lst in by_module.values() for m in lst]
@@ -341,11 +384,11 @@ class Mapping:
         entry_mat: list[np.ndarray] = []
         for k, m in enumerate(self.joints):
             b0 = sk.names.index(m.bones[0])
-            g0 = quat_to_matrix(self._rest_rot[b0])
+            g0 = self._rest_mat[b0]
             basis = m.basis * np.sign(np.linalg.det(m.basis))  # a mirror remap is a rotation
             for name, w in zip(m.bones, m.weights, strict=True):
                 b = sk.names.index(name)
-                gb = quat_to_matrix(self._rest_rot[b])
+                gb = self._rest_mat[b]
                 entry_joint.append(k)
                 entry_bone.append(b)
                 entry_mat.append(w * (gb.T @ g0 @ basis))
@@ -460,9 +503,15 @@ class Mapping:
         return None
 
     def to_toml(self) -> str:
-        """This mapping as a mapping file (a starting point for hand edits). Written with
-        tomli-w, so any bone or module name (quotes, backslashes, dots) reads back."""
-        joints: dict[str, dict[str, Any]] = {}
+        """This mapping as a mapping file (a starting point for hand edits), each entry after
+        a comment saying why it was chosen; modules that drive nothing and bones left at rest
+        are listed in comments. Written with tomli-w, so any bone or module name (quotes,
+        backslashes, dots) reads back."""
+        parts = [
+            "# Tangible Rig mapping (generated); edit and pass with --mapping\n"
+            f"# device: {len(self.topology.modules)} modules, {self.channel_count} channels; "
+            f"character: {self.skeleton.num_joints} bones\n"
+        ]
         for m in self.joints:
             entry: dict[str, Any] = {}
             if len(m.bones) == 1:
@@ -472,82 +521,39 @@ class Mapping:
                 entry["weights"] = [float(f"{w:.4g}") for w in m.weights]
             if m.axes:
                 entry["axes"] = list(m.axes)
-            joints[m.name or module_key(m.module_id)] = entry
-        header = "# Tangible Rig mapping (generated); edit and pass with --mapping\n\n"
-        return header + tomli_w.dumps({"joints": joints})
+            key = m.name or module_key(m.module_id)
+            why = m.reason or ("the mapping file" if m.source == "file" else "automatic")
+            parts.append(_comment(why) + tomli_w.dumps({"joints": {key: entry}}))
+        for mid in self.unmapped_modules:
+            key = self.module_names.get(mid) or module_key(mid)
+            why = (
+                "matches no part of the character"
+                if mid in self.unmatched_modules
+                else "disabled by the mapping file"
+            )
+            example = tomli_w.dumps({"joints": {key: {"target": "BONE"}}})
+            parts.append(
+                _comment(f"{key} ({module_key(mid)}) drives nothing: {why}; to use it:")
+                + "".join(f"# {line}\n" for line in example.splitlines())
+            )
+        rest = [n for n, d in zip(self.skeleton.names, self.driven_bones, strict=True) if not d]
+        if rest:
+            parts.append(_comment("bones no module drives (they stay at rest): " + ", ".join(rest)))
+        return "\n".join(parts)
 
 
-@compiled.jit
-def _quat_mul_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
-    """out (4,) = the Hamilton product a b of a, b (4,) (rig.transforms.quat_mul); out may be
-    a or b."""
-    ax, ay, az, aw = a[0], a[1], a[2], a[3]
-    bx, by, bz, bw = b[0], b[1], b[2], b[3]
-    out[0] = aw * bx + ax * bw + ay * bz - az * by
-    out[1] = aw * by - ax * bz + ay * bw + az * bx
-    out[2] = aw * bz + ax * by - ay * bx + az * bw
-    out[3] = aw * bw - ax * bx - ay * by - az * bz
+def _comment(text: str, width: int = 96) -> str:
+    """`text` as TOML comment lines of at most about `width` characters."""
+    lines = textwrap.wrap(" ".join(text.split()), width - 2) or [""]
+    return "".join(f"# {line}\n" for line in lines)
 
 
-@compiled.jit
-def _apply_rows(
-    angles: np.ndarray,
-    sign_gain: np.ndarray,
-    offset: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
-    axis_vec: np.ndarray,
-    slots: np.ndarray,
-    entry_joint: np.ndarray,
-    entry_mat: np.ndarray,
-    bone_slots: np.ndarray,
-    bones: np.ndarray,
-    bone_rest: np.ndarray,
-    q_channel: np.ndarray,
-    q_module: np.ndarray,
-    q_entry: np.ndarray,
-    out: np.ndarray,
-) -> None:
-    """Compiled `Mapping.apply` over the arrays `_compile` built (the steps of
-    `apply_numpy`): angles (C,) radians -> out[bones] (J, 4). Scratch (the mapping's, one
-    thread): q_channel (C + 1, 4) with the identity last, q_module (M, 4), q_entry (E + 1, 4)
-    with the identity last."""
-    for ch in range(angles.shape[0]):  # per channel: clip(sign gain angle + offset), halved
-        theta = min(max(angles[ch] * sign_gain[ch] + offset[ch], lo[ch]), hi[ch]) * 0.5
-        s = np.sin(theta)
-        for i in range(3):
-            q_channel[ch, i] = axis_vec[ch, i] * s
-        q_channel[ch, 3] = np.cos(theta)
-    for m in range(slots.shape[0]):  # module rotation = product of its axes' rotations
-        for i in range(4):
-            q_module[m, i] = q_channel[slots[m, 0], i]
-        for k in range(1, slots.shape[1]):
-            _quat_mul_into(q_module[m], q_channel[slots[m, k]], q_module[m])
-    for e in range(entry_joint.shape[0]):
-        # the module's rotation vector (angle in [0, pi]), scaled by the share, in the
-        # bone's frame, back to a quaternion (kernels.quat_to/from_rotation_vector)
-        q = q_module[entry_joint[e]]
-        flip = -1.0 if q[3] < 0 else 1.0
-        vx, vy, vz = q[0] * flip, q[1] * flip, q[2] * flip
-        sv = np.sqrt(vx * vx + vy * vy + vz * vz)
-        scale = 2.0 * np.arctan2(sv, q[3] * flip) / sv if sv > 1e-12 else 2.0
-        vx, vy, vz = vx * scale, vy * scale, vz * scale
-        mat = entry_mat[e]
-        rx = mat[0, 0] * vx + mat[0, 1] * vy + mat[0, 2] * vz
-        ry = mat[1, 0] * vx + mat[1, 1] * vy + mat[1, 2] * vz
-        rz = mat[2, 0] * vx + mat[2, 1] * vy + mat[2, 2] * vz
-        a = np.sqrt(rx * rx + ry * ry + rz * rz)
-        half = 0.5 * a
-        scale = np.sin(half) / a if a > 1e-12 else 0.5
-        q_entry[e, 0], q_entry[e, 1], q_entry[e, 2] = rx * scale, ry * scale, rz * scale
-        q_entry[e, 3] = np.cos(half)
-    qb = np.empty(4)
-    for r in range(bones.shape[0]):  # per bone: its entries composed, after the rest
-        for i in range(4):
-            qb[i] = q_entry[bone_slots[r, 0], i]
-        for k in range(1, bone_slots.shape[1]):
-            _quat_mul_into(qb, q_entry[bone_slots[r, k]], qb)
-        _quat_mul_into(bone_rest[r], qb, out[bones[r]])
+def _unmatched(dev: list[DeviceNode], groups: list[CorrespondenceGroup]) -> tuple[int, ...]:
+    """Ids of the joint modules of `dev` that no correspondence group holds."""
+    held = {mi for g in groups for mi in g.modules}
+    return tuple(
+        int(n.module.module_id) for i, n in enumerate(dev) if n.module.axes and i not in held
+    )
 
 
 def _survivors(previous: Mapping, topology: Topology) -> dict[int, int] | None:
@@ -581,9 +587,9 @@ def _ro(a: np.ndarray) -> np.ndarray:
 def _axes_names(basis: np.ndarray) -> tuple[str, str, str] | None:
     """Column i of a signed permutation = the bone axis of device axis i, as names."""
     r = np.round(basis)
-    if not np.allclose(basis, r, atol=1e-3) or not np.allclose(np.abs(r).sum(axis=0), 1):
-        return None
-    if not np.allclose(np.abs(r).sum(axis=1), 1):
+    a = np.abs(r)
+    # plain comparisons, not np.allclose: a mapping of a big tree calls this per module
+    if np.abs(basis - r).max() > 1e-3 or (a.sum(axis=0) != 1).any() or (a.sum(axis=1) != 1).any():
         return None
     out = []
     for i in range(3):

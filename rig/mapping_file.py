@@ -40,6 +40,7 @@ from rig.fileio import finite_float, parse_toml, read_text
 from rig.transforms import quat_from_euler
 
 if TYPE_CHECKING:
+    from rig.shape_drivers import ShapeSpec
     from rig.skeleton import Skeleton
 
 __all__ = [
@@ -87,6 +88,7 @@ class MappingOverrides:
     device_rotation: np.ndarray | None = None  # (4,) quaternion: hub frame -> model space
     source: str = "<mapping>"
     text: str = ""
+    shapes: tuple[ShapeSpec, ...] = ()  # [[shape]] tables: morph weights driven (rig.shape_drivers)
 
     def where(self, override: JointOverride, key: str | None = None) -> str:
         """ "file:line (joints.KEY.key)" for messages."""
@@ -141,11 +143,11 @@ def load_mapping_file(path: str | Path) -> MappingOverrides:
 def parse_mapping_text(text: str, source: str = "<mapping>") -> MappingOverrides:
     """Parse mapping TOML `text`; `source` names it in errors."""
     data = parse_toml(text, source)  # also refuses nesting too deep for the parser
-    unknown = sorted(set(data) - {"device", "joints"})
+    unknown = sorted(set(data) - {"device", "joints", "shape"})
     if unknown:
         raise ConfigError(
             f"{source}: unknown top-level key(s) {unknown}; expected [device] and [joints.NAME] "
-            "tables"
+            "tables (and [[shape]] tables)"
         )
     device_rotation = None
     device = data.get("device", {})
@@ -172,7 +174,10 @@ def parse_mapping_text(text: str, source: str = "<mapping>") -> MappingOverrides
                 f"{source}:{line or '?'}: joints.{key} must be a table, not {table!r}"
             )
         joints.append(_parse_joint(key, table, source, text, line))
-    return MappingOverrides(tuple(joints), device_rotation, source, text)
+    from rig.shape_drivers import parse_shape_tables  # the [[shape]] tables' one parser
+
+    shapes = parse_shape_tables(data.get("shape", []), source, text)
+    return MappingOverrides(tuple(joints), device_rotation, source, text, shapes)
 
 
 # Bounds of the numbers in a mapping file beyond the finite check: no real armature needs more,

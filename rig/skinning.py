@@ -1,4 +1,8 @@
-"""CPU skinning: linear blend skinning (LBS) and dual quaternion skinning (DQS).
+"""CPU skinning: linear blend skinning (LBS) and dual quaternion skinning (DQS), and the one
+dispatcher of every mode by name (`make_skinner`, over `SKINNING_MODES`: also optimized
+centers of rotation and bulge-free DQS, built in rig.deform.skinners).
+
+    skinner = make_skinner("cor", mesh, skeleton)   # any of SKINNING_MODES; CoR centers cached
 
 A skinner is built once per mesh from its influences and bind pose, then called once per frame
 with a bone palette (`rig.skeleton.skinning_palette(joint_world, inverse_bind)`, (J, 4, 4): bind
@@ -46,6 +50,8 @@ construction). DQS uses only the rigid part of the palette (scale is dropped, as
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Protocol
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -55,10 +61,18 @@ except ImportError:  # pragma: no cover - depends on the scipy release
     _sparsetools = None
 
 from rig import compiled, kernels
+from rig.deform.modes import BULGE_STRENGTH, COR_SIGMA, SKINNING_MODES, check_skinning_mode
 from rig.errors import RigError
 from rig.skinning_compiled import dqs_rows, lbs_rows
 
+if TYPE_CHECKING:
+    from rig.character import SkinnedMesh
+    from rig.skeleton import Skeleton
+
 __all__ = [
+    "SKINNING_MODES",
+    "Skinner",
+    "make_skinner",
     "LinearBlendSkinner",
     "DualQuaternionSkinner",
     "skin_lbs",
@@ -146,6 +160,15 @@ def _prepare_influences(
     total[empty] = 1.0
     weights = weights / total[:, None]
     return joints, weights, rest_positions, rest_normals
+
+
+def pivot_joints(joints: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Each vertex's pivot: the joint of its first largest weight, (V,) from the checked
+    joints/weights (V, K) of `_prepare_influences`. DQS flips influences to its hemisphere,
+    CoR too, and bulge-free DQS ties the vertex to its bone (the shader picks it alike)."""
+    return (
+        joints[np.arange(len(joints)), np.argmax(weights, axis=1)] if len(joints) else joints[:, 0]
+    )
 
 
 def _rows5(a: np.ndarray) -> np.ndarray:
@@ -378,7 +401,7 @@ class DualQuaternionSkinner(_Skinner):
             joints, weights, num_joints, rest_positions, rest_normals
         )
         v = self.num_vertices
-        pivot = joints[np.arange(v), np.argmax(weights, axis=1)] if v else joints[:, 0]
+        pivot = pivot_joints(joints, weights)
         # columns are the distinct (pivot joint, influence joint) pairs
         key = pivot[:, None] * (self.num_joints + 1) + joints
         pairs, column = np.unique(key.ravel(), return_inverse=True)
@@ -497,3 +520,64 @@ def skin_dqs(
     palette = np.asarray(palette)
     skinner = DualQuaternionSkinner(joints, weights, len(palette), rest_positions, rest_normals)
     return skinner(palette, out=out)
+
+
+class Skinner(Protocol):
+    """What every skinner of `make_skinner` offers (built once per mesh, called per frame)."""
+
+    num_joints: int
+    num_vertices: int
+
+    def __call__(self, palette, out=None) -> tuple[np.ndarray, np.ndarray]:
+        """palette (J, 4, 4) -> (positions (V, 3), normals (V, 3)) float32."""
+        ...
+
+    def positions(self, palette, out=None) -> np.ndarray:
+        """palette (J, 4, 4) -> positions (V, 3) float32 only."""
+        ...
+
+
+def make_skinner(
+    mode: str,
+    mesh: SkinnedMesh,
+    skeleton: Skeleton,
+    *,
+    cor_sigma: float = COR_SIGMA,
+    bulge_strength: float = BULGE_STRENGTH,
+    cor_cache: bool = True,
+    rest_positions: np.ndarray | None = None,
+    rest_normals: np.ndarray | None = None,
+) -> Skinner:
+    """The skinner of `mesh` (its influences, bind positions and normals; its triangles for
+    "cor") on `skeleton` for a mode of SKINNING_MODES (RigError listing them otherwise):
+    cor_sigma is the centers' similarity width (Le and Hodgins' sigma), bulge_strength the
+    fraction of the bulge "dqs-bulge-free" removes (0 to 1). "cor" reads the mesh's centers
+    from the cache (rig.deform.cor.cached_centers) or builds them there; cor_cache=False
+    always builds them. rest_positions/rest_normals (V, 3) replace the mesh's bind positions
+    and normals (e.g. with its morph targets applied); the centers of rotation and the bone
+    segments stay those of the mesh's own bind pose (as the GPU's, whose morph pre-pass
+    changes only the positions and normals the skinning reads)."""
+    check_skinning_mode(mode)
+    j = skeleton.num_joints
+    p = mesh.positions if rest_positions is None else rest_positions
+    n = mesh.normals if rest_normals is None else rest_normals
+    if mode == "lbs":
+        return LinearBlendSkinner(mesh.joints, mesh.weights, j, p, n)
+    if mode == "dqs":
+        return DualQuaternionSkinner(mesh.joints, mesh.weights, j, p, n)
+    from rig.deform.skinners import BulgeFreeDualQuaternionSkinner, CenterOfRotationSkinner
+
+    if mode == "dqs-bulge-free":
+        from rig.deform.bulge import influence_bulge_segments
+
+        segments = influence_bulge_segments(mesh.joints, mesh.weights, mesh.positions,
+                                            skeleton.inverse_bind, skeleton.parents,
+                                            f"mesh {mesh.name!r}")  # fmt: skip
+        return BulgeFreeDualQuaternionSkinner(
+            mesh.joints, mesh.weights, j, p, n, segments, strength=bulge_strength
+        )
+    from rig.deform.cor import cached_centers, optimized_centers
+
+    build = cached_centers if cor_cache else optimized_centers
+    centers, _ = build(mesh.positions, mesh.faces, mesh.joints, mesh.weights, j, cor_sigma)
+    return CenterOfRotationSkinner(mesh.joints, mesh.weights, j, p, n, centers)

@@ -8,7 +8,8 @@ normal. Same formulas and the same order of operations as the numpy path, in flo
 two agree to float32 rounding (tests/rig/test_skinning_compiled.py).
 
 Bind positions and normals are read in the skinners' own layouts (LBS: rest (3 coordinates,
-2 = position/normal, V); DQS: rest (2 = position/normal, 5 rows x y z x y, V)); outputs are
+2 = position/normal, V); DQS: rest (2 = position/normal, 5 rows x y z x y, V); CoR: positions,
+normals and centers (V, 3) each); outputs are
 (V, 3) float32 C-contiguous. `with_normals` False skips the normals (`normals` may then be any
 (0, 3) float32 array). Stateless (the caller's buffers only) and nogil (rig.compiled).
 
@@ -21,7 +22,7 @@ import numpy as np
 
 from rig import compiled
 
-__all__ = ["lbs_rows", "dqs_rows"]
+__all__ = ["lbs_rows", "dqs_rows", "cor_rows", "bulge_rows"]
 
 
 @compiled.jit
@@ -118,3 +119,109 @@ def dqs_rows(
             oy = uz * ax - ux * az
             oz = ux * ay - uy * ax
             normals[v, 0], normals[v, 1], normals[v, 2] = ox * s2 + nx, oy * s2 + ny, oz * s2 + nz
+
+
+@compiled.jit
+def cor_rows(
+    indptr: np.ndarray,
+    indices: np.ndarray,
+    data: np.ndarray,
+    matrices: np.ndarray,
+    quats: np.ndarray,
+    pair_pivot: np.ndarray,
+    pair_joint: np.ndarray,
+    rhs: np.ndarray,
+    rest_positions: np.ndarray,
+    rest_normals: np.ndarray,
+    centers: np.ndarray,
+    positions: np.ndarray,
+    normals: np.ndarray,
+    with_normals: bool,
+) -> None:
+    """Optimized centers of rotation (Le and Hodgins 2016): matrices (J + 1, 12) float32 per
+    joint its 3x4 matrix column by column, quats (J + 1, 4) float32 its unit rotation (the
+    identity last); the CSR columns are (pivot, influence) joint pairs (P,) whose right-hand
+    side rhs (P, 16) float32 (written here) is the joint's matrix then its quaternion flipped to
+    the pivot's hemisphere. Per vertex: the blend (m, q) of its pairs, s2 = 2 / |q|^2, and
+        p' = (m0 cx + m1 cy + m2 cz + m3) + R(q) (p - c),   n' = R(q) n
+    with R(q) x = x + s2 (u x (u x x + w x)) (q = (u, w); c its center; rest_positions,
+    rest_normals, centers (V, 3) float32)."""
+    for k in range(rhs.shape[0]):
+        a, b = quats[pair_pivot[k]], quats[pair_joint[k]]
+        dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+        sign = np.float32(-1.0) if dot < 0 else np.float32(1.0)
+        for c in range(12):
+            rhs[k, c] = matrices[pair_joint[k], c]
+        for c in range(4):
+            rhs[k, 12 + c] = sign * b[c]
+    y = np.empty(16, dtype=np.float32)
+    for v in range(positions.shape[0]):
+        for c in range(16):
+            y[c] = 0.0
+        for p in range(indptr[v], indptr[v + 1]):
+            w = data[p]
+            row = rhs[indices[p]]
+            for c in range(16):
+                y[c] += w * row[c]
+        ux, uy, uz, uw = y[12], y[13], y[14], y[15]
+        s2 = np.float32(2.0) / np.float32(max(ux * ux + uy * uy + uz * uz + uw * uw, 1e-30))
+        cx, cy, cz = centers[v, 0], centers[v, 1], centers[v, 2]
+        dx = rest_positions[v, 0] - cx
+        dy = rest_positions[v, 1] - cy
+        dz = rest_positions[v, 2] - cz
+        ax = uy * dz - uz * dy + dx * uw
+        ay = uz * dx - ux * dz + dy * uw
+        az = ux * dy - uy * dx + dz * uw
+        rx = dx + s2 * (uy * az - uz * ay)
+        ry = dy + s2 * (uz * ax - ux * az)
+        rz = dz + s2 * (ux * ay - uy * ax)
+        for i in range(3):
+            positions[v, i] = y[i] * cx + y[3 + i] * cy + y[6 + i] * cz + y[9 + i]
+        positions[v, 0] += rx
+        positions[v, 1] += ry
+        positions[v, 2] += rz
+        if with_normals:
+            nx, ny, nz = rest_normals[v, 0], rest_normals[v, 1], rest_normals[v, 2]
+            ax = uy * nz - uz * ny + nx * uw
+            ay = uz * nx - ux * nz + ny * uw
+            az = ux * ny - uy * nx + nz * uw
+            normals[v, 0] = nx + s2 * (uy * az - uz * ay)
+            normals[v, 1] = ny + s2 * (uz * ax - ux * az)
+            normals[v, 2] = nz + s2 * (ux * ay - uy * ax)
+
+
+@compiled.jit
+def bulge_rows(
+    palette: np.ndarray,
+    bone: np.ndarray,
+    start: np.ndarray,
+    end: np.ndarray,
+    rest_distance: np.ndarray,
+    strength: float,
+    positions: np.ndarray,
+) -> None:
+    """Kim and Han's (2014) bulge correction of skinned positions (V, 3) float32, in place:
+    palette (J, 4, 4) float32, per vertex its bone (V,) joint index, the bind-pose segment
+    start, end (V, 3) float32 and rest_distance (V,) float32 (rig.deform.bulge). The posed
+    segment is palette[bone] applied to it; a vertex farther than rest_distance from its
+    closest point c moves back towards c by strength x the excess."""
+    for v in range(positions.shape[0]):
+        m = palette[bone[v]]
+        ax = m[0, 0] * start[v, 0] + m[0, 1] * start[v, 1] + m[0, 2] * start[v, 2] + m[0, 3]
+        ay = m[1, 0] * start[v, 0] + m[1, 1] * start[v, 1] + m[1, 2] * start[v, 2] + m[1, 3]
+        az = m[2, 0] * start[v, 0] + m[2, 1] * start[v, 1] + m[2, 2] * start[v, 2] + m[2, 3]
+        bx = m[0, 0] * end[v, 0] + m[0, 1] * end[v, 1] + m[0, 2] * end[v, 2] + m[0, 3] - ax
+        by = m[1, 0] * end[v, 0] + m[1, 1] * end[v, 1] + m[1, 2] * end[v, 2] + m[1, 3] - ay
+        bz = m[2, 0] * end[v, 0] + m[2, 1] * end[v, 1] + m[2, 2] * end[v, 2] + m[2, 3] - az
+        px, py, pz = positions[v, 0] - ax, positions[v, 1] - ay, positions[v, 2] - az
+        length2 = bx * bx + by * by + bz * bz
+        t = np.float32(0.0)
+        if length2 > 0:
+            t = min(max((px * bx + py * by + pz * bz) / length2, np.float32(0.0)), np.float32(1.0))
+        ox, oy, oz = px - t * bx, py - t * by, pz - t * bz
+        distance = np.sqrt(ox * ox + oy * oy + oz * oz)
+        if distance > rest_distance[v]:
+            scale = np.float32(strength) * (distance - rest_distance[v]) / distance
+            positions[v, 0] -= scale * ox
+            positions[v, 1] -= scale * oy
+            positions[v, 2] -= scale * oz

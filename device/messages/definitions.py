@@ -16,7 +16,7 @@ from enum import IntEnum
 from typing import ClassVar
 
 PROTOCOL_MAJOR = 1
-PROTOCOL_MINOR = 0
+PROTOCOL_MINOR = 1  # 1.1 added BUTTON
 
 MAX_HELLO_STRING = 32
 MAX_LOG_TEXT = 200
@@ -38,6 +38,7 @@ class MessageType(IntEnum):
     PONG = 0x20
     ACK = 0x21
     LOG = 0x22
+    BUTTON = 0x23
     HELLO_REQUEST = 0x80
     START_STREAM = 0x81
     STOP_STREAM = 0x82
@@ -250,6 +251,18 @@ class Log:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Button:
+    """A debounced press of a hub button (protocol 1.1): `button` 0 is the capture button,
+    `presses` counts this button's presses since boot (wraps at 2^16: a gap is a lost frame),
+    `device_time_us` is when the press began (its first edge, before the debounce)."""
+
+    button: int
+    presses: int
+    device_time_us: int
+    TYPE: ClassVar[MessageType] = MessageType.BUTTON
+
+
+@dataclass(frozen=True, kw_only=True)
 class HelloRequest:
     token: int
     host_protocol_major: int = PROTOCOL_MAJOR
@@ -308,6 +321,7 @@ Message = (
     | Pong
     | Ack
     | Log
+    | Button
     | HelloRequest
     | StartStream
     | StopStream
@@ -330,6 +344,7 @@ MESSAGE_CLASSES: dict[MessageType, type[Message]] = {
         Pong,
         Ack,
         Log,
+        Button,
         HelloRequest,
         StartStream,
         StopStream,

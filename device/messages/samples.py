@@ -30,7 +30,14 @@ if TYPE_CHECKING:
 SAMPLE_HEAD = struct.Struct("<BIQHBB")  # type, sequence, device_time_us, generation, C, flags
 SAMPLE_HEAD_SIZE = SAMPLE_HEAD.size  # 17 (type byte + 16 bytes of body header)
 _SAMPLE = int(MessageType.SAMPLE)
-_CHANNEL_COUNT_OFFSET = 15  # of channel_count in the payload (after type, sequence, time, gen)
+# Byte offsets of the head's fields in a payload (SAMPLE_HEAD's layout, little-endian), for
+# loops that read payload rows without struct (device.reader.slots).
+SAMPLE_SEQUENCE_OFFSET = 1  # u32
+SAMPLE_TIME_OFFSET = 5  # u64 device_time_us
+SAMPLE_GENERATION_OFFSET = 13  # u16
+SAMPLE_CHANNELS_OFFSET = 15  # u8 channel_count
+SAMPLE_FLAGS_OFFSET = 16  # u8
+_CHANNEL_COUNT_OFFSET = SAMPLE_CHANNELS_OFFSET
 
 
 def sample_payload_size(channel_count: int) -> int:

@@ -4,13 +4,16 @@ Started by `device.reader.parent.ProcessReader` as `python -m device.reader CTRL
 FRAMES WAKE` (four inherited file descriptors: the control socket, the sample ring, the frame
 ring, the write end of the wake pipe). It runs the very driver state machine of an in-process
 driver (`device.driver.Driver` with `reader="thread"`): handshake, topology, stream, clock
-sync, reconnect. Only what it delivers differs: each wake-up's samples go, decoded and
-timestamped, into the sample ring in one batch (`SampleBatch`), frames into the frame ring,
-events and state down the control pipe; the process never waits for the parent's GIL.
+sync, reconnect. Only what it delivers differs (it is the driver's `ReadSink`): each read's
+SAMPLEs go, timestamped, into the sample ring in one call that decodes them straight into
+the ring's slots (`device.reader.slots`), frames into the frame ring, events and state down
+the control pipe, and one byte on the wake pipe per read wakes the parent's consumer once
+for all of it; the process never waits for the parent's GIL.
 
 Threads here: the driver's reader thread (reads, decodes, writes the rings, sends state and
-events), this module's main thread (receives the parent's messages), and one short-lived
-thread per command (a command waits for the device's ACK, which the reader thread delivers).
+events), this module's main thread (receives the parent's messages), one short-lived
+thread per command (a command waits for the device's ACK, which the reader thread delivers),
+and one that loads the compiled decoding loop once the stream has run a few seconds.
 The process exits when the parent says stop or goes away (end of file on the control socket).
 """
 
@@ -30,6 +33,7 @@ from device.errors import DeviceError, PortNotFoundError
 from device.events import DeviceEvent, EventQueue
 from device.messages import Hello
 from device.reader.ring import SlotRing, frame_ring_layout, sample_ring_layout
+from device.reader.slots import SampleRowWriter, load_sample_row_writer, write_sample_rows_numpy
 from device.reader.wire import READER_CALLS, STATS_PUSH_S, ReaderConfig, ReaderState, Resume
 from device.records import Sample, SampleBatch
 from device.topology import Topology
@@ -106,7 +110,8 @@ class _ForwardedEvents(EventQueue):
 
 
 class _Publisher:
-    """The reader driver's batch sink and frame listener: rows into the rings, a wake byte."""
+    """The reader driver's `ReadSink` and frame listener: rows into the rings, then one wake
+    byte per read that wrote any (`on_read_done`)."""
 
     def __init__(
         self, link: _Link, samples: SlotRing, frames: SlotRing, wake_fd: int, frames_on: bool
@@ -123,6 +128,10 @@ class _Publisher:
         self._angles = samples.arrays["angles"]
         self._faults = samples.arrays["faults"]
         self._payload = frames.arrays["payload"]
+        self._written = False  # rows appended since the last wake byte
+        # The numpy version until the compiled loop is loaded (`_load_compiled`, a second or
+        # more on its own thread), then that: one reference, swapped once.
+        self.write_rows: SampleRowWriter = write_sample_rows_numpy
 
     def send_state(self) -> None:
         """Send the driver's state if it changed since last sent (any thread)."""
@@ -149,8 +158,46 @@ class _Publisher:
         except BlockingIOError:
             pass  # the pipe is full of unread wake bytes: the parent will wake anyway
 
+    def on_read_done(self) -> None:
+        """Reader thread: the read is handled; wake the consumer once if rows were written."""
+        if self._written:
+            self._written = False
+            self._wake()
+
+    def on_sample_rows(
+        self, rows: np.ndarray, topology: Topology, host_time_ns: int
+    ) -> tuple[int, Sample | None]:
+        """Reader thread: a read's SAMPLE payloads, decoded straight into the ring's slots
+        (see `ReadSink.on_sample_rows`)."""
+        ring = self.samples
+        n = rows.shape[0]
+        if n > ring.slots:
+            return 0, None  # more than a ring in one read: on_batch keeps the newest
+        self.send_state()  # the samples of a new topology come after the topology
+        _, first = ring.begin(n)
+        taken = self.write_rows(rows, topology, host_time_ns, ring.meta, self._counts,
+                                self._angles, self._faults, first)  # fmt: skip
+        ring.commit(taken, abandon=n - taken)
+        if not taken:
+            return 0, None
+        driver = self.driver
+        ring.set_clock(None if driver is None else driver.clock_offset_ns)
+        self._written = True
+        return taken, self._sample_at(first + taken - 1)
+
+    def _sample_at(self, row: int) -> Sample:
+        """The sample in ring row number `row`, with its own (read-only) arrays."""
+        slot = row % self.samples.slots
+        seq, t_us, host_ns, gen, flags, c = self.samples.meta[slot].tolist()
+        arrays = [a[slot, :c].copy() for a in (self._counts, self._angles, self._faults)]
+        for a in arrays:
+            a.flags.writeable = False
+        return Sample(sequence=seq, device_time_us=t_us, host_time_ns=host_ns,
+                      topology_generation=gen, counts=arrays[0], angles=arrays[1],
+                      faults=arrays[2], flags=flags)  # fmt: skip
+
     def on_batch(self, batch: SampleBatch) -> None:
-        """Reader thread: one wake-up's samples of the current topology, into the ring."""
+        """Reader thread: samples the driver decoded itself, of the current topology."""
         self.send_state()  # the samples of a new topology come after the topology
         ring = self.samples
         n, c = batch.counts.shape
@@ -181,7 +228,17 @@ class _Publisher:
         ring.commit(n)
         driver = self.driver
         ring.set_clock(None if driver is None else driver.clock_offset_ns)
-        self._wake()
+        self._written = True
+
+    def want_frames(self, enabled: bool) -> None:
+        """Copy raw frames into the frame ring from now on, or not: the frame listener is on
+        the driver only while they are wanted (a listener costs the reader per frame)."""
+        driver = self.driver
+        self.frames_on = enabled
+        if driver is not None:
+            driver.remove_frame_listener(self.on_frame)
+            if enabled:
+                driver.add_frame_listener(self.on_frame)
 
     def on_frame(self, payload: bytes, host_ns: int) -> None:
         """Reader thread (a frame listener): one raw frame into the frame ring, if wanted."""
@@ -193,7 +250,33 @@ class _Publisher:
         ring.pack_meta(first, (host_ns, n))
         self._payload[first % ring.slots, :n] = np.frombuffer(payload, np.uint8)
         ring.commit(1)
-        self._wake()
+        self._written = True
+
+
+# Streaming this long before the compiled row writer is loaded: loading it takes a second or
+# more of CPU, which a short stream (a test, a quick `rig monitor`) would never win back.
+LOAD_COMPILED_AFTER_S = 4.0
+
+
+def _load_compiled(publisher: _Publisher, stop: threading.Event) -> None:
+    """Thread: after LOAD_COMPILED_AFTER_S of streaming, load the compiled row writer, then
+    let the publisher use it (the numpy version runs until then). Meanwhile the
+    GIL changes hands every 0.2 ms instead of 5: importing numba is a second or more of
+    Python, which would otherwise delay the reader thread's stamps by up to 5 ms each. (Not
+    at a lower CPU priority: descheduled while it holds the GIL, it would hold up the
+    reader thread for as long as the scheduler leaves it waiting.)"""
+    if stop.wait(LOAD_COMPILED_AFTER_S):
+        return
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(0.0002)
+    try:
+        publisher.write_rows = load_sample_row_writer()
+    except Exception:  # noqa: BLE001  a broken numba install: the numpy version stays
+        import logging
+
+        logging.getLogger("device.reader").exception("the compiled sample loop did not load")
+    finally:
+        sys.setswitchinterval(interval)
 
 
 def _driver(config: ReaderConfig, link: _Link) -> Driver:
@@ -239,8 +322,8 @@ def serve(
     driver = _driver(config, link)
     publisher.driver = driver
     driver.events = _ForwardedEvents(publisher)
-    driver.add_frame_listener(publisher.on_frame)
-    driver.set_batch_sink(publisher.on_batch)
+    publisher.want_frames(config.frames)
+    driver.set_read_sink(publisher)
     stop = threading.Event()
     # Receiving from the start: connecting may already need an answer ("port?").
     threading.Thread(
@@ -260,6 +343,7 @@ def serve(
         link.send(("started",))
         for target in (_push_stats, _watch_end):
             threading.Thread(target=target, args=(link, driver, stop), daemon=True).start()
+        threading.Thread(target=_load_compiled, args=(publisher, stop), daemon=True).start()
         stop.wait()
         return 0
     finally:
@@ -299,7 +383,7 @@ def _receive(
                     target=_run_call, args=(link, driver, ident, name, args), daemon=True
                 ).start()
             elif tag == "frames":
-                publisher.frames_on = bool(message[1])
+                publisher.want_frames(bool(message[1]))
             elif tag == "port":
                 _, ident, path, error = message
                 link.answer(ident, path, error)

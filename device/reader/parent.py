@@ -177,6 +177,7 @@ class ProcessReader:
         self._replies_lock = threading.Lock()
         self.overflow = 0  # samples and frames overwritten before the consumer read them
         self.restarts = 0  # reader processes replaced after dying
+        self.wakeups = 0  # times the consumer was woken by the wake pipe (one per read)
         self._last_stats: LinkStats | None = None
         self._base: dict[str, int] = dict.fromkeys(_SUMMED, 0)  # of the processes that died
 
@@ -305,6 +306,7 @@ class ProcessReader:
             except (OSError, ValueError):
                 return False
             if any(fd == child.wake_r for fd, _ in ready):
+                self.wakeups += 1
                 try:
                     os.read(child.wake_r, 4096)  # what is left wakes the next poll
                 except BlockingIOError:

@@ -214,10 +214,14 @@ class SlotRing:
         at = self._meta_offset + (row % self.slots) * self._meta_row.size
         self._meta_row.pack_into(self._buf, at, *values)
 
-    def commit(self, n: int) -> None:
-        """The rows of the last `begin(n)` are complete."""
+    def commit(self, n: int, abandon: int = 0) -> None:
+        """The first `n` rows of the last `begin(n + abandon)` are complete; the `abandon`
+        rows after them were not written (their slots are untouched) and are not announced
+        any more."""
         self._done += n
         self._header_words[_DONE] = self._done
+        if abandon:
+            self._header_words[_BEGUN] = self._done
 
     def set_clock(self, offset_ns: int | None) -> None:
         """Publish the device clock offset (ns) the writer's driver estimates (None: none)."""

@@ -2,7 +2,9 @@
 decode them, repair them, and replay a take through the very same `Driver` as a live device.
 
     layout   the file layout (MCAP topics, records) and `SessionError`
-    writer   `SessionWriter` (one take), `SessionRecorder` (the driver's frame listener)
+    writer   `SessionWriter` (one take)
+    recorder `SessionRecorder` (the driver's frame listener, a writer thread)
+    viewer_channels  the joints and topology channels (JSON, with schemas) for Foxglove
     take     `Take`: reading a take lazily, recovering an unfinished one
     decode   `decode_take` / `TakeDecoder`: topologies and samples, as the driver saw them
     repair   `repair_take`: an unfinished take rewritten with a summary
@@ -24,21 +26,25 @@ from device.recording.layout import (
     FORMAT_VERSION,
     FRAME_ENCODING,
     FRAMES_TOPIC,
+    HOST_CLOCK_FORMAT_VERSION,
     MARKERS_TOPIC,
     PROFILE,
     SessionError,
 )
+from device.recording.recorder import FrameSource, RecorderStats, SessionRecorder
 from device.recording.repair import RepairResult, repair_take, repaired_path
 from device.recording.replay import ReplayTransport
 from device.recording.take import Marker, RecordedTopology, Recovery, Take
-from device.recording.writer import FrameSource, RecorderStats, SessionRecorder, SessionWriter
+from device.recording.writer import ChannelSpec, SessionWriter
 
 __all__ = [
     "FORMAT_VERSION",
+    "HOST_CLOCK_FORMAT_VERSION",
     "FRAMES_TOPIC",
     "FRAME_ENCODING",
     "MARKERS_TOPIC",
     "PROFILE",
+    "ChannelSpec",
     "DecodedTake",
     "FrameSource",
     "Marker",

@@ -1,14 +1,26 @@
 """The file layout of a take (MCAP) and the raw-record helpers the reader and repair share.
 
-A take is MCAP, chunked (zstd), with chunk CRCs; chunk, attachment and metadata indexes and no
-per-message indexes (a seek bisects the chunk index and scans one ~50 ms chunk):
+A take is MCAP, chunked (zstd), with chunk CRCs; chunk, message, attachment and metadata
+indexes (indexed readers such as `@mcap/core`'s, which Foxglove is built on, read every
+message through them; a seek here bisects the chunk index and scans one ~50 ms chunk).
+
+Clocks. Format 2 (`FORMAT_VERSION`, what `SessionRecorder` writes): a message's ``log_time``
+is the wall clock (Unix epoch ns) and its ``publish_time`` the host clock
+(`time.monotonic_ns()`, the driver's clock); ``log_time = publish_time + log_time_offset_ns``
+for every message, the offset taken once when the take starts (metadata ``recording``), so
+log times never jump with the wall clock. Format 1 (`HOST_CLOCK_FORMAT_VERSION`, older takes
+and synthetic ones whose times are no clock of this machine): ``log_time = publish_time`` =
+the host clock, offset 0. Readers take host times from ``publish_time`` (equal in both).
 
 - channel ``/armature/frames``, message encoding ``tangible-rig-frame``, no schema: one message
   per received frame, ``data`` = the frame's payload (type byte + body, PROTOCOL.md section 1,
-  without COBS, CRC and delimiter), exactly as the driver delivered it; ``log_time`` =
-  ``publish_time`` = the host receive time (`time.monotonic_ns()`, the driver's clock).
+  without COBS, CRC and delimiter), exactly as the driver delivered it (bit-exact replay).
   Every frame is kept: HELLO, topology, SAMPLE, events, replies, LOG.
 - channel ``/markers``, encoding ``json``: ``{"label": str, "host_time_ns": int}``.
+- format 2 also: ``/armature/joints`` (JSON, schema ``tangible_rig.JointAngles``: the angles
+  per module, at most ``joints_rate_hz``), ``/armature/topology`` (JSON, each completed
+  topology) (`device.recording.viewer_channels`), and the channels callers add
+  (`SessionWriter.add_channel`: the skeleton's ``foxglove.FrameTransforms`` from `rig.session`).
 - attachment ``hello.json`` and one attachment ``topology/NNNN-genG.json`` per assembled
   topology (``log_time`` = receive time of its TOPOLOGY_END): the decoded message fields plus
   the raw payloads in hex (``"frames"``), so other tools need no protocol codec.
@@ -37,11 +49,13 @@ FRAMES_TOPIC = "/armature/frames"
 FRAME_ENCODING = "tangible-rig-frame"
 MARKERS_TOPIC = "/markers"
 PROFILE = "tangible-rig"
-FORMAT_VERSION = "1"
+FORMAT_VERSION = "2"  # log_time = wall clock, publish_time = host clock
+HOST_CLOCK_FORMAT_VERSION = "1"  # log_time = publish_time = host clock
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 # MCAP record opcodes (the ones a take holds; mcap's specification, "Records")
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
+OP_MESSAGE_INDEX = 7
 OP_ATTACHMENT, OP_METADATA, OP_DATA_END = 9, 12, 15
 MAX_RECORD = 64 * 2**20  # no record of ours is near this: a larger length means damage
 RECORD_HEADER = struct.Struct("<BQ")  # opcode, length of the record body
@@ -54,13 +68,15 @@ class SessionError(DeviceError):
 
 class ChunkMessages:
     """The Message records of one decompressed chunk, as parallel lists in file order:
-    channel ids, log times (host ns) and data (the frame payloads, for the frames channel)."""
+    channel ids, host times (ns: the publish times), log times (ns: wall clock from format
+    2 on, else the host times) and data (the frame payloads, for the frames channel)."""
 
-    __slots__ = ("channels", "times", "data")
+    __slots__ = ("channels", "times", "log_times", "data")
 
     def __init__(self) -> None:
         self.channels: list[int] = []
         self.times: list[int] = []
+        self.log_times: list[int] = []
         self.data: list[bytes] = []
 
     def __len__(self) -> int:
@@ -101,7 +117,8 @@ def _uniform_messages(raw: bytes) -> ChunkMessages | None:
         return None
     out = ChunkMessages()
     out.channels = records["channel"].tolist()
-    out.times = records["log_time"].tolist()
+    out.times = records["publish_time"].tolist()
+    out.log_times = records["log_time"].tolist()
     first = 9 + MESSAGE_HEADER.size
     out.data = [raw[o : o + length - MESSAGE_HEADER.size] for o in range(first, len(raw), stride)]
     return out
@@ -110,7 +127,7 @@ def _uniform_messages(raw: bytes) -> ChunkMessages | None:
 def _scan_messages(raw: bytes) -> ChunkMessages:
     """`parse_chunk_messages` record by record (any chunk)."""
     out = ChunkMessages()
-    channels, times, data = out.channels, out.times, out.data
+    channels, times, log_times, data = out.channels, out.times, out.log_times, out.data
     unpack_header = RECORD_HEADER.unpack_from
     unpack_message = MESSAGE_HEADER.unpack_from
     pos, end = 0, len(raw)
@@ -121,9 +138,10 @@ def _scan_messages(raw: bytes) -> ChunkMessages:
         if pos > end:
             raise SessionError("chunk record runs past the chunk")
         if opcode == OP_MESSAGE:
-            channel_id, _seq, log_time, _pub = unpack_message(raw, body)
+            channel_id, _seq, log_time, publish_time = unpack_message(raw, body)
             channels.append(channel_id)
-            times.append(log_time)
+            times.append(publish_time)
+            log_times.append(log_time)
             data.append(raw[body + 22 : pos])
     return out
 

@@ -24,6 +24,7 @@ from device.recording.layout import (
     OP_DATA_END,
     OP_FOOTER,
     OP_MESSAGE,
+    OP_MESSAGE_INDEX,
     OP_METADATA,
     OP_SCHEMA,
     RECORD_HEADER,
@@ -68,9 +69,11 @@ def repair_take(
 ) -> RepairResult | None:
     """Rewrite a take whose recorder did not finish (killed, crashed, power lost) as a
     complete MCAP file with a summary: every record `Take.open` recovers (header, metadata,
-    attachments, chunks) copied byte for byte, then a DataEnd, the summary (channels,
-    statistics, chunk, attachment and metadata indexes), summary offsets and the footer, so
-    readers that seek (mcap's `SeekingReader`, other tools) open it through its indexes.
+    attachments, chunks) copied byte for byte, each chunk followed by its message indexes
+    (built anew from the chunk, for takes written without them too), then a DataEnd, the
+    summary (channels, statistics, chunk, attachment and metadata indexes), summary offsets
+    and the footer, so readers that seek or read through the indexes (mcap's
+    `SeekingReader`, `@mcap/core`'s `McapIndexedReader`, Foxglove) read every message.
 
     Writes to `output` (default `repaired_path(path)`), through a temporary file in the same
     folder that is checked (it must open with an intact summary and hold every recovered
@@ -169,6 +172,7 @@ def _copy_with_summary(src: IO[bytes], dst: IO[bytes], end: int) -> tuple[int, i
         ChunkIndex,
         DataEnd,
         Footer,
+        MessageIndex,
         Metadata,
         MetadataIndex,
         Schema,
@@ -184,15 +188,18 @@ def _copy_with_summary(src: IO[bytes], dst: IO[bytes], end: int) -> tuple[int, i
     message_counts: dict[int, int] = defaultdict(int)
     span = [-1, 0]  # first and last log time of any message (-1: none yet)
 
-    def note_records(raw: bytes) -> None:
-        """Schemas, channels and message times of the records in decompressed chunk data."""
+    def note_records(raw: bytes) -> dict[int, list[tuple[int, int]]]:
+        """Schemas, channels and message times of the records in decompressed chunk data;
+        returns the chunk's message index: {channel id: [(log time, record offset)]}."""
         unpack_header = RECORD_HEADER.unpack_from
+        index: dict[int, list[tuple[int, int]]] = defaultdict(list)
         pos = 0
         while pos + 9 <= len(raw):
             opcode, length = unpack_header(raw, pos)
             body = raw[pos + 9 : pos + 9 + length]
             if opcode == OP_MESSAGE:
                 channel_id, _seq, log_time = struct.unpack_from("<HIQ", body, 0)
+                index[channel_id].append((log_time, pos))
                 message_counts[channel_id] += 1
                 span[0] = log_time if span[0] < 0 else min(span[0], log_time)
                 span[1] = max(span[1], log_time)
@@ -203,10 +210,12 @@ def _copy_with_summary(src: IO[bytes], dst: IO[bytes], end: int) -> tuple[int, i
                 schema = Schema.read(ReadDataStream(io.BytesIO(body)))
                 schemas[schema.id] = schema
             pos += 9 + length
+        return index
 
     src.seek(0)
     dst.write(src.read(8))  # magic
     pos = 8
+    out_pos = 8  # where the next record goes in `dst` (message indexes are rebuilt)
     while pos < end:
         src.seek(pos)
         opcode, length = RECORD_HEADER.unpack(src.read(9))
@@ -215,19 +224,28 @@ def _copy_with_summary(src: IO[bytes], dst: IO[bytes], end: int) -> tuple[int, i
         body = src.read(length)
         record_length = 9 + length
         stream = ReadDataStream(io.BytesIO(body))
+        if opcode == OP_MESSAGE_INDEX:
+            pos += record_length  # rebuilt after its chunk below
+            continue
+        message_indexes = b""
+        index_offsets: dict[int, int] = {}
         if opcode == OP_CHUNK:
             start_ns, end_ns, raw, _ = chunk_body(body)
-            note_records(raw)
+            builder = RecordBuilder()
+            for channel_id, entries in sorted(note_records(raw).items()):
+                index_offsets[channel_id] = out_pos + record_length + builder.count
+                MessageIndex(channel_id=channel_id, records=entries).write(builder)
+            message_indexes = builder.end()
             compression, compressed = chunk_compression(body)
             compressed_size = len(compressed)
             chunk_indexes.append(
                 ChunkIndex(
                     message_start_time=start_ns,
                     message_end_time=end_ns,
-                    chunk_start_offset=pos,
+                    chunk_start_offset=out_pos,
                     chunk_length=record_length,
-                    message_index_offsets={},
-                    message_index_length=0,
+                    message_index_offsets=index_offsets,
+                    message_index_length=len(message_indexes),
                     compression=compression,
                     compressed_size=compressed_size,
                     uncompressed_size=len(raw),
@@ -243,7 +261,7 @@ def _copy_with_summary(src: IO[bytes], dst: IO[bytes], end: int) -> tuple[int, i
             record = Attachment.read(stream)
             attachment_indexes.append(
                 AttachmentIndex(
-                    offset=pos,
+                    offset=out_pos,
                     length=record_length,
                     create_time=record.create_time,
                     log_time=record.log_time,
@@ -255,16 +273,18 @@ def _copy_with_summary(src: IO[bytes], dst: IO[bytes], end: int) -> tuple[int, i
         elif opcode == OP_METADATA:
             record = Metadata.read(stream)
             metadata_indexes.append(
-                MetadataIndex(offset=pos, length=record_length, name=record.name)
+                MetadataIndex(offset=out_pos, length=record_length, name=record.name)
             )
         dst.write(RECORD_HEADER.pack(opcode, length) + body)
+        dst.write(message_indexes)
         pos += record_length
+        out_pos += record_length + len(message_indexes)
     kept = pos
 
     builder = RecordBuilder()
     DataEnd(0).write(builder)  # 0: no data section CRC (the copied records keep their own)
     dst.write(builder.end())
-    summary_start = kept + 9 + 4
+    summary_start = out_pos + 9 + 4
     summary = RecordBuilder()
     offsets: list[SummaryOffset] = []
 

@@ -78,6 +78,14 @@ class Marker:
     label: str
 
 
+def _log_time_offset(recording: Any) -> int:
+    """The take's log_time - host time (ns) from its ``recording`` metadata (0: format 1)."""
+    if not isinstance(recording, dict):
+        return 0
+    offset = recording.get("log_time_offset_ns", 0)
+    return offset if isinstance(offset, int) and not isinstance(offset, bool) else 0
+
+
 @dataclass(frozen=True, kw_only=True)
 class _ChunkRef:
     start_ns: int
@@ -90,8 +98,11 @@ class Take:
     """A recorded session, read lazily through the chunk index (seeking reads only the chunks
     it needs). Open with `Take.open(path)`; `chunks_read` counts chunk reads (for tests).
 
-    Times are the recording's host clock in ns (`start_ns` .. `end_ns`); `*_s` helpers are
-    seconds from `start_ns`, the first SAMPLE (or first frame) of the take.
+    Times are the recording's host clock in ns (`start_ns` .. `end_ns`, the chunks' spans,
+    every range argument); `*_s` helpers are seconds from `start_ns`, the first SAMPLE (or
+    first frame) of the take. The MCAP log times are the host clock plus
+    `log_time_offset_ns` (0 in format 1 takes; the wall clock's offset in format 2: see
+    `device.recording.layout`), read from the take's ``recording`` metadata.
     """
 
     def __init__(self, path: Path) -> None:
@@ -108,6 +119,9 @@ class Take:
         self.profile = ""  # the MCAP header's profile ("tangible-rig" for our takes)
         self.frames_channel = -1  # channel ids of the frames and markers (-1: none)
         self.markers_channel = -1
+        self.log_time_offset_ns = 0
+        self.message_counts: dict[str, int] = {}  # topic -> messages (summary, or scanned)
+        self._channel_counts: dict[int, int] = {}
         self._file: IO[bytes] | None = None
         self._chunk_starts: list[int] = []
         self._cache: tuple[int, ChunkMessages] | None = None
@@ -147,6 +161,17 @@ class Take:
                     f"{path}: an MCAP file without a {FRAMES_TOPIC} channel: "
                     "not a Tangible Rig session"
                 )
+        self.message_counts = {
+            topic: self._channel_counts.get(cid, 0) for cid, topic in self.channels.items()
+        }
+        self.log_time_offset_ns = _log_time_offset(self.metadata.get("recording"))
+        if self.log_time_offset_ns:  # the chunk index is on the log clock; ranges are host
+            offset = self.log_time_offset_ns
+            self.chunks = [
+                _ChunkRef(start_ns=c.start_ns - offset, end_ns=c.end_ns - offset,
+                          offset=c.offset, length=c.length)
+                for c in self.chunks
+            ]  # fmt: skip
         self._chunk_starts = [c.start_ns for c in self.chunks]
         self.frames_channel = next(
             (cid for cid, topic in self.channels.items() if topic == FRAMES_TOPIC), -1
@@ -196,6 +221,7 @@ class Take:
                 if isinstance(record, Attachment):
                     self.attachments[record.name] = record.data
             if summary.statistics is not None:
+                self._channel_counts = dict(summary.statistics.channel_message_counts)
                 self.frame_count_hint = int(
                     summary.statistics.channel_message_counts.get(
                         next((c for c, t in self.channels.items() if t == FRAMES_TOPIC), -1), 0
@@ -285,7 +311,9 @@ class Take:
                 channel = Channel.read(ReadDataStream(io.BytesIO(raw[pos + 9 : pos + 9 + length])))
                 self.channels[channel.id] = channel.topic
             elif opcode == OP_MESSAGE:
-                self.frame_count_hint += 1
+                channel_id = int.from_bytes(raw[pos + 9 : pos + 11], "little")
+                self._channel_counts[channel_id] = self._channel_counts.get(channel_id, 0) + 1
+                self.frame_count_hint += self.channels.get(channel_id) == FRAMES_TOPIC
             pos += 9 + length
 
     def _read_attachment_documents(self) -> None:
@@ -381,16 +409,19 @@ class Take:
     def iter_messages(
         self, start_ns: int | None = None, end_ns: int | None = None
     ) -> Iterator[tuple[int, int, bytes]]:
-        """(channel_id, host_time_ns, data) in file order, from `start_ns` (inclusive) to
-        `end_ns` (exclusive), reading only the chunks that may hold them."""
+        """(channel_id, log_time_ns, data) of every message on every channel, in file order,
+        as MCAP holds them (log_time_ns: the record's log time, the host time plus
+        `log_time_offset_ns`), from host time `start_ns` (inclusive) to `end_ns` (exclusive),
+        reading only the chunks that may hold them."""
         for chunk in self._chunks_in(start_ns, end_ns):
-            for message in zip(chunk.channels, chunk.times, chunk.data, strict=True):
-                t = message[1]
+            for cid, t, log_time, data in zip(
+                chunk.channels, chunk.times, chunk.log_times, chunk.data, strict=True
+            ):
                 if start_ns is not None and t < start_ns:
                     continue
                 if end_ns is not None and t >= end_ns:
                     continue
-                yield message
+                yield cid, log_time, data
 
     def iter_frames(
         self, start_ns: int | None = None, end_ns: int | None = None
@@ -413,6 +444,10 @@ class Take:
             inside = lo <= min(chunk.times) and (end_ns is None or max(chunk.times) < end_ns)
             if inside and chunk.channels.count(channel) == len(chunk.channels):
                 times, data = chunk.times, chunk.data  # the usual case: frames only, in range
+            elif inside:  # in range, other channels too (format 2: the joints channel)
+                keep = [k for k, c in enumerate(chunk.channels) if c == channel]
+                times = [chunk.times[k] for k in keep]
+                data = [chunk.data[k] for k in keep]
             else:
                 keep = [
                     k
@@ -426,12 +461,14 @@ class Take:
 
     def markers(self) -> list[Marker]:
         out = []
-        for cid, t, data in self.iter_messages():
+        offset = self.log_time_offset_ns
+        for cid, log_time, data in self.iter_messages():
             if cid == self.markers_channel:
                 try:
-                    out.append(Marker(host_time_ns=t, label=str(json.loads(data)["label"])))
-                except (ValueError, KeyError):
+                    label = str(json.loads(data)["label"])
+                except (ValueError, KeyError, TypeError):
                     continue
+                out.append(Marker(host_time_ns=log_time - offset, label=label))
         return out
 
     @property

@@ -445,12 +445,15 @@ class SimulatedArmature:
                 raise AssemblyError(f"port {port} of module {parent_id} ({parent.name}) is in use")
             node = copy.deepcopy(subtree)
             node["port"] = port
-            check_subtree(node, {m.module_id for m in self._assembly.modules})
-            if self.connected:
-                self._control({"cmd": "attach", "parent": parent_id, "port": port, "subtree": node})
+            check_subtree(node, {m.module_id: m.name for m in self._assembly.modules})
             root = copy.deepcopy(self._assembly.root)
             _find(root, parent_id).setdefault("children", []).append(node)
-            self._assembly = _reparse(root, self._assembly.name)
+            # the whole tree checked before the firmware sees it (the module and channel
+            # limits count every module, not the subtree's)
+            plugged = _reparse(root, self._assembly.name)
+            if self.connected:
+                self._control({"cmd": "attach", "parent": parent_id, "port": port, "subtree": node})
+            self._assembly = plugged
 
     def detach(self, module_id: int) -> dict[str, Any]:
         """Unplug module `module_id` with everything below it; returns its subtree (attach()
@@ -501,6 +504,14 @@ class SimulatedArmature:
             raise SimulationError("stall needs seconds >= 0")
         self._control({"cmd": "stall", "ms": ms})
         self._stall_until = time.monotonic() + ms / 1000.0
+
+    def press_button(self, seconds: float = 0.08) -> None:
+        """Press the hub's capture button for `seconds` (with a few ms of contact bounce, which
+        the firmware debounces into one BUTTON message: PROTOCOL.md 6.1)."""
+        ms = int(round(seconds * 1000))
+        if not 1 <= ms <= 60000:
+            raise SimulationError(f"a button press lasts 0.001 to 60 s, not {seconds} s")
+        self._control({"cmd": "button", "ms": ms})
 
     def set_motion(self, motion: str | Path | dict[str, Any]) -> None:
         """'idle', 'wave', 'static', a keyframe JSON file or its parsed dict

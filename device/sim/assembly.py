@@ -12,6 +12,18 @@ separately for MicroPython):
             "ports": [{"rotation": [x, y, z, w], "offset_mm": [x, y, z]}, ...],
             "children": [NODE, ...]}
 
+The rules a file must keep; a file that breaks one is refused with an `AssemblyError` naming
+the file, the module (id and name) and the rule: every module id appears once (a module
+plugged in below itself is a cycle); a child plugs into a port its parent's kind has; the
+root, and only the root, is a HUB; each kind has its number of ports and axes
+(device.messages.KIND_LAYOUT); at most MAX_MODULES modules and MAX_CHANNELS channels (what
+one TOPOLOGY and one SAMPLE frame carry, PROTOCOL.md).
+
+The library (firmware/sim/assemblies/, `assembly_names()`): humanoid (the default), quadruped
+(spine, neck, head, four legs, tail), snake (twelve bend modules in a chain), arm (one arm
+with a two-finger gripper), tree (three splitters deep; the largest). Each file's
+"description" says how it is built.
+
 `zero_counts`/`polarity` are the factory mounting of each sensor: the simulated magnets read
 `zero_counts + polarity * angle * 2^bits / 2pi` counts. `offset_mm` travels as a signed 16-bit
 number (PROTOCOL.md), so each value must round into -32768..32767; every number must be finite
@@ -36,6 +48,7 @@ import json
 import logging
 import math
 from collections.abc import Iterator
+from collections.abc import Mapping as MappingABC
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeGuard
@@ -48,6 +61,7 @@ __all__ = [
     "AssemblyError",
     "AssemblyModule",
     "KINDS",
+    "assembly_names",
     "check_motion",
     "load_assembly",
     "read_json_file",
@@ -230,21 +244,33 @@ def _ports(node: dict[str, Any], kind: int, where: str) -> int:
     return len(ports)
 
 
+def _who(mid: Any, name: Any) -> str:
+    """ "module 101 ('spine')" for messages (the name only when it is a non-empty string)."""
+    return f"module {mid} ({name!r})" if isinstance(name, str) and name else f"module {mid}"
+
+
 def _collect(
     node: Any,
     parent_id: int,
     parent_port: int,
     depth: int,
-    seen: set[int],
+    seen: dict[int, str],
     out: list[AssemblyModule],
     where: str,
+    ancestors: tuple[int, ...] = (),
 ) -> None:
+    """Check `node` and its children, appending them to `out` in depth-first pre-order;
+    `seen`: module id -> name of every module so far (and of the modules a subtree is
+    attached beside), `ancestors` the ids from the root down to the parent."""
     if not isinstance(node, dict):
         raise AssemblyError(f"{where}: a module entry must be an object, not {node!r}")
     if len(out) >= MAX_MODULES:
         # checked while walking, not after: a chain of thousands of modules would otherwise
         # end in a RecursionError
-        raise AssemblyError(f"{where}: more than {MAX_MODULES} modules")
+        raise AssemblyError(
+            f"{where}: more than {MAX_MODULES} modules ({_who(node.get('id'), node.get('name'))} "
+            f"is one too many): a hub addresses at most {MAX_MODULES} modules (PROTOCOL.md)"
+        )
     mid = node.get("id")
     if not _is_int(mid):
         raise AssemblyError(
@@ -252,18 +278,33 @@ def _collect(
         )
     if not 0 < mid < 0xFFFFFFFF:
         raise AssemblyError(f"{where}: module id {mid} must be in 1..0xFFFFFFFE")
-    if mid in seen:
-        raise AssemblyError(f"{where}: module id {mid} appears twice")
-    seen.add(mid)
     name = node.get("name", "")
+    if mid in ancestors:
+        raise AssemblyError(
+            f"{where}: {_who(mid, name)} is plugged in below itself (a cycle: "
+            + " -> ".join(_who(a, seen.get(a)) for a in ancestors[ancestors.index(mid) :])
+            + f" -> {_who(mid, name)}): an assembly is a tree, each module in it once"
+        )
+    if mid in seen:
+        raise AssemblyError(
+            f"{where}: module id {mid} appears twice ({_who(mid, name)} and "
+            f"{_who(mid, seen[mid])}): every module has its own id"
+        )
     if not isinstance(name, str):
         raise AssemblyError(f"{where}: module {mid}: 'name' must be a string, not {name!r}")
+    seen[mid] = name
     kind = _kind(node, where)
     if (depth == 0) != (kind == 0):
-        raise AssemblyError(f"{where}: module {mid}: the root, and only the root, is a HUB")
+        raise AssemblyError(f"{where}: {_who(mid, name)}: the root, and only the root, is a HUB")
     axes = _axes(node, kind, where)
     nports = _ports(node, kind, where)
     out.append(AssemblyModule(mid, name, kind, parent_id, parent_port, axes, nports, depth))
+    channels = sum(len(m.axes) for m in out)
+    if channels > MAX_CHANNELS:
+        raise AssemblyError(
+            f"{where}: {_who(mid, name)} brings the channels to {channels}, more than the "
+            f"{MAX_CHANNELS} one SAMPLE frame carries (PROTOCOL.md): use fewer jointed modules"
+        )
     children = node.get("children", [])
     if not isinstance(children, list):
         raise AssemblyError(f"{where}: module {mid}: 'children' must be a list, not {children!r}")
@@ -278,11 +319,19 @@ def _collect(
         port = port_of(child)
         if port is None or not 0 <= port < nports:
             shown = child.get("port") if isinstance(child, dict) else None
-            raise AssemblyError(f"{where}: module {mid} has no port {shown!r} (it has {nports})")
+            child_who = (
+                _who(child.get("id"), child.get("name")) if isinstance(child, dict) else "a child"
+            )
+            raise AssemblyError(
+                f"{where}: {_who(mid, name)} has no port {shown!r} (a {KIND_NAMES[kind]} "
+                f"with {nports} port{'' if nports == 1 else 's'}"
+                + (f", numbered 0..{nports - 1}" if nports else "")
+                + f"): {child_who} cannot plug into it"
+            )
         if port in used:
-            raise AssemblyError(f"{where}: module {mid}: two children on port {port}")
+            raise AssemblyError(f"{where}: {_who(mid, name)}: two children on port {port}")
         used.add(port)
-        _collect(child, mid, port, depth + 1, seen, out, where)
+        _collect(child, mid, port, depth + 1, seen, out, where, (*ancestors, mid))
 
 
 def assembly_from_root(
@@ -291,11 +340,7 @@ def assembly_from_root(
     """Validate a JSON tree and build an Assembly (raises AssemblyError naming `where`)."""
     modules: list[AssemblyModule] = []
     try:
-        _collect(root, 0, 0xFF, 0, set(), modules, where)
-        if sum(len(m.axes) for m in modules) > MAX_CHANNELS:
-            raise AssemblyError(
-                f"{where}: at most {MAX_MODULES} modules and {MAX_CHANNELS} channels"
-            )
+        _collect(root, 0, 0xFF, 0, {}, modules, where)
         return Assembly(name, copy.deepcopy(root), tuple(modules))
     except RecursionError:
         # deep nesting under a key we do not read still goes through deepcopy
@@ -303,13 +348,15 @@ def assembly_from_root(
 
 
 def check_subtree(
-    subtree: dict[str, Any], taken_ids: set[int], where: str = "subtree"
+    subtree: dict[str, Any], taken: MappingABC[int, str] | set[int], where: str = "subtree"
 ) -> list[AssemblyModule]:
-    """Validate a subtree to attach (non-hub root); its IDs must not be in `taken_ids`."""
+    """Validate a subtree to attach (non-hub root); its IDs must not be among `taken` (the
+    ids of the modules plugged in now, or id -> name to name them in the message)."""
     modules: list[AssemblyModule] = []
     node = dict(subtree)
     node.setdefault("port", 0)
-    _collect(node, 0, 0, 1, set(taken_ids), modules, where)
+    seen = dict(taken) if isinstance(taken, MappingABC) else dict.fromkeys(taken, "")
+    _collect(node, 0, 0, 1, seen, modules, where)
     return modules
 
 
@@ -333,6 +380,13 @@ def read_json_file(path: Path, what: str, error: type[DeviceError] = AssemblyErr
         raise error(f"{path}: not a readable JSON {what} ({exc})") from None
 
 
+def assembly_names() -> list[str]:
+    """The names of the assemblies shipped in firmware/sim/assemblies/, sorted."""
+    from firmware import ASSEMBLIES_DIR
+
+    return sorted(p.stem for p in ASSEMBLIES_DIR.glob("*.json"))
+
+
 def load_assembly(spec: str | Path | dict[str, Any] = "humanoid") -> Assembly:
     """'humanoid' (or another name in firmware/sim/assemblies/), a JSON file path, or a parsed
     document {"name", "root"}."""
@@ -346,7 +400,7 @@ def load_assembly(spec: str | Path | dict[str, Any] = "humanoid") -> Assembly:
 
             path = ASSEMBLIES_DIR / f"{spec}.json"
             if not path.exists():
-                names = sorted(p.stem for p in ASSEMBLIES_DIR.glob("*.json"))
+                names = assembly_names()
                 raise AssemblyError(
                     f"no assembly named {spec!r}: use one of {', '.join(names)} or a JSON file path"
                 )

@@ -9,6 +9,9 @@
 #   {"cmd": "fault", "module": ID, "axis": I or null, "on": BOOL}  sensor fault injection
 #   {"cmd": "stall", "ms": N}                                      firmware hangs for N ms
 #   {"cmd": "motion", "motion": "idle"|"wave"|"static"|PATH|{...}} motion script
+#   {"cmd": "button", "ms": N}                                     press the capture button
+#                                                                  for N ms (default 80),
+#                                                                  with 4 ms of contact bounce
 #   {"cmd": "quit"}
 
 import json
@@ -23,6 +26,7 @@ from armature import protocol as P
 from armature.module import ModuleFirmware
 
 HID_TOKENS_MAX = 2  # reports the simulated interrupt endpoint can hold ahead of the host
+BUTTON_BOUNCE_US = 1000  # a simulated press bounces: closed, open, closed, open, each this long
 
 
 class SimLink:
@@ -100,6 +104,8 @@ class SimHubHal:
         self._tokens = HID_TOKENS_MAX
         self._token_t = time.ticks_us()
         self._service_t = time.ticks_ms()
+        self._button_t = None  # ticks_us when the simulated press began; None: not pressed
+        self._button_us = 0
 
     # clock
     def ticks_us(self):
@@ -177,6 +183,22 @@ class SimHubHal:
             return None
         self._rep_n = 0
         return bytes(self._rep)
+
+    # the capture button
+    def press_button(self, ms):
+        self._button_t = time.ticks_us()
+        self._button_us = int(ms) * 1000
+
+    def button_down(self):
+        if self._button_t is None:
+            return False
+        dt = time.ticks_diff(time.ticks_us(), self._button_t)
+        if dt >= self._button_us:
+            self._button_t = None
+            return False
+        if dt < 4 * BUTTON_BOUNCE_US:
+            return (dt // BUTTON_BOUNCE_US) % 2 == 0  # the contact bounces first
+        return True
 
     def service(self):
         now = time.ticks_ms()
@@ -313,6 +335,11 @@ class Board:
                 return
             elif op == "motion":
                 self.world.set_motion(cmd["motion"])
+            elif op == "button":
+                ms = int(cmd.get("ms", 80))
+                if not 1 <= ms <= 60000:
+                    raise ValueError("button ms must be 1..60000, not %d" % ms)
+                self.hub_hal.press_button(ms)
             elif op == "quit":
                 self._reply(reply)
                 raise SystemExit(0)

@@ -1,7 +1,7 @@
 # The simulated armature: the real hub and module firmware under MicroPython's unix port.
 #
 # micropython firmware/sim/main.py --link /dev/pts/N [--usb cdc|hid]
-#     [--assembly humanoid|FILE] [--motion idle|wave|static|FILE] [--serial SN] [--seed N]
+#     [--assembly NAME|FILE] [--motion idle|wave|static|FILE] [--serial SN] [--seed N]
 #     [--noise COUNTS] [--flash-dir DIR]
 #
 # The link is the slave side of a pseudo-terminal that stands for the USB cable; the host side
@@ -21,7 +21,7 @@ from armature import protocol as P  # noqa: E402
 from armature.hub import Hub  # noqa: E402
 
 USAGE = (
-    "usage: micropython firmware/sim/main.py --link PTY [--usb cdc|hid] [--assembly humanoid|FILE]"
+    "usage: micropython firmware/sim/main.py --link PTY [--usb cdc|hid] [--assembly NAME|FILE]"
     " [--motion idle|wave|static|FILE] [--serial SN] [--seed N] [--noise COUNTS] [--flash-dir DIR]"
 )
 
@@ -68,8 +68,9 @@ def main():
     try:
         opts = parse_args(sys.argv[1:])
         path = opts["assembly"]
-        if path == "humanoid":
-            path = _here + "/assemblies/humanoid.json"
+        if "/" not in path and not path.endswith(".json"):
+            # a name of the library (humanoid, quadruped, snake, arm, tree): assemblies/NAME.json
+            path = _here + "/assemblies/" + path + ".json"
         root = assembly.load(path)
         world = world_mod.World(int(opts["seed"]))
         world.set_noise(float(opts["noise"]))

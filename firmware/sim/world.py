@@ -43,6 +43,7 @@ class Channel:
         self.offset = 0.0  # wave motion pose offset (radians)
         self.wave_amp = 0.0
         self.wave_freq = 0.0
+        self.wave_phase = 0.0
         self.keys = None  # keyframes: list of (t, angle)
 
 
@@ -59,7 +60,9 @@ def _interp(keys, t):
     return keys[-1][1]
 
 
-# The wave motion: pose offsets and oscillations by module name and axis index (radians).
+# The wave motion: pose offsets and oscillations by module name and axis index: (offset rad,
+# amplitude rad, frequency Hz[, phase rad]). Names of every assembly in assemblies/ (humanoid
+# first; the others' names do not clash with it).
 _WAVE = {
     # right arm raised sideways and waving from the elbow
     ("r_shoulder", 2): (-1.2, 0.15, 0.5),
@@ -72,7 +75,24 @@ _WAVE = {
     ("spine", 0): (0.0, 0.15, 0.25),
     ("l_knee", 0): (0.2, 0.2, 0.5),
     ("l_hip", 1): (-0.2, 0.2, 0.5),
+    # quadruped: the tail wags (its even modules yaw), the head nods
+    ("tail_1", 0): (0.3, 0.0, 0.0),
+    ("tail_2", 0): (0.0, 0.35, 1.5),
+    ("tail_4", 0): (0.0, 0.45, 1.5, 0.8),
+    # arm: the elbow swings, the gripper opens and closes
+    ("shoulder", 1): (0.3, 0.0, 0.0),
+    ("elbow", 0): (0.8, 0.3, 0.3),
+    ("finger_a_1", 0): (0.15, 0.2, 0.6),
+    ("finger_b_1", 0): (-0.15, -0.2, 0.6),
+    # tree: the branches sway
+    ("trunk", 1): (0.0, 0.08, 0.2),
+    ("l_branch_1_2", 0): (0.0, 0.2, 0.4),
+    ("r_branch_2_2", 0): (0.0, 0.2, 0.45, 1.0),
+    ("crown_2", 0): (0.0, 0.3, 0.5),
 }
+# snake: a travelling wave through the yawing (even) segments, slithering
+for _k in range(2, 13, 2):
+    _WAVE[("seg_%02d" % _k, 0)] = (0.0, 0.35, 0.6, -0.9 * _k)
 
 
 class World:
@@ -185,12 +205,14 @@ class World:
             c.offset = 0.0
             c.wave_amp = 0.0
             c.wave_freq = 0.0
+            c.wave_phase = 0.0
             c.keys = None
             c.amp = 0.0 if self.motion in ("static", "keys") else 0.05
             if self.motion == "wave":
                 w = _WAVE.get((c.name, c.axis_index))
                 if w is not None:
-                    c.offset, c.wave_amp, c.wave_freq = w
+                    c.offset, c.wave_amp, c.wave_freq = w[0], w[1], w[2]
+                    c.wave_phase = w[3] if len(w) > 3 else 0.0
             elif self.motion == "keys":
                 frames = self._keys.get(str(c.module_id)) or self._keys.get(c.name)
                 if frames:
@@ -204,7 +226,7 @@ class World:
         if c.amp:
             a += c.amp * math.sin(TWO_PI * c.freq * t + c.phase)
         if c.wave_amp:
-            a += c.wave_amp * math.sin(TWO_PI * c.wave_freq * t)
+            a += c.wave_amp * math.sin(TWO_PI * c.wave_freq * t + c.wave_phase)
         if c.keys is not None:
             tt = t % self.duration if self.duration > 0 else 0.0
             a += _interp(c.keys, tt)

@@ -87,6 +87,7 @@ def _print(info: dict, joints: bool) -> None:
                 ", ".join(anim["interpolation"]),
             )
         console.print(a)
+    _print_morphs(console, info)
     if joints and info.get("joint_names"):
         j = Table(title="joints (bind positions)", title_justify="left")
         j.add_column("#", justify="right")
@@ -97,3 +98,42 @@ def _print(info: dict, joints: bool) -> None:
         ):
             j.add_row(str(i), n, _vec(p))
         console.print(j)
+
+
+def _print_morphs(console, info: dict) -> None:
+    """The morph targets of each mesh that has some, and the animations' weights channels."""
+    from rich.table import Table
+
+    morphed = [mesh for mesh in info["meshes"] if mesh.get("morph_targets")]
+    if morphed:
+        m = Table(title="morph targets", title_justify="left")
+        for col in ("mesh", "count", "deltas", "names", "default weights"):
+            m.add_column(col, justify="right" if col == "count" else "left")
+        for mesh in morphed:
+            m.add_row(
+                mesh["name"],
+                str(len(mesh["morph_targets"])),
+                ", ".join(mesh["morph_attributes"]),
+                ", ".join(mesh["morph_targets"]),
+                ", ".join(f"{w:g}" for w in mesh["morph_default_weights"]),
+            )
+        console.print(m)
+    rows = [
+        (i, anim["name"], ch)
+        for i, anim in enumerate(info["animations"])
+        for ch in anim.get("weights_channels", [])
+    ]
+    if rows:
+        w = Table(title="morph weights channels", title_justify="left")
+        for col in ("#", "animation", "targets", "keys", "interpolation", "time s"):
+            w.add_column(col, justify="right" if col in ("#", "keys") else "left")
+        for i, name, ch in rows:
+            w.add_row(
+                str(i),
+                name,
+                ", ".join(ch["targets"]),
+                str(ch["keys"]),
+                ch["interpolation"],
+                f"{ch['start']:.3f}..{ch['end']:.3f}",
+            )
+        console.print(w)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rig.deform.modes import add_skinning_options
 from rig.view.cli_args import parse_keys, parse_size
 
 HELP = "replay a recorded take (.mcap) in the viewer (pause, step, seek, speed, loop)"
@@ -31,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--start", type=float, default=0.0, metavar="S", help="start at S seconds")
     look = parser.add_argument_group("view")
-    look.add_argument("--skinning", choices=("lbs", "dqs"), default="lbs")
+    add_skinning_options(look, "; L cycles them")
     look.add_argument("--skeleton", action="store_true", help="start with the skeleton overlay")
     look.add_argument(
         "--size", type=parse_size, default=(1280, 720), help="WIDTHxHEIGHT, default 1280x720"

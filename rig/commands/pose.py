@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from rig.deform.modes import add_skinning_options
+
 HELP = "write a character's skinned mesh at a time of an animation or BVH motion (OBJ/PLY/GLB)"
 
 
@@ -15,7 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--time", type=float, default=0.0, metavar="SECONDS", help="time in the clip (default 0)"
     )
-    parser.add_argument("--skinning", choices=("lbs", "dqs"), default="lbs")
+    add_skinning_options(parser)
     parser.add_argument(
         "--motion",
         metavar="FILE",
@@ -41,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
     character = load_character(args.character)
     sk = character.skeleton
     what = "rest pose"
+    morph_weights = None  # the meshes' default morph weights unless a clip of theirs drives them
     if args.rest:
         tr, rot, sc = sk.rest_translations, sk.rest_rotations, sk.rest_scales
     elif args.motion:
@@ -55,6 +58,10 @@ def run(args: argparse.Namespace) -> int:
     elif character.animations:
         anim = pick_animation(character.animations, args.animation, character.name)
         tr, rot, sc = anim.sample(sk, args.time)
+        if anim.morph_channels:
+            from rig.morphs import character_morph_weights
+
+            morph_weights = character_morph_weights(character, anim, args.time)
         what = f"animation {anim.name!r} at {args.time:g} s"
         if not anim.start <= args.time <= anim.duration:
             what += f" (clamped to {anim.start:g}..{anim.duration:g} s)"
@@ -62,7 +69,9 @@ def run(args: argparse.Namespace) -> int:
         if args.animation is not None:
             raise FormatError(f"{args.character}: has no animations (drop --animation)")
         tr, rot, sc = sk.rest_translations, sk.rest_rotations, sk.rest_scales
-    positions, normals, faces = posed_mesh(character, tr, rot, sc, args.skinning)
+    positions, normals, faces = posed_mesh(character, tr, rot, sc, args.skinning, morph_weights,
+                                           cor_sigma=args.cor_sigma,
+                                           bulge_strength=args.bulge_strength)  # fmt: skip
     save_mesh(out, positions, normals, faces)
     print(
         f"wrote {out}: {len(positions)} vertices, {len(faces)} triangles, {what}, "

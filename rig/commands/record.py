@@ -1,5 +1,9 @@
 """`rig record`: record a session (the raw frames of an armature, with markers) to MCAP.
 
+Besides the raw frames (bit-exact replay) a take holds channels Foxglove shows: the joint
+angles per module and the topology (JSON, written by `device.recording`) and the character's
+skeleton as posed by the live pipeline, `foxglove.FrameTransforms` at --skeleton-rate.
+
 rig record /dev/ttyACM0 -o take.mcap
 rig record --mock -o take.mcap --duration 10 --marker-key
 """
@@ -39,6 +43,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--motion", default="wave", help="with --mock: the simulated motion (default wave)"
     )
+    parser.add_argument(
+        "--skeleton-rate",
+        type=float,
+        default=30.0,
+        metavar="HZ",
+        help="pose the character this often and record its skeleton for Foxglove "
+        "(foxglove.FrameTransforms; default 30, 0 = off)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -52,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
         raise RigError(f"--duration must be a positive number of seconds, not {args.duration}")
     if not 1 <= args.rate <= 1000:
         raise RigError(f"--rate {args.rate}: the protocol allows 1..1000 Hz")
+    if not 0 <= args.skeleton_rate <= 240:
+        raise RigError(f"--skeleton-rate {args.skeleton_rate}: give 0 (off) to 240 Hz")
     output = Path(args.output)
     if output.suffix.lower() != ".mcap":
         raise RigError(f"{output}: a take is an MCAP file; name it *.mcap")
@@ -119,6 +133,7 @@ def _record(
     )
     recorder = SessionRecorder(metadata=metadata, attachments=recorded_attachments(args.character))
     recorder.attach(driver)  # before start: the take holds the handshake too
+    poser = _skeleton_poser(args, driver, names, recorder)
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     started = False
@@ -145,6 +160,8 @@ def _record(
             ).start()
         t0 = time.monotonic()
         next_report = t0 + 1.0
+        pose_interval = 1.0 / args.skeleton_rate if poser is not None else 0.05
+        next_pose = t0
         tty = sys.stderr.isatty()
         while not stop.is_set():
             now = time.monotonic()
@@ -161,7 +178,10 @@ def _record(
                 print(("\r" + line) if tty else line, end="" if tty else "\n", file=sys.stderr,
                       flush=True)  # fmt: skip
                 next_report += 1.0
-            stop.wait(0.05)
+            if poser is not None and now >= next_pose:
+                poser()
+                next_pose = max(next_pose + pose_interval, now)
+            stop.wait(max(0.0, min(0.05, next_pose - time.monotonic())))
     except KeyboardInterrupt:
         pass
     finally:
@@ -170,6 +190,32 @@ def _record(
             driver.stop()
         path = recorder.stop() if recorder.recording else None
     return path, recorder.stats
+
+
+def _skeleton_poser(
+    args: argparse.Namespace, driver: Any, names: dict[int, str], recorder: Any
+) -> Any:
+    """A callable that poses the character from the newest sample (the live pipeline, as the
+    viewer would) and writes its skeleton to the take; None with --skeleton-rate 0."""
+    if args.skeleton_rate == 0:
+        return None
+    from rig.formats import default_character, load_character
+    from rig.live import LivePipeline
+    from rig.session.foxglove import SkeletonTransforms
+
+    if args.character and args.character != "default":
+        character = load_character(args.character)
+    else:
+        character = default_character()
+    pipeline = LivePipeline(character, driver, mapping_overrides=args.mapping, module_names=names)
+    skeleton = SkeletonTransforms(character.skeleton).attach(recorder)
+
+    def pose() -> None:
+        frame = pipeline.update()
+        if frame.sample is not None:
+            skeleton.write(frame.joint_world, frame.time_ns)
+
+    return pose
 
 
 def _read_markers(recorder, stop) -> None:

@@ -3,12 +3,14 @@
 The first line on stdout is the pty path the host opens (so a script can read it); then human
 text. While it runs, commands on stdin (a terminal or a pipe): `unplug`, `replug`,
 `detach ID`, `attach PARENT PORT ID` (re-attach a subtree detached earlier), `stall SECONDS`,
-`noise COUNTS`, `motion NAME|FILE`, `status`, `quit`. Ctrl-C and SIGTERM stop cleanly.
+`noise COUNTS`, `motion NAME|FILE`, `button [SECONDS]` (press the hub's capture button),
+`status`, `quit`. Ctrl-C and SIGTERM stop cleanly.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import select
 import sys
 import time
@@ -17,7 +19,7 @@ HELP = "run a simulated armature (real firmware in MicroPython) on a pseudo-term
 
 _COMMANDS = (
     "commands: unplug | replug | detach ID | attach PARENT PORT ID | stall SECONDS | "
-    "noise COUNTS | motion idle|wave|static|FILE | status | quit"
+    "noise COUNTS | motion idle|wave|static|FILE | button [SECONDS] | status | quit"
 )
 
 
@@ -28,7 +30,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="cdc",
         help="USB mode (HID has no path, so only cdc from the CLI)",
     )
-    parser.add_argument("--assembly", default="humanoid", help="humanoid or an assembly JSON file")
+    parser.add_argument(
+        "--assembly",
+        default="humanoid",
+        metavar="NAME|FILE",
+        help="humanoid, quadruped, snake, arm, tree (firmware/sim/assemblies/) or an assembly "
+        "JSON file (format: device/sim/assembly.py)",
+    )
     parser.add_argument(
         "--motion", default="idle", help="idle, wave, static or a keyframe JSON file"
     )
@@ -91,6 +99,9 @@ def _handle(sim, line: str, detached: dict) -> bool:  # noqa: ANN001
         elif cmd == "motion" and len(args) == 1:
             sim.set_motion(args[0])
             _print(f"motion {args[0]}")
+        elif cmd == "button" and len(args) <= 1:
+            sim.press_button(float(args[0]) if args else 0.08)
+            _print("button pressed")
         elif cmd == "status":
             a = sim.assembly
             _print(
@@ -129,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
         if interactive:
             _print(_COMMANDS + "; Ctrl-C stops")
         detached: dict = {}
+        pending = b""  # stdin bytes not yet handled as command lines
         while True:
             code = sim.firmware_exit_code
             if code is not None:
@@ -141,14 +153,23 @@ def run(args: argparse.Namespace) -> int:
             if not interactive:
                 time.sleep(0.5)
                 continue
-            ready, _, _ = select.select([sys.stdin], [], [], 0.5)
-            if not ready:
-                continue
-            line = sys.stdin.readline()
-            if not line:  # EOF on a pipe: keep running until Ctrl-C
-                interactive = False
-                continue
-            if not _handle(sim, line, detached):
+            if b"\n" not in pending:
+                # read the descriptor, not sys.stdin's buffer: a pipe may bring several
+                # commands at once, and select() does not see lines already in a buffer
+                ready, _, _ = select.select([sys.stdin], [], [], 0.5)
+                if not ready:
+                    continue
+                chunk = os.read(sys.stdin.fileno(), 4096)
+                if not chunk:  # EOF on a pipe: run the last line, then keep running until Ctrl-C
+                    interactive = False
+                    if not pending:
+                        continue
+                    chunk = b"\n"
+                pending += chunk
+                if b"\n" not in pending:
+                    continue
+            line, pending = pending.split(b"\n", 1)
+            if not _handle(sim, line.decode(errors="replace"), detached):
                 break
     except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (rig.cli raises Terminated): stop cleanly
         pass

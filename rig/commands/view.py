@@ -14,10 +14,11 @@ import os
 import sys
 from pathlib import Path
 
+from rig.deform.modes import add_skinning_options
 from rig.view.cli_args import parse_keys, parse_size
 
 WAIT_FOR_DEVICE_S = 15.0
-MOCK_ACTIONS = ("unplug", "replug", "stall", "detach", "attach")
+MOCK_ACTIONS = ("unplug", "replug", "stall", "detach", "attach", "button")
 
 HELP = "show a character live: driven by the armature (or --mock), GPU-skinned, with a HUD"
 
@@ -57,6 +58,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the armature: a serial port (/dev/ttyACM0, COM3), hid:SERIAL, serial:SERIAL, "
         "sim:SERIAL (a running `rig sim`), or 'auto' (the first one `rig devices` lists)",
     )
+    src.add_argument(
+        "--assembly",
+        metavar="NAME|FILE",
+        help="with --mock: the simulated armature's assembly (humanoid, quadruped, snake, arm, "
+        "tree or an assembly JSON file; default humanoid); without a CHARACTER, a character "
+        "of the assembly's shape is shown",
+    )
     src.add_argument("--mapping", type=Path, help="mapping file: device modules -> skeleton joints")
     src.add_argument("--no-filter", action="store_true", help="start with the One Euro filter off")
     src.add_argument(
@@ -66,15 +74,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="T:ACTION[:ARG],...",
         help="with --mock: simulated-armature actions at times (seconds from the first frame): "
         "unplug, replug, stall[:S], detach:MODULE, attach:MODULE (name or id; re-attaches what "
-        "detach removed), e.g. '1:unplug,2:replug,3:detach:l_elbow,4:attach:l_elbow'",
+        "detach removed), button[:S] (press the hub's capture button: rig animate keys the pose), "
+        "e.g. '1:unplug,2:replug,3:detach:l_elbow,4:attach:l_elbow'",
     )
     look = parser.add_argument_group("view")
-    look.add_argument(
-        "--skinning",
-        choices=("lbs", "dqs"),
-        default="lbs",
-        help="linear blend or dual quaternion skinning (L toggles it)",
-    )
+    add_skinning_options(look, "; L cycles them")
     look.add_argument("--skeleton", action="store_true", help="start with the skeleton overlay on")
     look.add_argument(
         "--animation", help="animation to play (name or index) when no device drives it"
@@ -134,12 +138,14 @@ def display_available() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def run(args: argparse.Namespace) -> int:
+def check_viewer_args(args: argparse.Namespace, command: str = "view") -> None:
+    """The checks of the options `rig view` and the commands built on its parser (`rig
+    animate`) share: a display or --offscreen, and the device options that go together."""
     from rig.errors import DisplayError, RigError
 
     if not args.offscreen and not display_available():
         raise DisplayError(
-            "no display (DISPLAY and WAYLAND_DISPLAY are unset): use `rig view --offscreen "
+            f"no display (DISPLAY and WAYLAND_DISPLAY are unset): use `rig {command} --offscreen "
             "--frames N --snapshot out.png` to render headless, or start one (Xvfb :1 & export DISPLAY=:1)"
         )
     if args.video is not None and not args.offscreen:
@@ -150,11 +156,18 @@ def run(args: argparse.Namespace) -> int:
         raise RigError("give either --mock or --port, not both")
     if args.mock_events and not args.mock:
         raise RigError("--mock-events needs --mock")
+    if args.assembly is not None and not args.mock:
+        raise RigError("--assembly chooses the simulated armature's modules: add --mock")
     if args.mapping is not None and not (args.mock or args.port):
         raise RigError(
             f"--mapping {args.mapping}: a mapping file maps a device; add --mock or --port PORT"
         )
 
+
+def run(args: argparse.Namespace) -> int:
+    from rig.errors import RigError
+
+    check_viewer_args(args)
     destinations = []
     if args.stream:
         if not (args.mock or args.port):
@@ -166,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
     from rig.view.app import run_viewer
     from rig.view.cli_args import view_options
 
-    character = _load_character(args.character)
+    character = _load_character(args.character, args.assembly)
     options = view_options(args, f"Tangible Rig - {character.name}", "view")
     device_path = "mock" if args.mock else _resolve_port(args.port)
     recorder = None
@@ -175,10 +188,13 @@ def run(args: argparse.Namespace) -> int:
         on_frame = None
         cleanup = []
     else:
-        source, on_frame, cleanup = _device_source(character, device_path, args)
+        source, on_frame, cleanup = _device_source(character, device_path, args, args.assembly)
         playback = None
         try:
             recorder, finish_take = _recorder(source, args.record_dir, options.announce)
+            from rig.session import live_skeleton_hook  # the skeleton into takes, for Foxglove
+
+            on_frame = live_skeleton_hook(recorder, source, on_frame)
         except BaseException:
             for fn in reversed(cleanup):
                 fn()
@@ -287,9 +303,14 @@ def _resolve_port(port: str | None) -> str | None:
     return spec
 
 
-def _load_character(path: Path | None):
+def _load_character(path: Path | None, assembly: str | None = None):
+    """The character at `path`; without one, the built-in humanoid, or the procedural
+    character of `assembly`'s shape (rig.formats.creatures) for a library assembly."""
     from rig.formats import default_character, load_character
+    from rig.formats.creatures import CREATURES, creature_character
 
+    if path is None and assembly in CREATURES:
+        return creature_character(assembly)
     return default_character() if path is None else load_character(path)
 
 
@@ -305,16 +326,18 @@ def _character_source(character, animation: str | None):
     return RestPoseSource(character), None
 
 
-def _device_source(character, device_path: str, args):
-    """A LivePipeline on the device at `device_path` ("mock" = the simulated armature), the
-    per-frame hook that plays --mock-events, and the clean-up call."""
+def _device_source(character, device_path: str, args, assembly: str | None = None):
+    """A LivePipeline on the device at `device_path` ("mock" = the simulated armature, of
+    `assembly`: a name or file, default the humanoid), the per-frame hook that plays
+    --mock-events, and the clean-up call."""
     import time
 
     from device.errors import DeviceError
     from rig.errors import RigError
     from rig.live import LivePipeline, close_device, open_device, sim_module_names
 
-    driver, sim = open_device(device_path)
+    extra = {"assembly": assembly} if device_path == "mock" and assembly else {}
+    driver, sim = open_device(device_path, **extra)
     cleanup = [lambda: close_device(driver, sim)]
     try:
         pipeline = LivePipeline(
@@ -359,6 +382,8 @@ def _device_source(character, device_path: str, args):
             m = sim.assembly.module(module_id(params[0]))
             detached[m.module_id] = (m.parent_id, m.parent_port, sim.detach(m.module_id))
             detached_names[m.name] = m.module_id
+        elif action == "button":
+            sim.press_button(float(params[0]) if params else 0.08)
         elif action == "attach":
             mid = module_id(params[0])
             if mid not in detached:

@@ -2,7 +2,8 @@
 
 motion_on_skeleton(motion, skeleton, key, fps) -> Animation   (retargeted and grounded when needed)
 foot_contacts(character) -> FootContacts                      (the soles, for grounding)
-posed_mesh(character, local pose, skinning) -> (positions (V, 3), normals (V, 3), faces (F, 3))
+posed_mesh(character, local pose, skinning, morph_weights) -> (positions (V, 3), normals (V, 3),
+    faces (F, 3))
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import numpy as np
 
 from rig.animation import Animation
 from rig.character import Character
+from rig.deform.modes import BULGE_STRENGTH, COR_SIGMA
 from rig.errors import RigError
 from rig.skeleton import Skeleton, forward_kinematics, skinning_palette
 
@@ -97,29 +99,39 @@ def posed_mesh(
     rotations: np.ndarray,
     scales: np.ndarray | None = None,
     skinning: str = "lbs",
+    morph_weights: np.ndarray | None = None,
+    *,
+    cor_sigma: float = COR_SIGMA,
+    bulge_strength: float = BULGE_STRENGTH,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """All meshes of `character` skinned at a local pose (translations (J, 3), rotations (J, 4),
-    scales (J, 3)) with "lbs" or "dqs" -> one mesh: positions (V, 3) float32, normals (V, 3)
-    float32, faces (F, 3) int64 (indices offset per mesh)."""
-    from rig.skinning import DualQuaternionSkinner, LinearBlendSkinner
+    scales (J, 3)) with a mode of rig.skinning.SKINNING_MODES (cor_sigma, bulge_strength: its
+    parameters, see rig.skinning.make_skinner) -> one mesh: positions (V, 3) float32, normals (V, 3)
+    float32, faces (F, 3) int64 (indices offset per mesh). Morph targets are applied first, at
+    `morph_weights` (N,) of `character.morph_names()` (None: the meshes' default weights)."""
+    from rig.morphs import mesh_columns, morph_vertices
+    from rig.skinning import check_skinning_mode, make_skinner
 
     if not character.meshes:
         raise RigError(
             f"{character.name}: has no mesh to pose (a skeleton-only file); pose a character "
             "and pass this file as --motion"
         )
-    kinds = {"lbs": LinearBlendSkinner, "dqs": DualQuaternionSkinner}
-    if skinning not in kinds:
-        raise RigError(f"skinning must be 'lbs' or 'dqs', got {skinning!r}")
+    check_skinning_mode(skinning)
     sk = character.skeleton
     world = forward_kinematics(sk, rotations, translations, scales)
     palette = skinning_palette(world, sk.inverse_bind).astype(np.float32)
     positions, normals, faces = [], [], []
     base = 0
+    names = character.morph_names()
     for mesh in character.meshes:
-        skinner = kinds[skinning](
-            mesh.joints, mesh.weights, sk.num_joints, mesh.positions, mesh.normals
-        )
+        weights = None
+        if morph_weights is not None and mesh.num_morphs:
+            weights = np.asarray(morph_weights, np.float64)[mesh_columns(names, mesh)]
+        rest_positions, rest_normals = morph_vertices(mesh, weights)
+        skinner = make_skinner(skinning, mesh, sk, rest_positions=rest_positions,
+                               rest_normals=rest_normals, cor_sigma=cor_sigma,
+                               bulge_strength=bulge_strength)  # fmt: skip
         p, n = skinner(palette)
         positions.append(p)
         normals.append(n)

@@ -2,8 +2,12 @@
 
 Joints are matched by name through a small alias table of common naming schemes (ours, CMU
 MotionBuilder/3dsMax BVH conversions and CMU ASF names, Mixamo with its "mixamorig:" prefix,
-Unreal-style "upperarm_l"); names are compared case-insensitively after dropping a namespace
-prefix ("mixamorig:", "Armature|"). Joints with the same name in both skeletons always match.
+Unity's and VRM's humanoid bone names ("LeftUpperArm", "leftLowerLeg"), Unreal-style
+"upperarm_l", Blender's metarig names with `.L/.R` suffixes ("upper_arm.L", "shin.R"));
+names are compared case-insensitively after dropping a namespace prefix ("mixamorig:",
+"Armature|"). Joints with the same name in both skeletons always match. `joint_role(name)`
+gives the canonical name a bone's name stands for (the automatic device mapping uses it as a
+hint).
 
 The motion is transferred in world space so that skeletons with different rest orientations
 and proportions work: for each matched target joint j driven by source joint s,
@@ -38,7 +42,14 @@ from rig.skeleton import Skeleton, forward_kinematics
 from rig.transforms import quat_between, quat_conjugate, quat_from_matrix, quat_mul, quat_normalize
 
 _SIDE_ALIASES = {
-    "shoulder": ["{Side}Collar", "{Side}Shoulder", "{s}clavicle", "clavicle_{s}", "{Side}Clavicle"],
+    "shoulder": [
+        "{Side}Collar",
+        "{Side}Shoulder",
+        "{s}clavicle",
+        "clavicle_{s}",
+        "{Side}Clavicle",
+        "shoulder.{S}",
+    ],
     "upper_arm": [
         "{Side}Arm",
         "{Side}UpperArm",
@@ -46,13 +57,37 @@ _SIDE_ALIASES = {
         "{s}humerus",
         "upperarm_{s}",
         "{Side}Shoulder",
+        "upper_arm.{S}",
     ],
-    "forearm": ["{Side}ForeArm", "{Side}LowerArm", "{Side}Elbow", "{s}radius", "lowerarm_{s}"],
-    "hand": ["{Side}Hand", "{Side}Wrist", "{s}wrist", "hand_{s}", "{s}hand"],
-    "thigh": ["{Side}UpLeg", "{Side}Hip", "{Side}UpperLeg", "{Side}Thigh", "{s}femur", "thigh_{s}"],
-    "shin": ["{Side}Leg", "{Side}Knee", "{Side}LowerLeg", "{Side}Shin", "{s}tibia", "calf_{s}"],
-    "foot": ["{Side}Foot", "{Side}Ankle", "{s}foot", "foot_{s}"],
-    "toe": ["{Side}ToeBase", "{Side}Toe", "{Side}Toes", "{s}toes", "ball_{s}"],
+    "forearm": [
+        "{Side}ForeArm",
+        "{Side}LowerArm",
+        "{Side}Elbow",
+        "{s}radius",
+        "lowerarm_{s}",
+        "forearm.{S}",
+    ],
+    "hand": ["{Side}Hand", "{Side}Wrist", "{s}wrist", "hand_{s}", "{s}hand", "hand.{S}"],
+    "thigh": [
+        "{Side}UpLeg",
+        "{Side}Hip",
+        "{Side}UpperLeg",
+        "{Side}Thigh",
+        "{s}femur",
+        "thigh_{s}",
+        "thigh.{S}",
+    ],
+    "shin": [
+        "{Side}Leg",
+        "{Side}Knee",
+        "{Side}LowerLeg",
+        "{Side}Shin",
+        "{s}tibia",
+        "calf_{s}",
+        "shin.{S}",
+    ],
+    "foot": ["{Side}Foot", "{Side}Ankle", "{s}foot", "foot_{s}", "foot.{S}"],
+    "toe": ["{Side}ToeBase", "{Side}Toe", "{Side}Toes", "{s}toes", "ball_{s}", "toe.{S}"],
 }
 _CENTRE_ALIASES = {
     "hips": ["Hips", "Hip", "Pelvis", "root"],
@@ -79,12 +114,24 @@ def _alias_table() -> dict[str, list[str]]:
     for side, s in (("Left", "l"), ("Right", "r")):
         for part, names in _SIDE_ALIASES.items():
             key = f"{s}_{part}"
-            table[key] = [n.format(Side=side, s=s) for n in names] + [key]
+            table[key] = [n.format(Side=side, s=s, S=s.upper()) for n in names] + [key]
     return table
 
 
 ALIASES: dict[str, list[str]] = _alias_table()
 """Canonical joint name (ours) -> candidate names in other schemes, in priority order."""
+
+_ROLE_OF: dict[str, str] = {}
+for _key, _names in ALIASES.items():
+    for _name in _names:
+        _ROLE_OF.setdefault(_name.lower(), _key)  # the first table entry naming it wins
+
+
+def joint_role(name: str) -> str | None:
+    """The canonical joint name (a key of ALIASES, e.g. "l_upper_arm") that a bone's name
+    stands for in one of the known schemes ("mixamorig:LeftArm", "lhumerus", "LeftUpperArm",
+    "upper_arm.L"), compared as `match_joints` does; None for a name no scheme knows."""
+    return _ROLE_OF.get(_plain(name))
 
 
 def _plain(name: str) -> str:

@@ -32,6 +32,16 @@ def _animation(a: Animation) -> dict:
         "joints": len(a.joint_names()),
         "keys": int(sum(len(ch.times) for ch in a.channels)),
         "interpolation": sorted({ch.interpolation for ch in a.channels}),
+        "weights_channels": [
+            {
+                "targets": list(ch.targets),
+                "keys": len(ch.times),
+                "interpolation": ch.interpolation,
+                "start": round(ch.start, 6),
+                "end": round(ch.end, 6),
+            }
+            for ch in a.morph_channels
+        ],
     }
 
 
@@ -57,6 +67,17 @@ def summarize_character(c: Character, fps: float | None = None) -> dict:
                 if m.base_color_texture is None
                 else list(m.base_color_texture.shape[:2]),
                 "base_color": [round(float(v), 4) for v in m.base_color],
+                "morph_targets": list(m.morph_names),
+                "morph_default_weights": [round(float(w), 6) for w in m.morph_default_weights],
+                "morph_attributes": [
+                    key
+                    for key, deltas in (
+                        ("POSITION", m.morph_positions),
+                        ("NORMAL", m.morph_normals),
+                        ("TANGENT", m.morph_tangents),
+                    )
+                    if deltas is not None
+                ],
             }
         )
     allc = np.concatenate(counts) if counts else np.zeros(0)

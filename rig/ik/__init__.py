@@ -22,11 +22,18 @@ The package (this module is its API; import from `rig.ik`):
                 dls_schedule: the damping schedule both loops follow
     limits      the limit clamp and classification inside the solvers
     scalar      the Python-float kernels of the small chains (the numpy ones: rig.kernels)
+    fast        FASTSolver, solve_fast, SkinHandle: elastic-energy IK (Jacobson et al. 2012);
+                fast_setup: FASTModel (a character's precomputed matrices, read-only) and
+                triangle_distortion (the skin distortion measure)
+    handles     IK_SOLVERS (the solvers by name), IKHandle (a user's pin, kept with a key)
 """
 
 from rig.ik.ccd import solve_ccd
 from rig.ik.dls import DLS_LAYOUT_CACHE, DLSLayoutCache, DLSSolver, solve_dls, solve_layout
 from rig.ik.dls_layout import DLSLayout, DLSLoop, DLSScratch
+from rig.ik.fast import FASTLayout, FASTScratch, FASTSolver, SkinHandle, solve_fast
+from rig.ik.fast_setup import FASTModel, triangle_distortion
+from rig.ik.handles import IK_SOLVERS, IKHandle, IKSolverName
 from rig.ik.targets import IKResult, IKTarget
 from rig.ik.two_bone import (
     TwoBoneBatch,
@@ -55,4 +62,14 @@ __all__ = [
     "solve_two_bone",
     "solve_two_bone_chain",
     "solve_two_bone_batch",
+    "FASTModel",
+    "FASTLayout",
+    "FASTScratch",
+    "FASTSolver",
+    "SkinHandle",
+    "solve_fast",
+    "triangle_distortion",
+    "IK_SOLVERS",
+    "IKSolverName",
+    "IKHandle",
 ]

@@ -49,7 +49,8 @@ def open_device(
         if motion is not None:
             kwargs["motion"] = motion
         kwargs.setdefault("register", False)  # private to this process; `rig sim` lists itself
-        sim = SimulatedArmature(assembly="humanoid", **kwargs)
+        kwargs.setdefault("assembly", "humanoid")  # or another assembly's name, file or dict
+        sim = SimulatedArmature(**kwargs)
         sim.start()
 
         def port() -> str:

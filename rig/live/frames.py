@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -30,6 +30,8 @@ class LiveFrame:
     status           LiveStatus
     new_sample       True if this update consumed a sample not seen before
     time_ns          the update's clock (`now_ns`, else time.monotonic_ns())
+    morph_weights    (N,) float64 weights of `character.morph_names()` ([[shape]] drivers of
+                     the mapping file, else the meshes' defaults; N = 0 without morph targets)
     """
 
     joint_world: np.ndarray
@@ -43,6 +45,7 @@ class LiveFrame:
     status: LiveStatus
     new_sample: bool
     time_ns: int
+    morph_weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def copy(self) -> LiveFrame:
         """A frame whose arrays are private copies."""
@@ -55,6 +58,7 @@ class LiveFrame:
             root_translation=self.root_translation.copy(),
             raw_angles=self.raw_angles.copy(),
             filtered_angles=self.filtered_angles.copy(),
+            morph_weights=self.morph_weights.copy(),
         )
 
 
@@ -65,8 +69,10 @@ class PosedFrames:
     local_rotations  (T, J, 4) float64 after mapping and IK
     root_translation (T, 3) float64 metres, the root's local translation (floor grounding)
     filtered_angles  (T, C) float64 radians after calibration offsets and the filter
+    morph_weights    (T, N) float64 morph weights, as LiveFrame.morph_weights
     """
 
     local_rotations: np.ndarray
     root_translation: np.ndarray
     filtered_angles: np.ndarray
+    morph_weights: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))

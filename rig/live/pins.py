@@ -9,16 +9,20 @@ every position pin, is then solved: chains of two (`chain_length=2`, no rotation
 analytic two-bone solver (`rig.ik.solve_two_bone`), all such pins in one batched call when
 no chain lies under another (else one after the other with `rig.ik.solve_two_bone_chain`);
 other pins with one `rig.ik.DLSSolver` (damped least squares), built once per pin layout and
-solved each frame. Moving a pin's target does not rebuild anything; changing its kind (joint,
-floor/position, rotation, chain length, pole, enabled) lays the pins out again.
+solved each frame. A pin with `solver="dls"` always takes DLS; one with `solver="fast"` is
+solved by elastic-energy IK (rig.ik.FASTSolver, warm-started frame to frame; its FASTModel is
+built from the character's meshes on the first such pin). Moving a pin's target does not
+rebuild anything; changing its kind (joint, floor/position, rotation, chain length, pole,
+enabled, solver) lays the pins out again.
 
 Threads: a `PinSolver` belongs to one pipeline and runs on its update thread.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal, cast
 
 import numpy as np
 
@@ -27,6 +31,8 @@ from rig.correspondence import name_side, name_tokens
 from rig.errors import RigError
 from rig.ik import (
     DLSSolver,
+    FASTModel,
+    FASTSolver,
     IKTarget,
     TwoBoneChains,
     solve_two_bone_batch,
@@ -37,9 +43,12 @@ from rig.skeleton import apply_limits
 if TYPE_CHECKING:
     from rig.skeleton import Skeleton
 
-__all__ = ["FLOOR", "Pin", "PinPlan", "PinSolver", "default_pins"]
+__all__ = ["FLOOR", "Pin", "PinPlan", "PinSolver", "PinSolverName", "default_pins"]
 
 FLOOR = "floor"
+# "auto": two-bone for a chain of two without rotation, else DLS; "dls"; "fast" (position pins)
+PinSolverName = Literal["auto", "dls", "fast"]
+FAST_ITERATIONS = 20  # local/global steps per frame (the warm start carries on next frame)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -47,7 +56,8 @@ class Pin:
     """An IK effector: `joint` held at `target` (3,) model-space metres, or `"floor"` (the
     joint stays at or above its rest height), or None (held where it is when enabled).
     `rotation` (4,) optional model-space rotation for position pins (solved by DLS).
-    `chain_length` joints above the effector move (2 = two-bone: hip+knee, shoulder+elbow)."""
+    `chain_length` joints above the effector move (2 = two-bone: hip+knee, shoulder+elbow).
+    `solver`: "auto", "dls" or "fast" (the module docstring)."""
 
     joint: str
     target: np.ndarray | str | None = FLOOR
@@ -55,6 +65,7 @@ class Pin:
     rotation: np.ndarray | None = None
     chain_length: int = 2
     pole: np.ndarray | None = None
+    solver: PinSolverName = "auto"
 
 
 def default_pins(skeleton: Skeleton) -> dict[str, Pin]:
@@ -89,7 +100,16 @@ def default_pins(skeleton: Skeleton) -> dict[str, Pin]:
 def pin_kind(p: Pin) -> tuple[object, ...]:
     """What a pin's solver layout depends on (not its target position)."""
     kind = "floor" if isinstance(p.target, str) else ("none" if p.target is None else "pos")
-    return (p.joint, p.enabled, kind, p.rotation is None, p.chain_length, p.pole is None)
+    return (p.joint, p.enabled, kind, p.rotation is None, p.chain_length, p.pole is None, p.solver)
+
+
+def _is_fast(p: Pin) -> bool:
+    """Solved by FAST: asked for, with a position target and no rotation."""
+    return p.solver == "fast" and isinstance(p.target, np.ndarray) and p.rotation is None
+
+
+def _is_two_bone(p: Pin) -> bool:
+    return p.solver == "auto" and p.chain_length == 2 and p.rotation is None
 
 
 class PinPlan:
@@ -101,6 +121,7 @@ class PinPlan:
                           root, mid's parent, mid; goal (N, 3) and active (N,) buffers
     independent           no chain lies below another's root: all solved from one FK
     dls                   one prepared rig.ik.DLSSolver for the other pins (all at once)
+    fast                  one rig.ik.FASTSolver for the FAST pins (fast_names), or None
     """
 
     def __init__(
@@ -109,6 +130,7 @@ class PinPlan:
         pins: dict[str, Pin],
         key: tuple[object, ...],
         rest_world: np.ndarray,
+        fast_model: Callable[[], FASTModel] | None = None,
     ) -> None:
         sk = skeleton
         par = sk.parents
@@ -120,8 +142,9 @@ class PinPlan:
         floor = [sk.index(p.joint) for _, p in active if isinstance(p.target, str)]
         self.floor = np.array(floor, dtype=np.intp)
         self.floor_rest_y = self.rest_y[self.floor]
-        two = [(n, p) for n, p in active if p.chain_length == 2 and p.rotation is None]
-        rest = [(n, p) for n, p in active if not (p.chain_length == 2 and p.rotation is None)]
+        fast = [(n, p) for n, p in active if _is_fast(p)]
+        two = [(n, p) for n, p in active if _is_two_bone(p) and not _is_fast(p)]
+        rest = [(n, p) for n, p in active if not (_is_two_bone(p) or _is_fast(p))]
         self.two_names = tuple(n for n, _ in two)
         tip = np.array([sk.index(p.joint) for _, p in two], dtype=np.intp)
         for _, p in two:
@@ -140,6 +163,9 @@ class PinPlan:
         self.two_has_pole = any(p.pole is not None for _, p in two)
         self.two_limited = bool(np.any(sk.has_limits[root]) or np.any(sk.has_limits[mid]))
         self.independent = _independent(sk, tip.tolist())
+        # else solved one by one, a chain nearer the root first: it moves the chains below
+        depth = [len(sk.chain(int(r))) for r in root]
+        self.two_order = np.argsort(np.array(depth, dtype=np.int64), kind="stable")
         self.dls_names = tuple(n for n, _ in rest)
         self.dls_joints = tuple(sk.index(p.joint) for _, p in rest)
         self.dls = None
@@ -149,7 +175,18 @@ class PinPlan:
                 for j, (_, p) in zip(self.dls_joints, rest, strict=True)
             ]
             self.dls = DLSSolver(sk, targets, [p.chain_length for _, p in rest])
-        self.empty = not floor and not two and not rest
+        self.fast_names = tuple(n for n, _ in fast)
+        self.fast: FASTSolver | None = None
+        if fast:
+            if fast_model is None:
+                raise RigError(
+                    f"pin on {fast[0][1].joint!r}: FAST IK needs the character's skinned mesh "
+                    "(a pipeline built from a character with meshes)"
+                )
+            self.fast = FASTSolver(
+                fast_model(), [p.joint for _, p in fast], (), [p.chain_length for _, p in fast]
+            )
+        self.empty = not floor and not two and not rest and not fast
 
 
 def _independent(skeleton: Skeleton, tips: list[int]) -> bool:
@@ -186,8 +223,10 @@ class PinSolver:
         translations: np.ndarray,
         world: np.ndarray,
         rest_world: np.ndarray,
+        fast_model: Callable[[], FASTModel] | None = None,
     ) -> None:
         self.skeleton = skeleton
+        self._fast_model = fast_model  # builds (or returns) the character's FASTModel
         self._fk_plan = skeleton.fk_plan
         self._fk_scratch = fk_scratch
         self._local = local
@@ -219,7 +258,9 @@ class PinSolver:
             plan.pins = values  # same layout, new targets: read every frame
             plan.names = tuple(pins)
             return plan
-        self.plan = plan = PinPlan(self.skeleton, dict(pins), key, self._rest_world)
+        self.plan = plan = PinPlan(
+            self.skeleton, dict(pins), key, self._rest_world, self._fast_model
+        )
         return plan
 
     def solve(self, plan: PinPlan, pins: dict[str, Pin], ground: bool) -> None:
@@ -255,7 +296,7 @@ class PinSolver:
                 if plan.independent:
                     self._two_bone_batch(world, plan, active, pins)
                 else:
-                    for chain in np.flatnonzero(active):
+                    for chain in plan.two_order[active[plan.two_order]]:
                         res = solve_two_bone_chain(
                             sk, local, t, tip_joint=int(plan.two_tip[chain]),
                             target=goal[chain], pole=pins[plan.two_names[chain]].pole,
@@ -274,6 +315,15 @@ class PinSolver:
                     position = np.asarray(p.target, dtype=np.float64)  # (3,): it is active
                 targets.append(IKTarget(j, position=position, rotation=p.rotation))
             res = plan.dls.solve(local, t, targets=targets, iterations=30)
+            local[:] = res.local_rotations
+            self._fk(local, t, world)
+        if plan.fast is not None:
+            # a FAST pin's target is a position (3,) (pin_kind, _is_fast)
+            fast_targets = [
+                IKTarget(pins[n].joint, position=cast(np.ndarray, pins[n].target))
+                for n in plan.fast_names
+            ]
+            res = plan.fast.solve(local, t, fast_targets, iterations=FAST_ITERATIONS)
             local[:] = res.local_rotations
             self._fk(local, t, world)
 

@@ -33,14 +33,19 @@ from rig.live.stage import SampleFaults, SampleStage
 from rig.live.status import STATS_INTERVAL_NS, LinkMonitor, sample_taken_host_ns
 from rig.mapping import Mapping
 from rig.mapping_file import MappingOverrides, check_overrides, load_mapping_file
+from rig.shape_drivers import shape_drivers_for
 from rig.skeleton import forward_kinematics
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from device.driver import Driver
+    from device.events import DeviceEvent
     from device.records import Sample
     from device.sim import SimulatedArmature
     from device.topology import Topology
     from rig.character import Character
+    from rig.ik import FASTModel
     from rig.live.contracts import LiveDriver
 
 __all__ = ["LivePipeline"]
@@ -100,6 +105,10 @@ class LivePipeline:
         if mapping_overrides is not None:
             check_overrides(mapping_overrides, sk)  # bad bone names: an error right now
         self.overrides = mapping_overrides
+        # [[shape]] tables: morph weights the puppet drives (a target or bone the character
+        # lacks is an error now; module sources are placed per topology in _rebuild)
+        self._shapes = shape_drivers_for(character, mapping_overrides, None, module_names)
+        self._morph_weights = self._shapes.defaults.copy()
         self._calibration = _calibration(calibration)
         # a calibration captured by calibrate() on another thread, applied by the next update
         self._pending_calibration: Calibration | None = None
@@ -130,9 +139,11 @@ class LivePipeline:
         self._palette_dq64 = np.zeros((j, 8))
         self._inverse_bind = np.asarray(sk.inverse_bind, dtype=np.float64)
         self._fk_scratch = kernels.FKScratch(sk.fk_plan)
+        self._fast_model: FASTModel | None = None  # built on the first FAST pin (fast_model)
         self._pin_solver = PinSolver(
-            sk, self._fk_scratch, self._local, self._translations, self._world, rest_world
-        )
+            sk, self._fk_scratch, self._local, self._translations, self._world, rest_world,
+            fast_model=self.fast_model,
+        )  # fmt: skip
         # a rigid palette (no scale anywhere) takes the buffered dual quaternion conversion
         self._rigid_palette = sk.unit_scales and np.allclose(
             np.linalg.norm(self._inverse_bind[:, :3, :3], axis=-2), 1.0, atol=1e-6
@@ -155,6 +166,8 @@ class LivePipeline:
         self._listener = self._on_sample  # one bound method object, to remove it again
         self._dirty = True
         self._frame: LiveFrame | None = None
+        # called with every device event update() drains (frame thread): the hub's buttons
+        self._event_listeners: list[Callable[[DeviceEvent], None]] = []
         self._warnings: tuple[str, ...] = ()
         self._mapping_warnings: tuple[str, ...] = ()
         self._logged: set[str] = set()
@@ -249,6 +262,22 @@ class LivePipeline:
         self._pin_solver.layout({**self.pins, name: pin})
         self.pins[name] = pin
         self._dirty = True
+
+    def remove_pin(self, name: str) -> None:
+        """Remove pin `name` (RigError naming the pins if there is none); its bones go back
+        to the device's pose from the next update."""
+        self._pin(name)
+        del self.pins[name]
+        self._dirty = True
+
+    def fast_model(self) -> FASTModel:
+        """The character's FAST IK matrices (rig.ik.FASTModel), built on the first call
+        (about a second for the default character) and kept (read-only)."""
+        if self._fast_model is None:
+            from rig.ik import FASTModel
+
+            self._fast_model = FASTModel.build(self.character)
+        return self._fast_model
 
     def _pin(self, name: str) -> Pin:
         try:
@@ -357,6 +386,7 @@ class LivePipeline:
             status=status,
             new_sample=new_sample,
             time_ns=now,
+            morph_weights=self._morph_weights,
         )
         return self._frame
 
@@ -364,6 +394,11 @@ class LivePipeline:
         if not self._held:
             return ()
         return tuple(self.skeleton.names[j] for j in sorted(self._held))
+
+    def add_event_listener(self, listener: Callable[[DeviceEvent], None]) -> None:
+        """Call `listener(event)` with each device event the next updates drain (on the frame
+        thread, inside `update`: it must be quick), e.g. `device.events.ButtonPressed`."""
+        self._event_listeners.append(listener)
 
     def _drain_events(self, driver: LiveDriver) -> None:
         events = driver.events
@@ -381,6 +416,8 @@ class LivePipeline:
                     self._new_stage()  # the filter history is from before the gap
             # TopologyChanged: picked up from driver.topology (the one current right now);
             # DeviceLog: the driver has logged it
+            for listener in self._event_listeners:
+                listener(event)
 
     # -- arrays of samples (export) ----------------------------------------------------------
 
@@ -435,6 +472,7 @@ class LivePipeline:
             local_rotations=np.empty((count, self.skeleton.num_joints, 4)),
             root_translation=np.empty((count, 3)),
             filtered_angles=np.empty((count, topology.channel_count)),
+            morph_weights=np.empty((count, len(self._morph_weights))),
         )
         if count and rows[0] < 0 and self._dirty:
             self._pose(palette=False)  # frames before the first sample: the pose so far
@@ -455,6 +493,7 @@ class LivePipeline:
             out.local_rotations[f] = self._local
             out.root_translation[f] = self._root_translation
             out.filtered_angles[f] = self._filtered
+            out.morph_weights[f] = self._morph_weights
         if every_sample:
             for i in range(stepped, n):
                 stage.filter_calibrated(times[i], calibrated[i])
@@ -499,6 +538,10 @@ class LivePipeline:
         self._new_stage()
         self._raw = np.zeros(c)
         self._filtered = np.zeros(c)
+        self._shapes = shape_drivers_for(
+            self.character, self.overrides, topology, self.module_names
+        )
+        warnings = (*warnings, *self._shapes.warnings)
         self._mapping_warnings = tuple(warnings)
         self._warnings = (*warnings, *self._calibration.mismatched(topology))
         for w in self._warnings:
@@ -532,6 +575,7 @@ class LivePipeline:
             kernels.fk(sk.fk_plan, local, self._translations, self._world, self._fk_scratch)
         else:
             self._pin_solver.solve(plan, self.pins, self.ground)
+        self._shapes.evaluate(self._filtered, local, self._morph_weights)
         if palette:
             self._update_palette()
 

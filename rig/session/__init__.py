@@ -5,7 +5,7 @@ those into what the live pipeline showed, and describes and exports them.
     settings.py   the take's recorded rig settings, checked in one place (`take_settings`),
                   as LivePipeline arguments (`live_settings`, `recorded_ik`)
     metadata.py   the settings and attachments a take is recorded with (`recorded_metadata`)
-    recorder.py   the viewer's recorder hook (`live_recorder`, the R key)
+    recorder.py   the viewer's recorder hook (`live_recorder`, the R key; `live_skeleton_hook`)
     character.py  the character a take is exported or replayed with (`load_take_character`)
     poses.py      channel columns, frame times and the poses at them (`TakePoser`: block by
                   block, through `LivePipeline.pose_samples`: the live pipeline's own code
@@ -28,7 +28,7 @@ from rig.session.poses import (
     take_channels,
     take_poses,
 )
-from rig.session.recorder import live_recorder, take_path_factory
+from rig.session.recorder import live_recorder, live_skeleton_hook, take_path_factory
 from rig.session.settings import TakeSettings, live_settings, recorded_ik, take_settings
 
 __all__ = [
@@ -45,6 +45,7 @@ __all__ = [
     "format_info",
     "frame_times_ns",
     "live_recorder",
+    "live_skeleton_hook",
     "live_settings",
     "load_take_character",
     "parse_trim",

@@ -304,11 +304,12 @@ class _GltfSink:
         self._path = path
         self._character = character
         self._clip = SampledClipBuilder(
-            name, fps, character.skeleton, frames, translated=[_root(character)]
-        )
+            name, fps, character.skeleton, frames, translated=[_root(character)],
+            morph_targets=character.morph_names(),
+        )  # fmt: skip
 
     def add(self, block: PosedBlock) -> None:
-        self._clip.add(block.local_rotations, block.root_translation[:, None])
+        self._clip.add(block.local_rotations, block.root_translation[:, None], block.morph_weights)
 
     def finish(self) -> None:
         from rig.formats import save_gltf

@@ -46,6 +46,9 @@ class SessionInfo:
     file_bytes: int
     health: dict[str, Any]
     metadata: dict[str, Any] = field(default_factory=dict)
+    # topic -> messages (the raw frames and the channels other MCAP tools show)
+    channels: dict[str, int] = field(default_factory=dict)
+    format_version: str = ""
     # recorded settings that are unusable (wrong type): what play and export leave out
     metadata_warnings: list[str] = field(default_factory=list)
 
@@ -159,7 +162,17 @@ def session_info(path: str | os.PathLike[str], progress: bool = False) -> Sessio
             health=_health(recovery, decoded_error),
             metadata={k: v for k, v in take.metadata.items() if k != "character"},
             metadata_warnings=problems,
+            channels=dict(take.message_counts),
+            format_version=_format_version(take.metadata.get("recording")),
         )
+
+
+def _format_version(recording: Any) -> str:
+    """The take's format ("1": log_time the host clock; "2": the wall clock, see
+    `device.recording.layout`); "1" when unrecorded."""
+    if isinstance(recording, dict) and isinstance(recording.get("format_version"), str):
+        return str(recording["format_version"])
+    return "1"
 
 
 def _health(recovery: Recovery, error: str) -> dict[str, Any]:
@@ -225,6 +238,12 @@ def format_info(info: SessionInfo) -> str:
     lines.append(f"markers     {len(info.markers)}")
     for marker in info.markers:
         lines.append(f"  at {marker['time_s']:10.3f} s: {marker['label']}")
+    if info.channels:
+        clock = "wall clock" if info.format_version != "1" else "host clock"
+        lines.append(f"format      {info.format_version} (log time: the {clock})")
+        lines.append(
+            "channels    " + ", ".join(f"{t} {n}" for t, n in sorted(info.channels.items()))
+        )
     for warning in info.metadata_warnings:
         lines.append(f"metadata    {warning}")
     health = info.health

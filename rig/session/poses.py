@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -149,7 +149,8 @@ class PosedBlock:
 
     local_rotations (n, J, 4) after mapping and IK; root_translation (n, 3) metres, the
     root's local translation (moved by floor grounding); filtered_angles (n, C) radians
-    after calibration and the filter. New arrays (the caller's).
+    after calibration and the filter; morph_weights (n, N) of the character's morph targets
+    (the mapping's [[shape]] drivers). New arrays (the caller's).
     """
 
     first: int
@@ -157,6 +158,7 @@ class PosedBlock:
     local_rotations: np.ndarray
     root_translation: np.ndarray
     filtered_angles: np.ndarray
+    morph_weights: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
 
 class _SegmentBuffer:
@@ -311,6 +313,7 @@ class TakePoser:
             local_rotations=posed.local_rotations,
             root_translation=posed.root_translation,
             filtered_angles=posed.filtered_angles,
+            morph_weights=posed.morph_weights,
         )
 
 

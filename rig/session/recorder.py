@@ -18,7 +18,7 @@ if TYPE_CHECKING:
     from rig.character import Character
     from rig.live import LivePipeline
 
-__all__ = ["live_recorder", "take_path_factory"]
+__all__ = ["live_recorder", "live_skeleton_hook", "take_path_factory"]
 
 
 def take_path_factory(
@@ -97,3 +97,28 @@ def live_recorder(
     )
     recorder.attach(driver)
     return recorder
+
+
+def live_skeleton_hook(
+    recorder: SessionRecorder,
+    pipeline: LivePipeline,
+    on_frame: Callable[[int, Any], None] | None = None,
+    rate_hz: float | None = None,
+) -> Callable[[int, Any], None]:
+    """Record the character's skeleton as the viewer poses it into `recorder`'s takes
+    (`foxglove.FrameTransforms`, `rig.session.foxglove`): adds the channel to the recorder
+    (call before the first take) and returns the viewer's frame hook that writes the pose,
+    then calls `on_frame`.
+
+        recorder = live_recorder(driver, pipeline)
+        run_viewer(..., recorder=recorder, on_frame=live_skeleton_hook(recorder, pipeline))
+    """
+    from rig.session.foxglove import (
+        DEFAULT_SKELETON_RATE_HZ,
+        SkeletonTransforms,
+        skeleton_frame_hook,
+    )
+
+    skeleton = SkeletonTransforms(pipeline.character.skeleton).attach(recorder)
+    rate = DEFAULT_SKELETON_RATE_HZ if rate_hz is None else rate_hz
+    return skeleton_frame_hook(skeleton, pipeline, on_frame, rate)

@@ -26,9 +26,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rig.character import Character
+from rig.deform.modes import BULGE_STRENGTH, COR_SIGMA
 from rig.errors import RigError
 from rig.view.contracts import LiveControls, Playback, PoseFrameView, PoseSource, Recorder
 from rig.view.hud_panel import HudState, Line, draw_hud, status_lines
+from rig.view.ik_handles import IKHandles
 from rig.view.keys import press
 from rig.view.stats import FrameStats, stats_dict, write_stats
 
@@ -36,6 +38,9 @@ if TYPE_CHECKING:
     import moderngl
 
     from rig.view.loop import FrameHook
+    from rig.view.paint_view import WeightPainter
+    from rig.view.timeline_keys import KeyTimeline
+    from rig.view.tools import MouseTool, Overlay
 
 __all__ = ["Viewer", "ViewOptions", "run_viewer"]
 
@@ -47,6 +52,8 @@ class ViewOptions:
 
     size: tuple[int, int] = (1280, 720)
     skinning: str = "lbs"
+    cor_sigma: float = COR_SIGMA  # the deformers' parameters (rig.deform.modes)
+    bulge_strength: float = BULGE_STRENGTH
     show_skeleton: bool = False
     frames: int | None = None
     exit_after: float | None = None
@@ -96,7 +103,9 @@ class Viewer:
         self.options = options or ViewOptions()
         self.playback = playback
         self.recorder = recorder
-        self.renderer = Renderer(ctx, character, self.options.skinning)
+        self.renderer = Renderer(ctx, character, self.options.skinning,
+                                 cor_sigma=self.options.cor_sigma,
+                                 bulge_strength=self.options.bulge_strength)  # fmt: skip
         self.hud = HudRenderer(ctx, self.renderer.hud_program)
         self.hud_state = HudState()
         self.camera = OrbitCamera()
@@ -112,6 +121,18 @@ class Viewer:
         self.frame: PoseFrameView | None = None
         self.viewport = self.options.size
         self._scrubbing = False
+        # Mouse modes offered each press before the camera, and what they draw (rig.view.tools)
+        self.tools: list[MouseTool] = []
+        self.overlays: list[Overlay] = []
+        self._active_tool: MouseTool | None = None
+        # The weight-paint mode (W, rig.view.paint_keys), built the first time it is used
+        self.weight_painter: WeightPainter | None = None
+        # The key-pose mode of `rig animate` (rig.view.timeline_keys): its keys come first
+        self.key_timeline: KeyTimeline | None = None
+        # IK handles: drag a joint, the source's IK pins hold it (rig.view.ik_handles; G, U)
+        self.ik_handles = IKHandles(character.skeleton)
+        self.tools.append(self.ik_handles)
+        self.overlays.append(self.ik_handles)
         self._snapshot_request: Path | None = None
         self.snapshots: list[Path] = []
         self.calibration_worker: threading.Thread | None = None
@@ -244,20 +265,32 @@ class Viewer:
         fraction = float(np.clip((x - tx) / max(tw, 1.0), 0.0, 1.0))
         self.playback.seek(fraction * float(self.playback.duration_s))
 
-    def mouse_press(self, x: float, y: float, button: int) -> None:
-        """button 1 left, 2 right, 3 middle; x, y pixels from the top left."""
+    def mouse_press(self, x: float, y: float, button: int, shift: bool = False) -> None:
+        """button 1 left, 2 right, 3 middle; x, y pixels from the top left. The timeline,
+        then each of `tools` in order, may take the gesture; otherwise it moves the camera."""
+        self._active_tool = None
         if button == 1 and self.on_timeline(x, y):
             self._scrubbing = True
             self._seek_to_x(x)
+            return
+        for tool in self.tools:
+            if tool.press(self, x, y, button, shift):
+                self._active_tool = tool
+                return
 
     def mouse_release(self, x: float, y: float, button: int) -> None:
         self._scrubbing = False
+        tool, self._active_tool = self._active_tool, None
+        if tool is not None:
+            tool.release(self, x, y, button)
 
     def mouse_drag(
         self, x: float, y: float, dx: float, dy: float, button: int, shift: bool = False
     ) -> None:
         if self._scrubbing:
             self._seek_to_x(x)
+        elif self._active_tool is not None:
+            self._active_tool.drag(self, x, y, dx, dy, button, shift)
         elif button == 1 and not shift:
             self.camera.orbit(dx, dy)
         else:
@@ -284,6 +317,8 @@ class Viewer:
         frame = self.frame
         self._frame_start_ns = start_ns
         self.renderer.upload_palette(frame.palette, frame.palette_dq)
+        if len(frame.morph_weights):
+            self.renderer.set_morph_weights(frame.morph_weights)
         # The loop's own share of the latency ends here: the GPU work (on llvmpipe, even the
         # vertex stage inside the draw call) is the frame time.
         draw_ns = time.monotonic_ns()
@@ -298,6 +333,8 @@ class Viewer:
             self.renderer.set_joint_colors(
                 self._driven_joints(), self._pinned_mask(), self._held_joints()
             )
+        for overlay in self.overlays:
+            overlay.draw(self)
         while not self._notices.empty():  # what a worker thread posted
             self.notify(*self._notices.get_nowait())
         if self.show_hud:
@@ -341,6 +378,9 @@ class Viewer:
         return write_stats(self, path)
 
     def release(self) -> None:
+        if self.weight_painter is not None:
+            self.weight_painter.release_gl()
+        self.ik_handles.release_gpu()
         self.hud.release()
         self.renderer.release()
 

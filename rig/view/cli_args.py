@@ -47,6 +47,8 @@ def view_options(args: argparse.Namespace, title: str, command: str) -> Any:
     return ViewOptions(
         size=args.size,
         skinning=args.skinning,
+        cor_sigma=args.cor_sigma,
+        bulge_strength=args.bulge_strength,
         show_skeleton=args.skeleton,
         frames=args.frames,
         exit_after=args.exit_after,

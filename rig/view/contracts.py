@@ -80,6 +80,12 @@ class PoseFrameView(Protocol):
         ...
 
     @property
+    def morph_weights(self) -> np.ndarray:
+        """(N,) float64 weights of the character's morph targets (`Character.morph_names()`;
+        N = 0 without any): the renderer's morph pre-pass applies them."""
+        ...
+
+    @property
     def status(self) -> LiveStatus | None:
         """The link and pipeline status of a device-driven frame; None without a device."""
         ...

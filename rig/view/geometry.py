@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from rig.character import Character, SkinnedMesh
+from rig.deform.bulge import NO_LIMIT, BulgeSegments
 from rig.errors import RigError
 
 VERTEX_DTYPE = np.dtype(
@@ -19,9 +20,13 @@ VERTEX_DTYPE = np.dtype(
         ("color", np.float32, 4),
         ("joints", np.int32, 8),
         ("weights", np.float32, 8),
+        # the deformers' per-vertex data (see pack_vertices)
+        ("center", np.float32, 3),
+        ("bone_start", np.float32, 4),
+        ("bone_end", np.float32, 4),
     ]
 )
-VERTEX_FORMAT = "3f 3f 2f 4f 4i 4i 4f 4f"
+VERTEX_FORMAT = "3f 3f 2f 4f 4i 4i 4f 4f 3f 4f 4f"
 VERTEX_ATTRIBUTES = (
     "in_position",
     "in_normal",
@@ -31,11 +36,24 @@ VERTEX_ATTRIBUTES = (
     "in_joints1",
     "in_weights0",
     "in_weights1",
+    "in_center",
+    "in_bone_start",
+    "in_bone_end",
 )
 
 
-def pack_vertices(mesh: SkinnedMesh, num_joints: int) -> np.ndarray:
+def pack_vertices(
+    mesh: SkinnedMesh,
+    num_joints: int,
+    centers: np.ndarray | None = None,
+    bulge: BulgeSegments | None = None,
+) -> np.ndarray:
     """The mesh's vertex attributes interleaved: (V,) VERTEX_DTYPE, influences padded to 8.
+
+    The deformers' data: centers (V, 3) metres, the centers of rotation of "cor" (default:
+    each vertex's own position, for which "cor" is LBS); bulge, the bone segments of
+    "dqs-bulge-free" as bone_start = (start xyz, rest distance) and bone_end = (end xyz, bone
+    index as a float: exact below 2^24) (default: never corrected).
 
     Raises RigError naming the mesh if an influence refers to a joint the skeleton lacks."""
     v = mesh.num_vertices
@@ -60,6 +78,14 @@ def pack_vertices(mesh: SkinnedMesh, num_joints: int) -> np.ndarray:
     # Rows normalized as rig.skinning does; an all-zero row stays zero (the vertex stays put).
     total = weights.sum(axis=1, keepdims=True)
     out["weights"][:, :k] = np.where(total > 0, weights / np.where(total > 0, total, 1), 0)
+    out["center"] = mesh.positions if centers is None else centers
+    if bulge is None:
+        out["bone_start"][:, 3] = NO_LIMIT
+    else:
+        out["bone_start"][:, :3] = bulge.start
+        out["bone_start"][:, 3] = bulge.rest_distance
+        out["bone_end"][:, :3] = bulge.end
+        out["bone_end"][:, 3] = bulge.bone
     return out
 
 

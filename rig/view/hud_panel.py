@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from rig.deform.modes import SKINNING_LABELS
 from rig.view.keys import help_rows
 from rig.view.stats import device_to_frame_unavailable
 
@@ -65,7 +66,7 @@ def status_lines(viewer: Viewer) -> list[Line]:
     fps = 1000.0 / float(np.mean(frame_ms)) if len(frame_ms) else 0.0
     ms = float(np.mean(frame_ms)) if len(frame_ms) else 0.0
     renderer = viewer.renderer
-    skin = "DQS (dual quaternion)" if renderer.skinning == "dqs" else "LBS (linear blend)"
+    skin = SKINNING_LABELS[renderer.skinning]
     lines.append((f"{viewer.character.name}   {renderer.num_vertices} vertices", WHITE))
     if viewer.frame_exact_fps is not None:  # the wall-clock rate would differ run to run
         rate = f"{viewer.frame_exact_fps:g} fps frame-exact"
@@ -96,6 +97,13 @@ def status_lines(viewer: Viewer) -> list[Line]:
         lines.append(("bones: cyan driven by a module, orange holding, red pinned", DIM))
     if viewer.paused:
         lines.append(("PAUSED (Space resumes)", WARN))
+    painter = viewer.weight_painter
+    if painter is not None and painter.enabled:
+        lines += painter.hud_lines()
+    handles = viewer.ik_handles.handles()
+    if handles:  # rig.view.ik_handles
+        joints = ", ".join(h.joint for h in handles)
+        lines.append((f"IK {viewer.ik_handles.solver} (G): {joints}   (U removes)", ACCENT))
     recorder = viewer.recorder
     if recorder is not None and recorder.recording:
         path = recorder.current_path

@@ -16,7 +16,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from rig.deform.modes import SKINNING_LABELS
 from rig.errors import RigError
+from rig.view.paint_keys import PAINT_ACTIONS, PAINT_HELP
 
 if TYPE_CHECKING:
     from rig.view.app import Viewer
@@ -25,7 +27,7 @@ if TYPE_CHECKING:
 HelpRows = tuple[tuple[str | None, str], ...]
 HELP: HelpRows = (
     (None, "Keys"),
-    ("L", "linear blend / dual quaternion skinning"),
+    ("L", "next skinning mode: LBS, DQS, CoR, bulge-free DQS"),
     ("C", "calibrate (hold the armature in its rest pose)"),
     ("F", "filter on / off"),
     ("P", "pins on / off"),
@@ -35,10 +37,14 @@ HELP: HelpRows = (
     ("Space", "pause"),
     ("R", "record a take (rig view with a device)"),
     ("H", "this help"),
+    ("W", "weight painting (its keys: H while painting)"),
+    ("G", "IK handles' solver: two-bone, DLS, FAST"),
+    ("U", "remove the IK handles (mouse pins)"),
     ("Esc, Q", "quit"),
     (None, "Mouse"),
     ("left drag", "orbit"),
     ("right drag", "pan (or shift + left drag)"),
+    ("drag a hand/foot/head", "IK handle (shift: any joint; right click it: remove)"),
     ("wheel", "zoom"),
     ("F10", "frame the character"),
 )
@@ -65,11 +71,24 @@ def help_rows(viewer: Viewer) -> HelpRows:
     rows = tuple(row for row in HELP if row[0] not in again)
     rows += PLAYBACK_HELP if viewer.playback is not None else ()
     rows += RECORDER_HELP if viewer.recorder is not None else ()
+    if viewer.key_timeline is not None:
+        from rig.view.timeline_keys import KEY_HELP
+
+        rows += KEY_HELP
+    painting = viewer.weight_painter is not None and viewer.weight_painter.enabled
+    rows += PAINT_HELP if painting else ()
     return rows
 
 
 def press(viewer: Viewer, key: str) -> None:
     """Do what `key` (lower case) does; unknown keys do nothing."""
+    painter = viewer.weight_painter  # while weight painting its keys win (O, Z, Y, ...)
+    if painter is not None and painter.enabled and key in PAINT_ACTIONS:
+        PAINT_ACTIONS[key](viewer, key)
+        return
+    timeline = viewer.key_timeline  # `rig animate`'s key-pose mode takes its keys first
+    if timeline is not None and timeline.press(viewer, key):
+        return
     action = _ACTIONS.get(key)
     if action is not None:
         action(viewer, key)
@@ -80,7 +99,7 @@ def press(viewer: Viewer, key: str) -> None:
 
 def _skinning(viewer: Viewer, key: str) -> None:
     mode = viewer.renderer.toggle_skinning()
-    viewer.notify("dual quaternion skinning" if mode == "dqs" else "linear blend skinning")
+    viewer.notify(f"skinning {SKINNING_LABELS[mode]}")
 
 
 def _filter(viewer: Viewer, key: str) -> None:
@@ -224,6 +243,16 @@ def _speed(viewer: Viewer, key: str) -> None:
         viewer.notify(f"speed x{pb.speed:g}")
 
 
+def _ik_solver(viewer: Viewer, key: str) -> None:
+    solver = viewer.ik_handles.cycle_solver(viewer)
+    viewer.notify(f"IK handles: {solver}")
+
+
+def _ik_clear(viewer: Viewer, key: str) -> None:
+    count = viewer.ik_handles.clear(viewer)
+    viewer.notify(f"IK handles: {count} removed" if count else "IK handles: none to remove")
+
+
 _ACTIONS: dict[str, Callable[[Viewer, str], None]] = {
     "l": _skinning,
     "c": _calibrate,
@@ -244,4 +273,7 @@ _ACTIONS: dict[str, Callable[[Viewer, str], None]] = {
     "home": _home,
     "[": _speed,
     "]": _speed,
+    **PAINT_ACTIONS,
+    "g": _ik_solver,
+    "u": _ik_clear,
 }

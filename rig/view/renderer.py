@@ -1,5 +1,6 @@
-"""GPU skinning renderer: the character's meshes skinned on the GPU (linear blend or dual
-quaternion, switchable per frame), lit shading, floor grid, skeleton and device-module
+"""GPU skinning renderer: the character's meshes skinned on the GPU (any mode of
+rig.deform.modes.SKINNING_MODES: linear blend, dual quaternion, optimized centers of rotation,
+bulge-free dual quaternion; switchable per frame), lit shading, floor grid, skeleton and device-module
 overlays, and read-back of the skinned vertices.
 
 Each frame the vertices are skinned once, by a transform-feedback pass (vertex shader only,
@@ -18,10 +19,14 @@ inverse_bind, row-major float32 exactly as numpy holds it) into one uniform bloc
 (unit dual quaternions) into another. Vertex data (up to 8 influences as JOINTS_0/1 and
 WEIGHTS_0/1, ivec4/vec4 attributes; UVs and COLOR_0 vertex colours, which multiply the base
 colour) is uploaded once. Nothing is allocated per frame except for small uniform writes.
+The deformers' per-vertex data (the centers of rotation of "cor", from the cache or built
+there: rig.deform.cor; the bone segments of "dqs-bulge-free") is made and uploaded the first
+time its mode is chosen (the vertex buffer written again, once).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from importlib import resources
 from typing import TYPE_CHECKING, Any
@@ -29,6 +34,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rig.character import Character, SkinnedMesh
+from rig.deform.bulge import BulgeSegments
+from rig.deform.modes import (
+    BULGE_STRENGTH,
+    COR_SIGMA,
+    SKINNING_MODES,
+    check_skinning_mode,
+    next_skinning_mode,
+)
 from rig.errors import RigError
 from rig.view.camera import OrbitCamera
 from rig.view.geometry import (
@@ -41,11 +54,10 @@ from rig.view.geometry import (
     is_closed_consistent,
     pack_vertices,
 )
+from rig.view.morph_pass import MorphPass
 
 if TYPE_CHECKING:
     import moderngl
-
-SKINNING_MODES = ("lbs", "dqs")
 
 # Colours of the overlays (linear RGBA).
 BONE_COLOR = (0.95, 0.85, 0.25, 1.0)
@@ -81,9 +93,14 @@ def _shader_program(ctx: moderngl.Context, name: str) -> Any:
 
 def skinning_header(num_joints: int, influences: int = 8, version: int = 330) -> str:
     """The version line and defines, then skinning.glsl (see its header)."""
+    modes = "".join(
+        f"#define SKINNING_{mode.upper().replace('-', '_')} {i}\n"
+        for i, mode in enumerate(SKINNING_MODES)
+    )  # u_skinning's values: a mode's index in SKINNING_MODES
     return (
         f"#version {version} core\n#define JOINT_COUNT {max(num_joints, 1)}\n"
         f"#define INFLUENCES {4 if influences <= 4 else 8}\n"
+        + modes
         + shader_source("skinning.glsl")
         + "\n"
     )
@@ -102,6 +119,9 @@ class _GpuMesh:
     num_indices: int
     cull_back_faces: bool
     base_color: tuple[float, float, float, float]  # the uniform's value, made once
+    centers: np.ndarray | None = None  # "cor": (V, 3) centers of rotation, once made
+    bulge: BulgeSegments | None = None  # "dqs-bulge-free": the bone segments, once made
+    morph: MorphPass | None = None  # the morph targets' pre-pass (meshes with targets)
 
 
 class Renderer:
@@ -109,10 +129,20 @@ class Renderer:
 
     ctx        a moderngl.Context (GL 3.3 core or newer)
     character  the Character (skeleton + meshes); vertex data is uploaded here, once
-    skinning   "lbs" or "dqs" (change it any time with `skinning = ...`)
+    skinning   a mode of SKINNING_MODES (change it any time with `skinning = ...`)
+    cor_sigma       "cor": the centers' similarity width (Le and Hodgins' sigma)
+    bulge_strength  "dqs-bulge-free": the fraction of the bulge removed (0 to 1)
     """
 
-    def __init__(self, ctx, character: Character, skinning: str = "lbs") -> None:
+    def __init__(
+        self,
+        ctx,
+        character: Character,
+        skinning: str = "lbs",
+        *,
+        cor_sigma: float = COR_SIGMA,
+        bulge_strength: float = BULGE_STRENGTH,
+    ) -> None:
         import moderngl
 
         self.ctx = ctx
@@ -124,7 +154,11 @@ class Renderer:
                 f"{character.name}: {self.num_joints} joints do not fit this GPU's uniform block "
                 f"({max_block} bytes = {max_block // 64} joints)"
             )
-        self.skinning = skinning
+        check_skinning_mode(skinning)
+        if not 0.0 <= bulge_strength <= 1.0:
+            raise RigError(f"bulge strength must be from 0 to 1, got {bulge_strength}")
+        self.cor_sigma = float(cor_sigma)
+        self.bulge_strength = float(bulge_strength)
         self.influences = max((m.joints.shape[1] for m in character.meshes), default=4)
         head = skinning_header(self.num_joints, self.influences)
         self.mesh_program = _shader_program(ctx, "mesh")
@@ -142,6 +176,7 @@ class Renderer:
         self.feedback_program["Palette"].binding = 0
         self.feedback_program["PaletteDQ"].binding = 1
         self._skinning_uniform = self.feedback_program["u_skinning"]
+        self.feedback_program["u_bulge_strength"].value = self.bulge_strength
 
         j = self.num_joints
         self._palette_version = 0  # counts uploads
@@ -162,6 +197,8 @@ class Renderer:
             self.meshes.append(self._upload_mesh(mesh))
         self.num_vertices = sum(m.num_vertices for m in self.meshes)
         self._feedback_fbo = ctx.simple_framebuffer((4, 4))
+        self._skinning = "lbs"
+        self.skinning = skinning  # after the meshes: a deformer's data goes into their buffers
 
         # Floor: grid lines (fading out with distance) and a contact shadow quad.
         lower, upper = character_bounds(character)
@@ -231,7 +268,15 @@ class Renderer:
                 rest = VERTEX_DTYPE.itemsize - at - size
                 content.append((vbo, f"{at}x {fmt} {rest}x", name))
         vao = ctx.vertex_array(self.mesh_program, content, ibo, index_size)
-        feedback_vao = ctx.vertex_array(self.feedback_program, _used(self.feedback_program, layout))
+        morph = (
+            MorphPass(ctx, mesh, vbo, self.character.morph_names()) if mesh.num_morphs else None
+        )  # skinning reads the morphed vertices, not the rest ones
+        feedback_vao = ctx.vertex_array(
+            self.feedback_program,
+            morph.skinning_layout(self.feedback_program, vbo)
+            if morph is not None
+            else _used(self.feedback_program, layout),
+        )
         texture = None
         if mesh.base_color_texture is not None and mesh.uvs is not None:
             image = np.ascontiguousarray(mesh.base_color_texture, dtype=np.uint8)
@@ -245,7 +290,7 @@ class Renderer:
             texture.repeat_x = texture.repeat_y = True
         return _GpuMesh(
             mesh, vbo, ibo, vao, feedback_vao, skinned, texture, len(vertices), faces.size,
-            is_closed_consistent(faces), _rgba(mesh.base_color),
+            is_closed_consistent(faces), _rgba(mesh.base_color), morph=morph,
         )  # fmt: skip
 
     @property
@@ -254,13 +299,48 @@ class Renderer:
 
     @skinning.setter
     def skinning(self, mode: str) -> None:
-        if mode not in SKINNING_MODES:
-            raise RigError(f"skinning must be one of {', '.join(SKINNING_MODES)}, not {mode!r}")
+        check_skinning_mode(mode)
+        self._prepare_deformer(mode)
         self._skinning = mode
 
     def toggle_skinning(self) -> str:
-        self.skinning = "dqs" if self._skinning == "lbs" else "lbs"
+        """Switch to the next mode of SKINNING_MODES (the viewer's L key); returns it."""
+        self.skinning = next_skinning_mode(self._skinning)
         return self._skinning
+
+    def _prepare_deformer(self, mode: str) -> None:
+        """Make and upload the per-vertex data `mode` needs, if it is not there yet: the
+        centers of rotation ("cor": cached on disk, see rig.deform.cor) or the bone segments
+        ("dqs-bulge-free")."""
+        if mode not in ("cor", "dqs-bulge-free"):
+            return
+        sk = self.character.skeleton
+        for m in self.meshes:
+            mesh = m.mesh
+            if not m.num_vertices:
+                continue
+            if mode == "cor" and m.centers is None:
+                from rig.deform.cor import cached_centers
+
+                m.centers, _ = cached_centers(mesh.positions, mesh.faces, mesh.joints,
+                                              mesh.weights, self.num_joints, self.cor_sigma)  # fmt: skip
+            elif mode == "dqs-bulge-free" and m.bulge is None:
+                from rig.deform.bulge import influence_bulge_segments
+
+                m.bulge = influence_bulge_segments(mesh.joints, mesh.weights, mesh.positions,
+                                                   sk.inverse_bind, sk.parents,
+                                                   f"mesh {mesh.name!r}")  # fmt: skip
+            else:
+                continue
+            # only the deformers' fields change: what else the buffer holds (e.g. painted
+            # weights, rig.view.paint_view) stays as it is
+            size = VERTEX_DTYPE.itemsize
+            rows = np.frombuffer(m.vbo.read(size=m.num_vertices * size), VERTEX_DTYPE).copy()
+            fresh = pack_vertices(mesh, self.num_joints, m.centers, m.bulge)
+            for name in ("center", "bone_start", "bone_end"):
+                rows[name] = fresh[name]
+            m.vbo.write(rows.tobytes())
+            self._skinned_palette_version = -1  # skin again with the new data
 
     def set_joint_colors(
         self,
@@ -308,9 +388,11 @@ class Renderer:
             return
         self.palette_ubo.bind_to_uniform_block(0)
         self.dq_ubo.bind_to_uniform_block(1)
-        self._skinning_uniform.value = 1 if self._skinning == "dqs" else 0
+        self._skinning_uniform.value = SKINNING_MODES.index(self._skinning)
         points = self._moderngl.POINTS
         for m in self.meshes:
+            if m.morph is not None:
+                m.morph.run()  # a no-op unless set_morph_weights changed them
             if m.num_vertices:
                 m.feedback_vao.transform(m.skinned, mode=points, vertices=m.num_vertices)
         self._skinned_palette_version = self._palette_version
@@ -327,6 +409,58 @@ class Renderer:
         ]
         data = np.concatenate(parts).reshape(-1, 6) if parts else np.zeros((0, 6), np.float32)
         return data[:, :3].copy(), data[:, 3:].copy()
+
+    def update_weights(
+        self, mesh_index: int, first: int, joints: np.ndarray, weights: np.ndarray
+    ) -> None:
+        """Replace the influences of vertices first .. first + N - 1 of mesh `mesh_index` on the
+        GPU (weight painting): joints (N, K) int and weights (N, K) float, K <= 8, each row
+        already normalised. Only that range of the vertex buffer is rewritten; the next
+        `skin` runs again."""
+        m = self.meshes[mesh_index]
+        n, k = np.shape(weights)
+        if np.shape(joints) != (n, k) or k > 8 or first < 0 or first + n > m.num_vertices:
+            raise RigError(
+                f"update_weights: rows {first}..{first + n} of {m.num_vertices} vertices with "
+                f"{k} influences (at most 8) do not fit mesh {m.mesh.name!r}"
+            )
+        if not n:
+            return
+        size = VERTEX_DTYPE.itemsize
+        rows = np.frombuffer(m.vbo.read(size=n * size, offset=first * size), VERTEX_DTYPE).copy()
+        w = np.asarray(weights, dtype=np.float32)
+        rows["joints"][:] = 0
+        rows["weights"][:] = 0.0
+        rows["joints"][:, :k] = np.where(w > 0, np.asarray(joints, dtype=np.int64), 0)
+        rows["weights"][:, :k] = w
+        m.vbo.write(rows.tobytes(), offset=first * size)
+        self._skinned_palette_version = -1  # skin again with the new weights
+        # What a later repack (a deformer mode's first use) and the deformers' data are made
+        # from: the painted influences from now on. Data made from the old ones is dropped and
+        # made again when its mode is next prepared (`skinning = ...`).
+        old_j, old_w = np.asarray(m.mesh.joints), np.asarray(m.mesh.weights)
+        slots = max(k, old_j.shape[1])
+        all_j = np.zeros((m.num_vertices, slots), dtype=np.uint16)
+        all_w = np.zeros((m.num_vertices, slots), dtype=np.float32)
+        all_j[:, : old_j.shape[1]], all_w[:, : old_w.shape[1]] = old_j, old_w
+        all_j[first : first + n], all_w[first : first + n] = 0, 0.0
+        all_j[first : first + n, :k] = rows["joints"][:, :k]
+        all_w[first : first + n, :k] = w
+        m.mesh = dataclasses.replace(m.mesh, joints=all_j, weights=all_w)
+        m.centers = m.bulge = None
+
+    def set_morph_weights(self, weights: np.ndarray) -> None:
+        """This frame's morph weights (N,) of `character.morph_names()`: the meshes with morph
+        targets run their pre-pass (rig.view.morph_pass) before the next `skin`."""
+        for m in self.meshes:
+            if m.morph is not None:
+                m.morph.set_character_weights(weights)
+                self._skinned_palette_version = -1  # skin again from the new morphed vertices
+
+    def draw_skeleton(self, joint_world: np.ndarray, camera: OrbitCamera) -> None:
+        """The skeleton overlay alone, into the framebuffer in use (an overlay drawn over the
+        skin, the weight heat map, draws it again on top)."""
+        self._draw_skeleton(joint_world, camera.view_projection_bytes())
 
     def render(
         self,
@@ -424,7 +558,7 @@ class Renderer:
 
     def release(self) -> None:
         for m in self.meshes:
-            for obj in (m.vao, m.feedback_vao, m.skinned, m.vbo, m.ibo, m.texture):
+            for obj in (m.vao, m.feedback_vao, m.skinned, m.vbo, m.ibo, m.texture, m.morph):
                 if obj is not None:
                     obj.release()
         for obj in (

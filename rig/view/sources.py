@@ -11,7 +11,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -32,13 +32,15 @@ if TYPE_CHECKING:
 @dataclass
 class PoseFrame:
     """One pose, ready to draw. joint_world (J, 4, 4) float64 model space; palette (J, 4, 4)
-    float32 = joint_world @ inverse_bind; palette_dq (J, 8) float32 unit dual quaternions."""
+    float32 = joint_world @ inverse_bind; palette_dq (J, 8) float32 unit dual quaternions;
+    morph_weights (N,) float64 of `character.morph_names()`."""
 
     joint_world: np.ndarray
     palette: np.ndarray
     palette_dq: np.ndarray
     status: LiveStatus | None = None
     sample: TimedSample | None = None
+    morph_weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def pose_frame(
@@ -46,8 +48,12 @@ def pose_frame(
     rotations: np.ndarray,
     translations: np.ndarray | None = None,
     scales: np.ndarray | None = None,
+    morph_weights: np.ndarray | None = None,
 ) -> PoseFrame:
-    """FK + palette of a local pose: rotations (J, 4), translations (J, 3), scales (J, 3)."""
+    """FK + palette of a local pose: rotations (J, 4), translations (J, 3), scales (J, 3);
+    morph weights (N,) of `character.morph_names()` (None: the meshes' defaults)."""
+    from rig.morphs import character_morph_defaults
+
     sk = character.skeleton
     joint_world = forward_kinematics(sk, rotations, translations, scales)
     palette = skinning_palette(joint_world, sk.inverse_bind)
@@ -55,6 +61,9 @@ def pose_frame(
         joint_world,
         np.ascontiguousarray(palette, dtype=np.float32),
         np.ascontiguousarray(dq_from_matrix(palette), dtype=np.float32),
+        morph_weights=character_morph_defaults(character)
+        if morph_weights is None
+        else np.asarray(morph_weights, dtype=np.float64),
     )
 
 
@@ -158,7 +167,12 @@ class AnimationSource:
         self._advance(time.monotonic_ns() if now_ns is None else now_ns)
         if self._frame is None or self._frame_position != self._position:
             t, r, s = self.animation.sample(self.character.skeleton, self._position)
-            self._frame = pose_frame(self.character, r, t, s)
+            weights = None
+            if self.animation.morph_channels:  # the clip's weights channels
+                from rig.morphs import character_morph_weights
+
+                weights = character_morph_weights(self.character, self.animation, self._position)
+            self._frame = pose_frame(self.character, r, t, s, weights)
             self._frame_position = self._position
         return self._frame
 

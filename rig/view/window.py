@@ -80,6 +80,37 @@ def _key_names(window) -> dict:
         "LEFT_BRACKET": "[",
         "RIGHT_BRACKET": "]",
         "ESCAPE": "escape",
+        # weight painting (rig.view.paint_keys)
+        "W": "w",
+        "N": "n",
+        "B": "b",
+        "O": "o",
+        "X": "x",
+        "Z": "z",
+        "Y": "y",
+        "E": "e",
+        "MINUS": "-",
+        "EQUAL": "=",
+        "NUMBER_9": "9",
+        "NUMBER_0": "0",
+        # the key-pose mode of rig animate (rig.view.timeline_keys)
+        "I": "i",
+        "A": "a",
+        "D": "d",
+        "J": "j",
+        "T": "t",
+        "V": "v",
+        "ENTER": "enter",
+        "DELETE": "delete",
+        "BACKSPACE": "backspace",
+        "INSERT": "insert",
+        "COMMA": ",",
+        "PERIOD": ".",
+        "UP": "up",
+        "DOWN": "down",
+        # IK handles (rig.view.ik_handles)
+        "G": "g",
+        "U": "u",
     }
     return {getattr(k, attr): name for attr, name in names.items() if hasattr(k, attr)}
 
@@ -112,7 +143,7 @@ def run_window(
 
     def on_press(x, y, button) -> None:
         sx, sy = scale()
-        viewer.mouse_press(x * sx, y * sy, button)
+        viewer.mouse_press(x * sx, y * sy, button, bool(window.modifiers.shift))
 
     def on_release(x, y, button) -> None:
         sx, sy = scale()

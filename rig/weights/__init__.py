@@ -45,18 +45,30 @@ Nothing here raises on bad geometry; only malformed arrays raise RigError.
 The modules: `surface` (triangles, welding, the cotangent Laplacian), `bones` (bone segments
 and distances), `visibility` (the voxel volume and the segment tests), `heat` (`bone_heat`:
 the heat, the solve, the fallbacks and the top-k normalisation).
+
+The second method, bounded biharmonic weights (Jacobson et al. 2011), fills the closed surface
+with tetrahedra and solves a bounded QP per joint over them: `bbw` (`bounded_biharmonic`),
+`tets` (fTetWild meshing, point location and insertion); `energy` (`dirichlet_energy`) measures
+how smooth weights are over the surface (see `bbw` for how the two methods compare by it);
+`reweight` gives a whole character new weights by either method (`rig weights`).
 """
 
+from rig.weights.bbw import BBWResult, bounded_biharmonic, bounded_biharmonic_weights
 from rig.weights.bones import bone_segments
+from rig.weights.energy import dirichlet_energy
 from rig.weights.heat import BoneHeatResult, bone_heat, bone_heat_weights
 from rig.weights.surface import cotangent_laplacian
 from rig.weights.visibility import inside_volume
 
 __all__ = [
+    "BBWResult",
     "BoneHeatResult",
     "bone_heat",
     "bone_heat_weights",
     "bone_segments",
+    "bounded_biharmonic",
+    "bounded_biharmonic_weights",
     "cotangent_laplacian",
+    "dirichlet_energy",
     "inside_volume",
 ]

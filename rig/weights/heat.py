@@ -93,7 +93,9 @@ def _inverse_distance(d2: np.ndarray, allowed: np.ndarray | None = None) -> np.n
     return w / np.maximum(w.sum(axis=1, keepdims=True), 1e-300)
 
 
-def _top_k(per_joint: np.ndarray, k: int, min_weight: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def top_influences(
+    per_joint: np.ndarray, k: int, min_weight: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """(V, J) non-negative weights -> the k largest per row, normalised, in decreasing order,
     influences below `min_weight` (after a first normalisation) dropped unless it is the
     largest: (joints (V, k) uint16, weights (V, k) float32)."""
@@ -247,7 +249,7 @@ def bone_heat(
         t0 = time.perf_counter()
         per_bone = _solve(surface, sources, len(segments), result)
         per_joint = _per_joint(per_bone, owners, num_joints, sources.d2)
-        result.joints, result.weights = _top_k(per_joint, int(max_influences), min_weight)
+        result.joints, result.weights = top_influences(per_joint, int(max_influences), min_weight)
         if welded_of is not None:
             result.joints = result.joints[welded_of]
             result.weights = result.weights[welded_of]

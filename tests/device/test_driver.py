@@ -12,6 +12,8 @@ from device.errors import DeviceError, HandshakeError, PortNotFoundError, Protoc
 from device.events import Connected, Disconnected, Reconnected, TopologyChanged
 from device.framing import encode_frame
 from device.messages import (
+    PROTOCOL_MAJOR,
+    PROTOCOL_MINOR,
     MessageType,
     SampleMessage,
     SetRate,
@@ -177,7 +179,8 @@ def test_version_mismatch_is_refused_with_both_versions() -> None:
     with pytest.raises(ProtocolVersionError) as info:
         Driver(device.transport).start()
     text = str(info.value)
-    assert "2.1" in text and "1.0" in text and "update" in text
+    host = f"{PROTOCOL_MAJOR}.{PROTOCOL_MINOR}"  # 1.1 since BUTTON
+    assert "2.1" in text and host in text and "update" in text
 
 
 def test_silent_device_times_out() -> None:

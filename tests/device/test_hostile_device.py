@@ -31,6 +31,8 @@ from device.events import (
 )
 from device.link_stats import LOG_LINES_PER_S
 from device.messages import (
+    PROTOCOL_MAJOR,
+    PROTOCOL_MINOR,
     AckStatus,
     AxisInfo,
     MessageType,
@@ -240,7 +242,8 @@ def test_hello_of_another_major_version_mid_stream_is_refused() -> None:
         samples_after(driver, 10)
         device.announce(protocol=(2, 3))
         gone = next_event(driver, Disconnected)
-        assert "2.3" in gone.reason and "1.0" in gone.reason
+        host = f"{PROTOCOL_MAJOR}.{PROTOCOL_MINOR}"  # 1.1 since BUTTON
+        assert "2.3" in gone.reason and host in gone.reason
         error = wait_for(lambda: driver.error, what="the driver's error")
         assert isinstance(error, ProtocolVersionError)
         assert "update Tangible Rig" in str(error)

@@ -18,6 +18,7 @@ from device.messages import (
     Ack,
     Attached,
     AxisInfo,
+    Button,
     Detached,
     Hello,
     HelloRequest,
@@ -144,6 +145,7 @@ messages = st.one_of(
     st.builds(Pong, token=u32, device_time_us=u64),
     st.builds(Ack, command_type=host_types, token=u16, status=st.integers(0, 4)),
     st.builds(Log, level=st.integers(0, 3), text=text(200)),
+    st.builds(Button, button=u8, presses=u16, device_time_us=u64),
     st.builds(HelloRequest, token=u16, host_protocol_major=u8, host_protocol_minor=u8),
     st.builds(StartStream, token=u16, rate_hz=u16),
     st.builds(StopStream, token=u16),
@@ -171,7 +173,7 @@ def test_strategies_cover_every_type() -> None:
     covered = {
         Hello, TopologyBegin, ModuleInfo, TopologyEnd, SampleMessage, Attached, Detached, Pong,
         Ack, Log, HelloRequest, StartStream, StopStream, SetRate, RequestTopology, ZeroCalibrate,
-        Ping,
+        Ping, Button,
     }  # fmt: skip
     assert covered == set(MESSAGE_CLASSES.values())
 

@@ -20,6 +20,7 @@ TYPES = {
     "PONG": P.PONG,
     "ACK": P.ACK,
     "LOG": P.LOG,
+    "BUTTON": P.BUTTON,
     "HELLO_REQUEST": P.HELLO_REQUEST,
     "START_STREAM": P.START_STREAM,
     "STOP_STREAM": P.STOP_STREAM,
@@ -86,6 +87,8 @@ def encode(m):
         return P.ack_payload(m["command_type"], m["token"], m["status"]), None
     if t == "LOG":
         return P.log_payload(m["level"], m["text"]), None
+    if t == "BUTTON":
+        return P.button_payload(m["button"], m["presses"], m["device_time_us"]), None
     raise ValueError("not a device message: " + t)
 
 

@@ -51,3 +51,43 @@ def cylinder_character(
         base_color=np.array([0.7, 0.5, 0.4, 1.0], dtype=np.float32),
     )
     return Character("twist cylinder", skeleton, [mesh])
+
+
+def closed_tube_character(
+    length: float = 2.0, radius: float = 0.2, around: int = 24, along: int = 31
+) -> Character:
+    """A closed tube (capped cylinder, Y up, y in [0, length]) on a 3-joint chain at y = 0,
+    length/2, length, with a linear blend of the lower two bones along y: the smallest closed
+    character (the automatic weights tests give it new weights)."""
+    theta = np.linspace(0.0, 2.0 * np.pi, around, endpoint=False)
+    y, t = np.meshgrid(np.linspace(0.0, length, along), theta, indexing="ij")
+    side = np.stack([radius * np.cos(t), y, radius * np.sin(t)], -1).reshape(-1, 3)
+    positions = np.concatenate([side, [[0.0, 0.0, 0.0], [0.0, length, 0.0]]])
+    idx = np.arange(along * around).reshape(along, around)
+    a, b = idx[:-1].ravel(), idx[1:].ravel()
+    a1, b1 = np.roll(idx[:-1], -1, axis=1).ravel(), np.roll(idx[1:], -1, axis=1).ravel()
+    bottom, top = len(side), len(side) + 1
+    faces = np.concatenate(
+        [
+            np.stack([a, b1, a1], 1),
+            np.stack([a, b, b1], 1),
+            np.stack([np.full(around, bottom), idx[0], np.roll(idx[0], -1)], 1),
+            np.stack([np.full(around, top), np.roll(idx[-1], -1), idx[-1]], 1),
+        ]
+    )
+    from rig.formats.gltf import vertex_normals
+
+    upper = np.clip(positions[:, 1] / length, 0.0, 1.0)
+    joints = np.tile(np.array([0, 1], dtype=np.uint16), (len(positions), 1))
+    weights = np.stack([1.0 - upper, upper], -1).astype(np.float32)
+    pos = np.array([[0.0, 0.0, 0.0], [0.0, length / 2, 0.0], [0.0, length, 0.0]])
+    skeleton = Skeleton.from_world_positions(["base", "middle", "tip"], [-1, 0, 1], pos)
+    mesh = SkinnedMesh(
+        "tube",
+        positions.astype(np.float32),
+        vertex_normals(positions, faces),
+        faces.astype(np.uint32),
+        joints,
+        weights,
+    )
+    return Character("closed tube", skeleton, [mesh])

@@ -26,6 +26,7 @@ from device.messages import (  # noqa: E402
     Ack,
     Attached,
     AxisInfo,
+    Button,
     Detached,
     Hello,
     HelloRequest,
@@ -410,6 +411,10 @@ def vectors() -> list[tuple[str, Message]]:
         ("log_info", Log(level=1, text="bus scan: 17 modules")),
         ("log_warning_utf8", Log(level=2, text="magnet weak: module 0x0302 axis 1 — 12 %")),
         ("log_error_max_text", Log(level=3, text=("E" * 199) + "!")),
+        # BUTTON (protocol 1.1): the hub's capture button
+        ("button_capture", Button(button=0, presses=1, device_time_us=2_500_000)),
+        ("button_presses_wrap", Button(button=0, presses=0xFFFF, device_time_us=1_234_567_890_123)),
+        ("button_other_zero_time", Button(button=3, presses=0, device_time_us=0)),
         # --- host -> device
         ("hello_request", HelloRequest(token=1, host_protocol_major=1, host_protocol_minor=0)),
         (

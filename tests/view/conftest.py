@@ -36,6 +36,14 @@ def _empty_config(cfg: Path) -> Path:
     return cfg
 
 
+@pytest.fixture(autouse=True)
+def _cor_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Centers of rotation a test makes (skinning "cor") go to its own folder, not the
+    user's cache (rig.deform.cor.CACHE_ENV)."""
+    monkeypatch.setenv("RIG_COR_CACHE", str(tmp_path / "cor"))
+    return tmp_path / "cor"
+
+
 @pytest.fixture(scope="session")
 def cylinder() -> Character:
     return cylinder_character()

@@ -262,6 +262,8 @@ class HubHal:
         self.usb_kind = usb_kind
         self.links = [UartLink(make_uart(p), p["detect"]) for p in cfg.get("port_pins", [])]
         self.port_count = len(self.links)
+        # the capture button: to ground, the internal pull-up holds it high when open
+        self._button = machine.Pin(cfg.get("button_pin", 22), machine.Pin.IN, machine.Pin.PULL_UP)
         uid = machine.unique_id()
         self._serial = cfg.get("serial") or "".join("%02X" % b for b in uid)
         if usb_kind == P.TRANSPORT_HID:
@@ -294,6 +296,9 @@ class HubHal:
 
     def device_name(self):
         return "Tangible Rig hub"
+
+    def button_down(self):
+        return self._button.value() == 0
 
     def port_connected(self, port):
         return self.links[port].connected()

@@ -104,3 +104,8 @@ class HubHal:
     def service(self):
         """Called once per main-loop pass: board housekeeping (watchdog, sim control)."""
         raise NotImplementedError
+
+    def button_down(self):
+        """True while the hub's capture button reads closed (raw, bouncing: the hub
+        debounces it, PROTOCOL.md 6.1). Read once per main-loop pass."""
+        raise NotImplementedError

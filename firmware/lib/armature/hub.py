@@ -23,6 +23,8 @@ CATCH_UP_US = (
 )
 HID_QUEUE_LIMIT = 8192  # bytes of frame stream waiting for HID reports
 MAX_WAIT_US = 2000  # longest sleep per pass, so commands are answered promptly at low rates
+BUTTON_DEBOUNCE_US = 20000  # a button level must hold this long to count (PROTOCOL.md 6.1)
+CAPTURE_BUTTON = 0
 
 _READ = bus.request(bus.OP_READ)
 _IDENTIFY = bus.OP_IDENTIFY
@@ -93,6 +95,13 @@ class Hub:
         self._report = bytearray(P.HID_REPORT)
         self._last_report_us = -1000000
         self.hid_dropped = 0
+        # the capture button: debounced level, raw level and when it last changed, the time
+        # of the first closed reading of the press under way (None: none), presses since boot
+        self._button_down = False
+        self._button_raw = False
+        self._button_changed = 0
+        self._button_edge = None
+        self.button_presses = 0
         self._apply_topology(self.nodes)
 
     # --- clock ---------------------------------------------------------------------------
@@ -408,6 +417,27 @@ class Hub:
 
     # --- commands ----------------------------------------------------------------------
 
+    def _poll_button(self, now):
+        """Debounce the capture button; send BUTTON on a press (PROTOCOL.md 6.1)."""
+        raw = self.hal.button_down()
+        if raw != self._button_raw:
+            self._button_raw = raw
+            self._button_changed = now
+            if raw and self._button_edge is None and not self._button_down:
+                self._button_edge = now
+            return
+        if now - self._button_changed < BUTTON_DEBOUNCE_US:
+            return
+        if raw != self._button_down:
+            self._button_down = raw
+            if raw:
+                self.button_presses = (self.button_presses + 1) & 0xFFFF
+                edge = self._button_edge if self._button_edge is not None else now
+                self.send(P.button_payload(CAPTURE_BUTTON, self.button_presses, edge))
+            self._button_edge = None
+        elif not raw:
+            self._button_edge = None  # a glitch shorter than the debounce: no press
+
     def poll_commands(self):
         if self.usb_kind == P.TRANSPORT_HID:
             while True:
@@ -521,6 +551,7 @@ class Hub:
                 self.next_due += self.period_us
             if self.channel_count:
                 self._produce(now, flags)
+        self._poll_button(now)
         self.poll_commands()
         if self._hidq:
             self._pump_hid()

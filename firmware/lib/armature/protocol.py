@@ -13,7 +13,7 @@ from binascii import crc32
 import micropython
 
 PROTOCOL_MAJOR = 1
-PROTOCOL_MINOR = 0
+PROTOCOL_MINOR = 1  # 1.1 added BUTTON
 
 # Hard limits (PROTOCOL.md section 8).
 MAX_PAYLOAD = 512
@@ -37,6 +37,7 @@ DETACHED = 0x12
 PONG = 0x20
 ACK = 0x21
 LOG = 0x22
+BUTTON = 0x23
 HELLO_REQUEST = 0x80
 START_STREAM = 0x81
 STOP_STREAM = 0x82
@@ -405,6 +406,12 @@ def log_payload(level, text):
     """LOG; text longer than 200 bytes is cut (the firmware's own texts are ASCII)."""
     b = text.encode("utf-8") if isinstance(text, str) else bytes(text)
     return bytes([LOG, level]) + _str(b[:MAX_LOG_TEXT], MAX_LOG_TEXT)
+
+
+def button_payload(button, presses, device_time_us):
+    """BUTTON (1.1): a debounced press of hub button `button` (0: capture), the press count
+    since boot (wraps at 2^16) and the device time of the press's first edge."""
+    return struct.pack("<BBHQ", BUTTON, button, presses & 0xFFFF, device_time_us)
 
 
 def sample_size(channel_count):

@@ -3,9 +3,9 @@ it runs inside Blender, and the tests run it in CPython).
 
 The rule is rig.formats.retarget.match_joints' (tests/blender checks they agree): names are
 compared case-insensitively after dropping a namespace prefix ("mixamorig:", "Armature|");
-the alias table (ours, CMU, Mixamo, Unreal-style names; written into the zip as aliases.json
-from rig.formats.retarget.ALIASES) is tried first, each joint used at most once, then any
-other bone with the very same name as a joint.
+the alias table (ours, CMU, Mixamo, Unity/VRM humanoid, Unreal-style, Blender `.L/.R`
+names; written into the zip as aliases.json from rig.formats.retarget.ALIASES) is tried
+first, each joint used at most once, then any other bone with the very same name as a joint.
 """
 
 from __future__ import annotations

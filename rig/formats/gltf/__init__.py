@@ -14,10 +14,12 @@ The modules, in the order a load runs them:
     accessors   typed, strided, normalized and sparse reads out of buffer views
     nodes       the node hierarchy and transforms in arrays; which nodes become joints
     materials   base colour, textures (decoded once, size-checked), KHR_texture_transform
-    meshes      primitives as SkinnedMeshes: triangles, attributes, influences, COLOR_0
+    meshes      primitives as SkinnedMeshes: triangles, attributes, influences, COLOR_0,
+                morph targets
     animations  channels of the joints, key times checked, root channels re-expressed
     load        load_gltf / load_gltf_bytes: the Character from all of the above
     write       save_gltf (pygltflib)
+    morph_write the morph targets and weights channels save_gltf writes
 """
 
 from rig.formats.gltf.container import parse_document, read_document

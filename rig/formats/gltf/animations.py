@@ -1,6 +1,8 @@
 """glTF animations as `rig.animation.Animation`s: each channel that moves a joint's
 translation, rotation or scale, its key times checked increasing (repeats dropped) and its
-values re-expressed for a skeleton root that carries its non-joint ancestors' transform.
+values re-expressed for a skeleton root that carries its non-joint ancestors' transform;
+each `weights` channel of a mesh node with morph targets as a `MorphChannel` of its targets'
+names (the first channel wins when two nodes instancing one mesh both animate it).
 Samplers and key times shared among channels (exporters do) are read once.
 """
 
@@ -8,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rig.animation import Animation, Channel
+from rig.animation import Animation, Channel, MorphChannel
 from rig.formats.gltf.accessors import read_accessor
 from rig.formats.gltf.document import GltfDocument, shown
 from rig.skeleton import Skeleton
@@ -71,13 +73,25 @@ def _key_times(doc: GltfDocument, inp: int, what: str, cache: dict):
 
 
 def _sampler_keys(
-    doc: GltfDocument, inp: int, out: int, path: str, interp: str, what: str, cache: dict
+    doc: GltfDocument,
+    inp: int,
+    out: int,
+    path: str,
+    interp: str,
+    what: str,
+    cache: dict,
+    width: int = 0,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """(times (N,), values (N, k) or (N, 3, k)) float64 of a sampler, checked, with repeated
-    key times dropped; None for a sampler without keys."""
+    key times dropped; None for a sampler without keys. `width`: M, the morph targets of a
+    weights sampler."""
     times, keep, n = _key_times(doc, inp, what, cache)
     values = read_accessor(doc, out, what + " output").astype(np.float64)
-    k = 4 if path == "rotation" else 3
+    if path == "weights":  # SCALAR, M weights per key (x 3 for CUBICSPLINE), M = `width`
+        if values.ndim != 1 or len(values) % width:
+            raise doc.fail(f"{what}: weights output must be SCALAR, {width} per key")
+        values = values.reshape(-1, width)
+    k = width if path == "weights" else 4 if path == "rotation" else 3
     values = values.reshape(len(values), -1)
     if values.shape[1] != k:
         raise doc.fail(f"{what}: {path} output must have {k} components")
@@ -92,6 +106,23 @@ def _sampler_keys(
     return times, values if keep is None else values[keep]
 
 
+def _sampler(doc: GltfDocument, ch: dict, samplers: list[dict], where: str, cw: str, what: str):
+    """(interpolation, input accessor, output accessor) of channel `ch`'s sampler, checked."""
+    sampler_index = doc.integer(ch, "sampler", cw)
+    if sampler_index is None or not 0 <= sampler_index < len(samplers):
+        raise doc.fail(f"{what}: sampler {shown(ch.get('sampler'))} does not exist")
+    sampler = samplers[sampler_index]
+    sw = f"{where}.samplers[{sampler_index}]"
+    interp = doc.string(sampler, "interpolation", sw, "LINEAR")
+    if interp not in ("STEP", "LINEAR", "CUBICSPLINE"):
+        raise doc.fail(f"{what}: unknown interpolation {interp!r}")
+    inp = doc.ref(sampler, "input", sw, "accessors")
+    out = doc.ref(sampler, "output", sw, "accessors")
+    if inp is None or out is None:
+        raise doc.fail(f"{sw} needs input and output")
+    return interp, inp, out
+
+
 def read_animation(
     doc: GltfDocument,
     ai: int,
@@ -99,9 +130,14 @@ def read_animation(
     node_to_joint: np.ndarray,
     skeleton: Skeleton,
     baked: dict[int, np.ndarray] | None = None,
+    node_morphs: dict[int, tuple[str, ...]] | None = None,
 ) -> Animation:
+    """Animation `ai`: its joint channels, and its weights channels on the mesh nodes of
+    `node_morphs` (node -> its mesh's morph target names)."""
     channels: list[Channel] = []
+    morph_channels: list[MorphChannel] = []
     seen: set[tuple[int, str]] = set()
+    driven: set[str] = set()
     cache: dict = {}
     where = f"animations[{ai}]"
     samplers = doc.objects(anim, "samplers", where)
@@ -113,23 +149,28 @@ def read_animation(
             continue
         node = doc.ref(target, "node", f"{cw}.target", "nodes")
         path = doc.string(target, "path", f"{cw}.target")
+        if node is not None and path == "weights" and node_morphs and node in node_morphs:
+            names = node_morphs[node]
+            if driven.intersection(names):
+                continue  # another node instancing the same mesh: its first channel drives it
+            interp, inp, out = _sampler(doc, ch, samplers, where, cw, what)
+            morph_key = (inp, out, path, interp, len(names))
+            if morph_key not in cache:
+                cache[morph_key] = _sampler_keys(
+                    doc, inp, out, path, interp, what, cache, len(names)
+                )
+            keyed_weights = cache[morph_key]
+            if keyed_weights is not None:
+                driven.update(names)
+                weight_times, weight_values = keyed_weights
+                morph_channels.append(MorphChannel(names, weight_times, weight_values, interp))
+            continue
         if node is None or path not in ("translation", "rotation", "scale"):
-            continue  # morph weights and pointer targets are not skeleton motion
+            continue  # weights of meshes without targets, pointer targets: not ours to play
         joint = int(node_to_joint[node])
         if joint < 0 or (joint, path) in seen:
             continue
-        sampler_index = doc.integer(ch, "sampler", cw)
-        if sampler_index is None or not 0 <= sampler_index < len(samplers):
-            raise doc.fail(f"{what}: sampler {shown(ch.get('sampler'))} does not exist")
-        sampler = samplers[sampler_index]
-        sw = f"{where}.samplers[{sampler_index}]"
-        interp = doc.string(sampler, "interpolation", sw, "LINEAR")
-        if interp not in ("STEP", "LINEAR", "CUBICSPLINE"):
-            raise doc.fail(f"{what}: unknown interpolation {interp!r}")
-        inp = doc.ref(sampler, "input", sw, "accessors")
-        out = doc.ref(sampler, "output", sw, "accessors")
-        if inp is None or out is None:
-            raise doc.fail(f"{sw} needs input and output")
+        interp, inp, out = _sampler(doc, ch, samplers, where, cw, what)
         key = (inp, out, path, interp)
         if key not in cache:  # exporters share samplers and key times among many channels
             cache[key] = _sampler_keys(doc, inp, out, path, interp, what, cache)
@@ -142,4 +183,4 @@ def read_animation(
             values = _bake_parent(path, values, baked[joint], interp == "CUBICSPLINE")
         channels.append(Channel(skeleton.names[joint], path, times, values, interp))
     name = doc.string(anim, "name", where) or f"animation{ai}"
-    return Animation(name, tuple(channels))
+    return Animation(name, tuple(channels), morph_channels=tuple(morph_channels))

@@ -26,7 +26,7 @@ from rig.formats.gltf.animations import animated_nodes, read_animation
 from rig.formats.gltf.container import parse_document, read_document
 from rig.formats.gltf.document import GltfDocument
 from rig.formats.gltf.materials import base_color_images, prefetch_images
-from rig.formats.gltf.meshes import read_primitive
+from rig.formats.gltf.meshes import morph_default_weights, morph_target_names, read_primitive
 from rig.formats.gltf.nodes import NodeTable, preorder, read_nodes, skeleton_nodes, unique_names
 from rig.skeleton import Skeleton
 from rig.transforms import matrix_to_trs
@@ -132,14 +132,32 @@ def _read_character(
         for n in joints.nodes.tolist()
         if parents[n] >= 0 and position[parents[n]] < 0
     }
+    node_morphs = _node_morph_names(doc, nodes)
     animations = [
-        read_animation(doc, ai, anim, node_to_joint, skeleton, baked)
+        read_animation(doc, ai, anim, node_to_joint, skeleton, baked, node_morphs)
         for ai, anim in enumerate(doc.table("animations"))
     ]
     meshes = _meshes(
         doc, nodes, skeleton, joint_node, node_to_joint, skin_joint_lists, bake, image_cache
     )
-    return Character(name, skeleton, meshes, [a for a in animations if a.channels], source)
+    kept = [a for a in animations if a.channels or a.morph_channels]
+    return Character(name, skeleton, meshes, kept, source)
+
+
+def _mesh_name(doc: GltfDocument, mi: int) -> str:
+    return doc.string(doc.table("meshes")[mi], "name", f"meshes[{mi}]") or f"mesh{mi}"
+
+
+def _node_morph_names(doc: GltfDocument, nodes: NodeTable) -> dict[int, tuple[str, ...]]:
+    """The morph target names (M,) of each mesh node whose mesh has morph targets."""
+    out = {}
+    mesh_table = doc.table("meshes")
+    for ni, mi in enumerate(nodes.mesh):
+        if mi >= 0:
+            names = morph_target_names(doc, mi, mesh_table[mi], _mesh_name(doc, mi))
+            if names:
+                out[ni] = names
+    return out
 
 
 def _joint_nodes(
@@ -313,9 +331,13 @@ def _meshes(
                 )
             xform = joint_bind_world[rigid] @ np.linalg.inv(rest) @ world[ni]
         prims = doc.objects(mesh, "primitives", f"meshes[{mi}]")
-        mesh_name = doc.string(mesh, "name", f"meshes[{mi}]") or f"mesh{mi}"
+        mesh_name = _mesh_name(doc, mi)
+        names = morph_target_names(doc, mi, mesh, mesh_name)
+        defaults = morph_default_weights(doc, mi, mesh, doc.table("nodes")[ni], ni, len(names))
         for pi, prim in enumerate(prims):
-            part = read_primitive(doc, mi, pi, prim, skin_joints, xform, rigid, cache)
+            part = read_primitive(
+                doc, mi, pi, prim, skin_joints, xform, rigid, cache, names, defaults
+            )
             if part is None:
                 continue
             part.name = mesh_name if len(prims) == 1 else f"{mesh_name}.{pi}"

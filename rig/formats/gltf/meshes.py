@@ -2,6 +2,9 @@
 attributes checked for their type and count, joint influences mapped onto the skeleton and
 normalized, `COLOR_0` as vertex colours, and the base colour texture's KHR_texture_transform
 baked into the UVs (each `SkinnedMesh` has its own UVs and one texture, so that is exact).
+Morph targets (POSITION, NORMAL and TANGENT deltas, sparse or not) come with the mesh's names
+(`extras.targetNames`) and default weights; their deltas go through the same node transform
+as the base attributes, scaled so that base + sum w * delta is exact after it.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from rig.formats.gltf.document import GltfDocument
 from rig.formats.gltf.materials import read_material
 
 MAX_MESH_JOINT = 65535  # SkinnedMesh.joints is uint16
+MAX_MORPH_VALUES = 1 << 24  # morph targets x vertices of one primitive (~400 MB per attribute)
 
 
 def vertex_normals(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -172,6 +176,114 @@ def _vertex_colors(
     return colors
 
 
+def morph_target_names(doc: GltfDocument, mi: int, mesh: dict, mesh_name: str) -> tuple[str, ...]:
+    """The morph target names of mesh `mi`: its `extras.targetNames` when that is one unique
+    string per target of its first primitive, else the names of those targets' POSITION
+    accessors when each has its own (some exporters name them so; Blender's importer reads
+    them too), else "<mesh name>.target<m>"."""
+    prims = doc.objects(mesh, "primitives", f"meshes[{mi}]")
+    targets = doc.objects(prims[0], "targets", f"meshes[{mi}].primitives[0]") if prims else []
+    count = len(targets)
+    extras = mesh.get("extras")
+    names = extras.get("targetNames") if type(extras) is dict else None
+    if type(names) is list and _unique_names(names, count):
+        return tuple(str(n) for n in names)
+    accessors = doc.table("accessors")
+    position = [t.get("POSITION") for t in targets]
+    named = [
+        accessors[i].get("name") if type(i) is int and 0 <= i < len(accessors) else None
+        for i in position
+    ]
+    if _unique_names(named, count):
+        return tuple(str(n) for n in named)
+    return tuple(f"{mesh_name}.target{m}" for m in range(count))
+
+
+def _unique_names(names: object, count: int) -> bool:
+    """True when `names` is a list of `count` distinct non-empty strings."""
+    return (
+        type(names) is list
+        and len(names) == count
+        and all(type(n) is str and n for n in names)
+        and len(set(names)) == count
+    )
+
+
+def morph_default_weights(
+    doc: GltfDocument, mi: int, mesh: dict, node: dict, ni: int, count: int
+) -> np.ndarray:
+    """(M,) float32 default morph weights of mesh `mi` placed by node `ni`: the node's
+    `weights`, else the mesh's, else zeros (glTF: the node's override the mesh's)."""
+    for owner, where in ((node, f"nodes[{ni}]"), (mesh, f"meshes[{mi}]")):
+        if owner.get("weights") is not None:
+            values = doc.nums(owner, "weights", where, count)
+            return np.asarray(values, dtype=np.float32).reshape(count)
+    return np.zeros(count, np.float32)
+
+
+def _morph_targets(
+    doc: GltfDocument,
+    prim: dict,
+    count: int,
+    what: str,
+    where: str,
+    linear: np.ndarray,
+    base_normals: np.ndarray | None,
+    base_tangents: np.ndarray | None,
+    names: tuple[str, ...],
+) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+    """(position deltas, normal deltas, tangent deltas), each (M, V, 3) float64 or None, of
+    the primitive's `targets` in model space: positions through `linear` (3, 3); normals
+    through its inverse transpose and tangents through it, divided by the length the
+    untransformed unit base normal / tangent (V, 3) takes there, so that normalize(base +
+    sum w delta) after the transform is the transform of the file's morphed direction."""
+    targets = doc.objects(prim, "targets", where)
+    if not targets:
+        return None, None, None
+    if len(targets) != len(names):
+        raise doc.fail(
+            f"{what} has {len(targets)} morph targets but the mesh's first primitive has "
+            f"{len(names)}; every primitive of a mesh needs the same number"
+        )
+    m = len(targets)
+    if m * count > MAX_MORPH_VALUES:  # targets may share one accessor: bound what is allocated
+        raise doc.fail(
+            f"{what}: {m} morph targets x {count} vertices is more than {MAX_MORPH_VALUES} "
+            "target vertices; drop unused targets or split the mesh"
+        )
+    positions = np.zeros((m, count, 3))
+    normals = np.zeros((m, count, 3)) if base_normals is not None else None
+    tangents = np.zeros((m, count, 3)) if base_tangents is not None else None
+    normal_map = np.linalg.inv(linear)  # row vectors: n @ inv(A) is A^-T n
+    normal_scale = _lengths(base_normals @ normal_map) if base_normals is not None else None
+    tangent_scale = _lengths(base_tangents @ linear.T) if base_tangents is not None else None
+    any_normal = any_tangent = False
+    for t, target in enumerate(targets):
+        tw = f"{where}.targets[{t}]"
+        tt = f"{what} morph target {t} ({names[t]})"
+        for key, array in (("POSITION", positions), ("NORMAL", normals), ("TANGENT", tangents)):
+            got = _attribute(doc, target, key, count, tt, tw, ("VEC3",))
+            if got is None:
+                continue
+            if array is None:  # a NORMAL / TANGENT delta of a primitive without that attribute
+                continue  # the spec has nothing to add it to; glTF viewers drop it too
+            array[t] = got[0]
+            any_normal |= key == "NORMAL"
+            any_tangent |= key == "TANGENT"
+    positions = positions @ linear.T
+    if normals is not None and normal_scale is not None:
+        normals = (normals @ normal_map) / normal_scale[None, :, None]
+    if tangents is not None and tangent_scale is not None:
+        tangents = (tangents @ linear.T) / tangent_scale[None, :, None]
+    return positions, normals if any_normal else None, tangents if any_tangent else None
+
+
+def _lengths(v: np.ndarray) -> np.ndarray:
+    """(V,) lengths of the rows of `v` (V, 3), 1 where a row is degenerate."""
+    n = np.linalg.norm(v, axis=1)
+    return np.where(n > 1e-20, n, 1.0)
+
+
 def read_primitive(
     doc: GltfDocument,
     mi: int,
@@ -181,10 +293,14 @@ def read_primitive(
     xform: np.ndarray,
     rigid: int,
     cache: dict,
+    morph_names: tuple[str, ...] = (),
+    morph_defaults: np.ndarray | None = None,
 ) -> SkinnedMesh | None:
     """Primitive `pi` of mesh `mi` as a SkinnedMesh (None for points and lines): skinned by
     the skeleton joints `skin_joints` (J_skin,), or bound rigidly to joint `rigid` when that is
-    None; its vertices taken into bind-pose model space by `xform` (4, 4)."""
+    None; its vertices taken into bind-pose model space by `xform` (4, 4). Its morph targets
+    get the mesh's target names `morph_names` (M,) and default weights `morph_defaults`
+    (M,) (`morph_target_names`, `morph_default_weights`)."""
     what = f"mesh {mi} primitive {pi}"
     where = f"meshes[{mi}].primitives[{pi}]"
     top = rigid if skin_joints is None else int(skin_joints.max(initial=0))
@@ -204,6 +320,13 @@ def read_primitive(
         return None
     normal = _attribute(doc, attrs, "NORMAL", count, what, where, ("VEC3",))
     nrm = None if normal is None else normal[0].astype(np.float64)
+    tangent = _attribute(doc, attrs, "TANGENT", count, what, where, ("VEC4",))
+    tan = None if tangent is None else tangent[0].astype(np.float64)
+    morph_deltas = _morph_targets(
+        doc, prim, count, what, where, xform[:3, :3],
+        None if nrm is None else _unit_rows(nrm), None if tan is None else _unit_rows(tan[:, :3]),
+        morph_names,
+    )  # fmt: skip
     if skin_joints is not None:
         joints, weights = _influences(doc, attrs, count, skin_joints, what, where)
     else:
@@ -228,6 +351,14 @@ def read_primitive(
             uv = uv @ m[:2, :2].T + m[:2, 2]
         uvs = _float32(doc, uv, f"{what} {uv_set} after KHR_texture_transform")
     colors = _vertex_colors(doc, attrs, count, what, where)
+    tangents = None
+    if tan is not None:
+        moved = _unit_rows(tan[:, :3]) @ xform[:3, :3].T
+        handed = np.where(tan[:, 3:] < 0, -1.0, 1.0) * np.sign(np.linalg.det(xform[:3, :3]))
+        tangents = np.concatenate([_unit_rows(moved), handed], axis=1).astype(np.float32)
+    morph_positions, morph_normals, morph_tangents = morph_deltas
+    if morph_positions is not None:
+        morph_positions = _float32(doc, morph_positions, f"{what} morph POSITION in model space")
     return SkinnedMesh(
         name=f"mesh{mi}",
         positions=_float32(doc, pos, f"{what} POSITION in model space"),
@@ -239,7 +370,22 @@ def read_primitive(
         base_color=material.color,
         base_color_texture=material.texture,
         colors=colors,
+        tangents=tangents,
+        morph_positions=morph_positions,
+        morph_normals=None if morph_normals is None else morph_normals.astype(np.float32),
+        morph_tangents=None if morph_tangents is None else morph_tangents.astype(np.float32),
+        morph_names=morph_names if morph_positions is not None else (),
+        morph_default_weights=(
+            morph_defaults
+            if morph_positions is not None and morph_defaults is not None
+            else np.zeros(0, np.float32)
+        ),
     )
+
+
+def _unit_rows(v: np.ndarray) -> np.ndarray:
+    """The rows of `v` (V, 3) scaled to unit length (degenerate rows left as they are)."""
+    return v / _lengths(v)[:, None]
 
 
 def _float32(doc: GltfDocument, values: np.ndarray, what: str) -> np.ndarray:

@@ -2,6 +2,13 @@
 for the Khronos validator: joint influences merged, sorted and renormalised in float32, unit
 quaternions and normals in float32, no empty arrays or nulls in the JSON.
 
+Morph targets: the meshes are the primitives of one glTF mesh, and glTF gives every primitive
+of a mesh the same targets, so each primitive gets one target per name of
+`Character.morph_names()` (zeros, an accessor without a bufferView, for names it lacks), the
+mesh its default weights and `extras.targetNames`; an animation's `MorphChannel`s become the
+mesh node's one `weights` channel (as they are when they cover every target with one key
+array; resampled at the union of their key times otherwise, exact for LINEAR and STEP keys).
+
 pygltflib is imported when saving only (loading reads the JSON itself, see `.document`).
 """
 
@@ -11,17 +18,18 @@ import io
 import json
 import struct
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from rig.animation import Animation, hemisphere_signs
+from rig.animation import Animation, MorphChannel, hemisphere_signs
 from rig.character import Character, SkinnedMesh
 from rig.errors import FormatError
 from rig.formats.gltf.accessors import COMPONENT_DTYPES
 from rig.formats.gltf.container import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC
+from rig.formats.gltf.morph_write import add_weights_channel, morph_keys, write_targets
 from rig.skeleton import Skeleton
 from rig.transforms import quat_normalize
 
@@ -76,6 +84,24 @@ class _BinWriter:
             acc.min = [float(v) if component == 5126 else int(v) for v in flat.min(axis=0)]
             acc.max = [float(v) if component == 5126 else int(v) for v in flat.max(axis=0)]
         self.gltf.accessors.append(acc)
+        return len(self.gltf.accessors) - 1
+
+    def zeros(self, count: int, kind: str) -> int:
+        """A float accessor of `count` zero elements without a bufferView (glTF reads it as
+        zeros), with min and max (POSITION targets need them)."""
+        import pygltflib
+
+        width = {"SCALAR": 1, "VEC3": 3, "VEC4": 4}[kind]
+        self.gltf.accessors.append(
+            pygltflib.Accessor(
+                byteOffset=None,  # pygltflib's default 0 needs a bufferView
+                componentType=5126,
+                count=count,
+                type=kind,
+                min=[0.0] * width,
+                max=[0.0] * width,
+            )
+        )
         return len(self.gltf.accessors) - 1
 
 
@@ -147,20 +173,30 @@ def save_gltf(
     )
     w = _BinWriter(g)
     roots = _write_skeleton(g, w, character)
+    morph_names = character.morph_names()
     primitives = [
-        _write_primitive(g, w, mi, mesh, embed_texture) for mi, mesh in enumerate(character.meshes)
+        _write_primitive(g, w, mi, mesh, embed_texture, morph_names)
+        for mi, mesh in enumerate(character.meshes)
     ]
+    mesh_node = -1
     if primitives:
         mesh_name = character.meshes[0].name if len(character.meshes) == 1 else character.name
-        g.meshes.append(pygltflib.Mesh(name=mesh_name, primitives=primitives))
+        mesh = pygltflib.Mesh(name=mesh_name, primitives=primitives)
+        if morph_names:
+            from rig.morphs import character_morph_defaults
+
+            mesh.weights = [float(x) for x in character_morph_defaults(character)]
+            mesh.extras = {"targetNames": list(morph_names)}
+        g.meshes.append(mesh)
         g.nodes.append(pygltflib.Node(name=character.name, mesh=0, skin=0))
-        roots = roots + [len(g.nodes) - 1]
+        mesh_node = len(g.nodes) - 1
+        roots = roots + [mesh_node]
     g.scenes.append(pygltflib.Scene(nodes=roots))
     for anim in anims:
         if isinstance(anim, SampledClip):
-            _write_sampled_clip(g, w, path, character, anim)
+            _write_sampled_clip(g, w, path, character, anim, mesh_node)
         else:
-            _write_animation(g, w, path, character, anim)
+            _write_animation(g, w, path, character, anim, mesh_node)
     path.parent.mkdir(parents=True, exist_ok=True)
     _write_glb(path, g, w)
     return path
@@ -200,8 +236,16 @@ def _write_skeleton(g: Any, w: _BinWriter, character: Character) -> list[int]:
     return roots
 
 
-def _write_primitive(g: Any, w: _BinWriter, mi: int, mesh: SkinnedMesh, embed_texture: bool) -> Any:
-    """Mesh `mi` as a primitive with its own material (and its texture, embedded as PNG)."""
+def _write_primitive(
+    g: Any,
+    w: _BinWriter,
+    mi: int,
+    mesh: SkinnedMesh,
+    embed_texture: bool,
+    morph_names: tuple[str, ...] = (),
+) -> Any:
+    """Mesh `mi` as a primitive with its own material (and its texture, embedded as PNG) and
+    one morph target per name of `morph_names` (see `morph_write.write_targets`)."""
     import pygltflib
 
     pos = np.asarray(mesh.positions, dtype=np.float32)
@@ -213,6 +257,13 @@ def _write_primitive(g: Any, w: _BinWriter, mi: int, mesh: SkinnedMesh, embed_te
     if mesh.colors is not None:
         colors = np.clip(np.asarray(mesh.colors, np.float32), 0.0, 1.0)
         attrs.COLOR_0 = w.accessor(colors, "VEC4", 5126, 34962)
+    if mesh.tangents is not None:
+        tangents = np.asarray(mesh.tangents, np.float64)
+        unit = np.concatenate(
+            [_unit_f32(tangents[:, :3], [1.0, 0.0, 0.0]),
+             np.where(tangents[:, 3:] < 0, -1.0, 1.0).astype(np.float32)], axis=1,
+        )  # fmt: skip
+        attrs.TANGENT = w.accessor(unit, "VEC4", 5126, 34962)
     sets = 1 if mesh.joints.shape[1] <= 4 else 2
     jj, ww = _export_influences(mesh.joints, mesh.weights, sets)
     attrs.JOINTS_0 = w.accessor(jj[:, :4], "VEC4", 5123, 34962)
@@ -239,14 +290,18 @@ def _write_primitive(g: Any, w: _BinWriter, mi: int, mesh: SkinnedMesh, embed_te
         g.textures.append(pygltflib.Texture(source=len(g.images) - 1, sampler=0))
         pbr.baseColorTexture = pygltflib.TextureInfo(index=len(g.textures) - 1)
     g.materials.append(pygltflib.Material(name=mesh.name, pbrMetallicRoughness=pbr))
-    return pygltflib.Primitive(attributes=attrs, indices=indices, material=mi, mode=4)
+    primitive = pygltflib.Primitive(attributes=attrs, indices=indices, material=mi, mode=4)
+    if morph_names:
+        primitive.targets = write_targets(w, mesh, morph_names, mesh.tangents is not None)
+    return primitive
 
 
 def _write_animation(
-    g: Any, w: _BinWriter, path: Path, character: Character, anim: Animation
+    g: Any, w: _BinWriter, path: Path, character: Character, anim: Animation, mesh_node: int = -1
 ) -> None:
-    """Clip `anim` (its channels on joints the skeleton has) as a glTF animation; FormatError
-    when its key times collapse in float32."""
+    """Clip `anim` (its channels on joints the skeleton has, its morph weights channels on
+    targets the meshes have, onto `mesh_node`) as a glTF animation; FormatError when its key
+    times collapse in float32."""
     import pygltflib
 
     sk = character.skeleton
@@ -265,6 +320,11 @@ def _write_animation(
         k = values.shape[-1]
         out = np.asarray(values, np.float32).reshape(-1, k)
         _add_channel(w, samplers, channels, times, out, int(j), ch.path, ch.interpolation)
+    weights = morph_keys(character, anim) if mesh_node >= 0 else None
+    if weights is not None:
+        times, values, interpolation = weights
+        times = _key_times(path, anim.name, "morph weights channel", times)
+        add_weights_channel(w, samplers, channels, times, values, mesh_node, interpolation)
     if channels:
         g.animations.append(
             pygltflib.Animation(name=anim.name, samplers=samplers, channels=channels)
@@ -317,12 +377,16 @@ class SampledClip:
                   joint's one in the frame before
     translations  ((joint index, (T, 3) float32 metres), ...) the joints whose translation
                   moves
+    morph_targets (N,) the morph targets `morph_weights` drives (empty: none)
+    morph_weights (T, N) float32 their weights, frame by frame (LINEAR keys)
     """
 
     name: str
     fps: float
     rotations: np.ndarray
     translations: tuple[tuple[int, np.ndarray], ...]
+    morph_targets: tuple[str, ...] = ()
+    morph_weights: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
 
 
 class SampledClipBuilder:
@@ -332,10 +396,18 @@ class SampledClipBuilder:
     skeleton    the character's (its joint names are the channels' nodes)
     translated  the joints whose translations each block gives (every other joint keeps one
                 translation throughout, as in an export where the root alone moves)
+    morph_targets  (N,) morph target names whose weights (n, N) each block gives (empty:
+                none); written as the mesh's weights channel
     """
 
     def __init__(
-        self, name: str, fps: float, skeleton: Skeleton, frames: int, translated: Sequence[int]
+        self,
+        name: str,
+        fps: float,
+        skeleton: Skeleton,
+        frames: int,
+        translated: Sequence[int],
+        morph_targets: Sequence[str] = (),
     ) -> None:
         if frames < 1:
             raise FormatError(f"animation {name!r}: no frames")
@@ -346,12 +418,20 @@ class SampledClipBuilder:
         self.translated = [int(j) for j in translated]
         self._rotations = np.empty((skeleton.num_joints, frames, 4), np.float32)
         self._translations = np.empty((frames, len(self.translated), 3))
+        self.morph_targets = tuple(morph_targets)
+        self._morph_weights = np.zeros((frames, len(self.morph_targets)), np.float32)
         self._done = 0
         self._before: tuple[np.ndarray, np.ndarray] | None = None  # hemisphere carry
 
-    def add(self, rotations: np.ndarray, translations: np.ndarray) -> None:
-        """The next n frames: local rotations (n, J, 4) and the translations (n, K, 3) metres
-        of the K `translated` joints."""
+    def add(
+        self,
+        rotations: np.ndarray,
+        translations: np.ndarray,
+        morph_weights: np.ndarray | None = None,
+    ) -> None:
+        """The next n frames: local rotations (n, J, 4), the translations (n, K, 3) metres
+        of the K `translated` joints and the weights (n, N) of the N `morph_targets` (None
+        when there are none)."""
         n = len(rotations)
         a = self._done
         if a + n > self.frames:
@@ -364,6 +444,14 @@ class SampledClipBuilder:
         keys = _unit_f32(unit * signs[..., None], [0.0, 0.0, 0.0, 1.0])
         self._rotations[:, a : a + n] = keys.transpose(1, 0, 2)
         self._translations[a : a + n] = translations
+        if self.morph_targets:
+            weights = np.asarray(morph_weights, np.float64)
+            if weights.shape != (n, len(self.morph_targets)) or not np.all(np.isfinite(weights)):
+                raise FormatError(
+                    f"animation {self.name!r}: frames {a}..{a + n} need finite morph weights "
+                    f"({n}, {len(self.morph_targets)}), got {weights.shape}"
+                )
+            self._morph_weights[a : a + n] = weights
         self._done = a + n
 
     def clip(self) -> SampledClip:
@@ -378,16 +466,17 @@ class SampledClipBuilder:
             if moving[k]
         )
         return SampledClip(
-            name=self.name, fps=self.fps, rotations=self._rotations, translations=translations
-        )
+            name=self.name, fps=self.fps, rotations=self._rotations, translations=translations,
+            morph_targets=self.morph_targets, morph_weights=self._morph_weights,
+        )  # fmt: skip
 
 
 def _write_sampled_clip(
-    g: Any, w: _BinWriter, path: Path, character: Character, clip: SampledClip
+    g: Any, w: _BinWriter, path: Path, character: Character, clip: SampledClip, mesh_node: int = -1
 ) -> None:
     """`clip` as a glTF animation, channel for channel as `_write_animation` writes
     `Animation.from_frames` of the same frames: every joint's rotation, then the moving
-    translations."""
+    translations, then (onto `mesh_node`) the morph weights it carries, LINEAR at its frames."""
     import pygltflib
 
     sk = character.skeleton
@@ -410,6 +499,15 @@ def _write_sampled_clip(
     for j, values in clip.translations:
         node = index[sk.names[j]]
         _add_channel(w, samplers, channels, times, values, node, "translation", "LINEAR")
+    if clip.morph_targets and mesh_node >= 0:
+        morph = MorphChannel(clip.morph_targets, times.astype(np.float64), clip.morph_weights)
+        keys = morph_keys(character, Animation(clip.name, (), morph_channels=(morph,)))
+        if keys is not None:
+            weight_times, weights, interpolation = keys
+            weight_times = _key_times(path, clip.name, "morph weights channel", weight_times)
+            add_weights_channel(
+                w, samplers, channels, weight_times, weights, mesh_node, interpolation
+            )
     g.animations.append(pygltflib.Animation(name=clip.name, samplers=samplers, channels=channels))
 
 

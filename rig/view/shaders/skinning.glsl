@@ -2,6 +2,8 @@
 // The renderer defines before this text:
 //   JOINT_COUNT  the character's joint count (the uniform arrays' length)
 //   INFLUENCES   4 or 8: how many influences the character's vertices use (4: one ivec4)
+//   SKINNING_LBS, SKINNING_DQS, SKINNING_COR, SKINNING_DQS_BULGE_FREE  the values of u_skinning
+//                (their order in rig.deform.modes.SKINNING_MODES)
 // The palette is joint_world @ inverse_bind, uploaded once per frame exactly as numpy holds it
 // (row-major (J, 4, 4) float32), hence `row_major`; the dual quaternions are (J, 8) float32:
 // u_dq[2j] = real (x, y, z, w), u_dq[2j + 1] = dual (x, y, z, w).
@@ -14,7 +16,8 @@ layout(std140) uniform PaletteDQ {
     vec4 u_dq[2 * JOINT_COUNT];
 };
 
-uniform int u_skinning;  // 0 linear blend, 1 dual quaternion
+uniform int u_skinning;  // one of the SKINNING_* defines
+uniform float u_bulge_strength;  // dqs-bulge-free: the fraction of the excess distance removed
 
 in vec3 in_position;
 in vec3 in_normal;
@@ -24,6 +27,9 @@ in vec4 in_weights0;
 in ivec4 in_joints1;
 in vec4 in_weights1;
 #endif
+in vec3 in_center;      // cor: the vertex's center of rotation (its own position if none)
+in vec4 in_bone_start;  // dqs-bulge-free: bone segment start (bind pose), w the rest distance
+in vec4 in_bone_end;    // dqs-bulge-free: bone segment end, w the bone (joint index)
 
 void skin_linear_blend(out vec3 position, out vec3 normal) {
     ivec4 j0 = in_joints0;
@@ -89,9 +95,70 @@ void skin_dual_quaternion(out vec3 position, out vec3 normal) {
     normal = normalize(n + 2.0 * cross(real.xyz, cross(real.xyz, n) + real.w * n));
 }
 
+// Rotate v by the unit quaternion q.
+vec3 quat_rotate(vec4 q, vec3 v) {
+    return v + 2.0 * cross(q.xyz, cross(q.xyz, v) + q.w * v);
+}
+
+// Accumulate influence (joint J, weight W): the matrix, and the rotation (the dual quaternion's
+// real part) flipped to the pivot's hemisphere.
+#define COR_ADD(J, W) { vec4 r_ = u_dq[2 * (J)]; m += (W) * u_palette[J]; \
+                        rotation += (dot(r_, pivot) < 0.0 ? -(W) : (W)) * r_; }
+
+// Optimized centers of rotation (Le and Hodgins 2016), as rig.deform.skinners does:
+// p' = R (p - c) + LBS(c), n' = R n, R the normalized blend of the rotations.
+void skin_center_of_rotation(out vec3 position, out vec3 normal) {
+    ivec4 j0 = in_joints0;
+    vec4 w0 = in_weights0;
+    int pivot_joint = j0.x;
+    float pivot_weight = w0.x;
+    PIVOT(j0.y, w0.y) PIVOT(j0.z, w0.z) PIVOT(j0.w, w0.w)
+#if INFLUENCES > 4
+    ivec4 j1 = in_joints1;
+    vec4 w1 = in_weights1;
+    PIVOT(j1.x, w1.x) PIVOT(j1.y, w1.y) PIVOT(j1.z, w1.z) PIVOT(j1.w, w1.w)
+#endif
+    if (pivot_weight <= 0.0) {
+        position = in_position;
+        normal = in_normal;
+        return;
+    }
+    vec4 pivot = u_dq[2 * pivot_joint];
+    mat4 m = mat4(0.0);
+    vec4 rotation = vec4(0.0);
+    COR_ADD(j0.x, w0.x) COR_ADD(j0.y, w0.y) COR_ADD(j0.z, w0.z) COR_ADD(j0.w, w0.w)
+#if INFLUENCES > 4
+    COR_ADD(j1.x, w1.x) COR_ADD(j1.y, w1.y) COR_ADD(j1.z, w1.z) COR_ADD(j1.w, w1.w)
+#endif
+    vec4 q = rotation * inversesqrt(dot(rotation, rotation));
+    position = (m * vec4(in_center, 1.0)).xyz + quat_rotate(q, in_position - in_center);
+    normal = normalize(quat_rotate(q, in_normal));
+}
+
+// Kim and Han's (2014) bulge correction after DQS, as rig.deform.skinners does: a vertex
+// farther from its posed bone segment than in the bind pose moves back towards it.
+void skin_bulge_free(out vec3 position, out vec3 normal) {
+    skin_dual_quaternion(position, normal);
+    mat4 m = u_palette[int(in_bone_end.w + 0.5)];
+    vec3 a = (m * vec4(in_bone_start.xyz, 1.0)).xyz;
+    vec3 b = (m * vec4(in_bone_end.xyz, 1.0)).xyz - a;
+    vec3 p = position - a;
+    float length2 = dot(b, b);
+    float t = length2 > 0.0 ? clamp(dot(p, b) / length2, 0.0, 1.0) : 0.0;
+    vec3 out_of_bone = p - t * b;
+    float distance = length(out_of_bone);
+    if (distance > in_bone_start.w) {
+        position -= (u_bulge_strength * (distance - in_bone_start.w) / distance) * out_of_bone;
+    }
+}
+
 void skin(out vec3 position, out vec3 normal) {
-    if (u_skinning == 1) {
+    if (u_skinning == SKINNING_DQS) {
         skin_dual_quaternion(position, normal);
+    } else if (u_skinning == SKINNING_COR) {
+        skin_center_of_rotation(position, normal);
+    } else if (u_skinning == SKINNING_DQS_BULGE_FREE) {
+        skin_bulge_free(position, normal);
     } else {
         skin_linear_blend(position, normal);
     }
