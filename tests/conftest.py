@@ -20,6 +20,21 @@ def assets() -> Path:
     return ASSETS
 
 
+@pytest.fixture(scope="session")
+def gl():
+    """One EGL OpenGL 3.3 context for the session (never a GLX one in this process: window
+    tests run `rig view` in a subprocess). Where EGL is missing the tests that need it skip,
+    and under CI that skip is a failure (below)."""
+    import moderngl  # a dependency: only a missing EGL skips
+
+    try:
+        ctx = moderngl.create_standalone_context(require=330, backend="egl")
+    except Exception as exc:  # no EGL / Mesa on this machine
+        pytest.skip(f"no EGL OpenGL 3.3 context: {exc}")
+    yield ctx
+    ctx.release()
+
+
 @pytest.fixture
 def cfg(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """An empty user config folder for this test (RIG_CONFIG_DIR; not created): a developer's

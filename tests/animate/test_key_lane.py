@@ -18,21 +18,9 @@ from rig.view.timeline_overlay import SELECTED, KeyLane
 SIZE = (640, 360)
 
 
-@pytest.fixture(scope="module")
-def gl():
-    import moderngl
-
-    try:
-        ctx = moderngl.create_standalone_context(require=330, backend="egl")
-    except Exception as exc:  # no EGL / Mesa on this machine (fails under CI)
-        pytest.skip(f"no EGL OpenGL 3.3 context: {exc}")
-    yield ctx
-    ctx.release()
-
-
 @pytest.fixture(autouse=True)
-def cfg(tmp_path, monkeypatch):
-    monkeypatch.setenv("RIG_CONFIG_DIR", str(tmp_path / "cfg"))
+def _empty_config(cfg):
+    return cfg
 
 
 def test_lane_draws_ticks_and_the_mouse_edits_keys(gl) -> None:

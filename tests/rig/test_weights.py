@@ -20,6 +20,7 @@ from rig.weights import (
     cotangent_laplacian,
     inside_volume,
 )
+from tests.support.characters import tube
 
 
 def check_weights(joints, weights, v: int, k: int, num_joints: int) -> None:
@@ -29,28 +30,6 @@ def check_weights(joints, weights, v: int, k: int, num_joints: int) -> None:
     np.testing.assert_allclose(weights.sum(axis=1), 1.0, atol=1e-5)
     assert np.all(np.diff(weights, axis=1) <= 1e-7)  # sorted, largest first
     assert np.all(joints < num_joints)
-
-
-def tube(radius=0.2, length=2.0, around=32, along=41):
-    """Closed cylinder along +Y, y in [0, length]: `along` rings of `around` vertices and a
-    centre vertex per cap. Returns (vertices (V, 3), faces (F, 3))."""
-    theta = np.linspace(0, 2 * np.pi, around, endpoint=False)
-    yy, tt = np.meshgrid(np.linspace(0, length, along), theta, indexing="ij")
-    side = np.stack([radius * np.cos(tt), yy, radius * np.sin(tt)], axis=-1).reshape(-1, 3)
-    vertices = np.concatenate([side, [[0, 0, 0], [0, length, 0]]])
-    idx = np.arange(along * around).reshape(along, around)
-    a, b = idx[:-1].ravel(), idx[1:].ravel()
-    a1, b1 = np.roll(idx[:-1], -1, axis=1).ravel(), np.roll(idx[1:], -1, axis=1).ravel()
-    bottom, top = len(side), len(side) + 1
-    faces = np.concatenate(
-        [
-            np.stack([a, b1, a1], 1),
-            np.stack([a, b, b1], 1),
-            np.stack([np.full(around, bottom), idx[0], np.roll(idx[0], -1)], 1),
-            np.stack([np.full(around, top), np.roll(idx[-1], -1), idx[-1]], 1),
-        ]
-    )
-    return vertices, faces
 
 
 def box(center, size=1.0, subdivisions=3):

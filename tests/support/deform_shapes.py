@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from rig.character import Character, SkinnedMesh
-from rig.skeleton import Skeleton, forward_kinematics, skinning_palette
+from rig.character import Character
+from rig.skeleton import forward_kinematics, skinning_palette
 from rig.transforms import quat_from_axis_angle, quat_mul
+from tests.support.characters import chain_mesh, upright_chain
 
 
 def capped_cylinder(
@@ -41,29 +42,8 @@ def capped_cylinder(
     )
     t = np.clip((positions[:, 1] - 0.3 * height) / (0.4 * height), 0.0, 1.0)
     upper = t * t * (3.0 - 2.0 * t)
-    joints = np.tile(np.array([0, 1], dtype=np.uint16), (len(positions), 1))
-    weights = np.stack([1.0 - upper, upper], -1)
-    half = height / 2.0
-    inverse_bind = np.tile(np.eye(4), (3, 1, 1))
-    inverse_bind[:, 1, 3] = [0.0, -half, -height]
-    skeleton = Skeleton(
-        names=("base", "middle", "tip"),
-        parents=np.array([-1, 0, 1]),
-        rest_translations=np.array([[0.0, 0.0, 0.0], [0.0, half, 0.0], [0.0, half, 0.0]]),
-        rest_rotations=np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)),
-        rest_scales=np.ones((3, 3)),
-        inverse_bind=inverse_bind,
-    )
-    mesh = SkinnedMesh(
-        "capped cylinder",
-        positions.astype(np.float32),
-        normals.astype(np.float32),
-        faces.astype(np.uint32),
-        joints,
-        weights.astype(np.float32),
-        base_color=np.array([0.7, 0.5, 0.4, 1.0], dtype=np.float32),
-    )
-    return Character("capped cylinder", skeleton, [mesh])
+    mesh = chain_mesh("capped cylinder", positions, normals, faces, upper)
+    return Character("capped cylinder", upright_chain(height), [mesh])
 
 
 def middle_joint_pose(character: Character, axis, degrees: float) -> tuple[np.ndarray, np.ndarray]:

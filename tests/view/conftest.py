@@ -1,6 +1,6 @@
-"""Fixtures of the viewer tests: one EGL context per session (never a GLX one in this process:
-window tests run `rig view` in a subprocess, on `x_display`), the twisted-cylinder rig, and an
-empty config folder for every test.
+"""Fixtures of the viewer tests: a display for window tests (`x_display`: `rig view` runs in a
+subprocess there, since the EGL context `gl` of tests/conftest.py lives in this process), the
+twisted-cylinder rig, and an empty config folder for every test.
 
 Where EGL or Xvfb is missing the tests that need them skip, and under CI (.ci/run sets CI)
 tests/conftest.py turns those skips into failures."""
@@ -17,18 +17,6 @@ import pytest
 
 from rig.character import Character
 from tests.support.characters import cylinder_character
-
-
-@pytest.fixture(scope="session")
-def gl():
-    import moderngl  # a dependency: only a missing EGL skips (and fails under CI)
-
-    try:
-        ctx = moderngl.create_standalone_context(require=330, backend="egl")
-    except Exception as exc:  # no EGL / Mesa on this machine
-        pytest.skip(f"no EGL OpenGL 3.3 context: {exc}")
-    yield ctx
-    ctx.release()
 
 
 @pytest.fixture(autouse=True)

@@ -19,7 +19,7 @@ The modules, in the order a load runs them:
     animations  channels of the joints, key times checked, root channels re-expressed
     load        load_gltf / load_gltf_bytes: the Character from all of the above
     write       save_gltf (pygltflib)
-    morph_write the morph targets and weights channels save_gltf writes
+    morph_write the morph targets save_gltf writes, and the keys of its weights channel
 """
 
 from rig.formats.gltf.container import parse_document, read_document

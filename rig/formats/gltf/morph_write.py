@@ -9,7 +9,7 @@ an animation's `MorphChannel`s become the mesh node's one `weights` channel.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,7 +19,7 @@ from rig.character import Character, SkinnedMesh
 if TYPE_CHECKING:
     from rig.formats.gltf.write import _BinWriter
 
-__all__ = ["add_weights_channel", "morph_keys", "write_targets"]
+__all__ = ["morph_keys", "write_targets"]
 
 
 def write_targets(
@@ -78,27 +78,3 @@ def morph_keys(character: Character, anim: Animation) -> tuple[np.ndarray, np.nd
     times = np.unique(np.concatenate([ch.times for ch in used]))
     interpolation = "STEP" if all(ch.interpolation == "STEP" for ch in used) else "LINEAR"
     return times, anim.sample_morph_weights(names, defaults, times), interpolation
-
-
-def add_weights_channel(
-    w: _BinWriter,
-    samplers: list[Any],
-    channels: list[Any],
-    times: np.ndarray,
-    values: np.ndarray,
-    node: int,
-    interpolation: str,
-) -> None:
-    """One sampler (key times (N,) float32, weights (N, M) or (N, 3, M)) as a SCALAR output
-    of N * M (x 3) floats, key by key, and its `weights` channel on mesh node `node`."""
-    import pygltflib
-
-    inp = w.accessor(times, "SCALAR", 5126, bounds=True)
-    outp = w.accessor(np.asarray(values, np.float32).reshape(-1), "SCALAR", 5126)
-    samplers.append(pygltflib.AnimationSampler(input=inp, output=outp, interpolation=interpolation))
-    channels.append(
-        pygltflib.AnimationChannel(
-            sampler=len(samplers) - 1,
-            target=pygltflib.AnimationChannelTarget(node=node, path="weights"),
-        )
-    )

@@ -29,7 +29,7 @@ from rig.character import Character, SkinnedMesh
 from rig.errors import FormatError
 from rig.formats.gltf.accessors import COMPONENT_DTYPES
 from rig.formats.gltf.container import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC
-from rig.formats.gltf.morph_write import add_weights_channel, morph_keys, write_targets
+from rig.formats.gltf.morph_write import morph_keys, write_targets
 from rig.skeleton import Skeleton
 from rig.transforms import quat_normalize
 
@@ -324,7 +324,7 @@ def _write_animation(
     if weights is not None:
         times, values, interpolation = weights
         times = _key_times(path, anim.name, "morph weights channel", times)
-        add_weights_channel(w, samplers, channels, times, values, mesh_node, interpolation)
+        _add_channel(w, samplers, channels, times, values, mesh_node, "weights", interpolation)
     if channels:
         g.animations.append(
             pygltflib.Animation(name=anim.name, samplers=samplers, channels=channels)
@@ -352,11 +352,16 @@ def _add_channel(
     path: str,
     interpolation: str,
 ) -> None:
-    """One sampler (key times (N,) float32, values (N, k) float32) and its channel on `node`."""
+    """One sampler (key times (N,) float32, values (N, k) float32) and its channel on `node`.
+    A `weights` channel (values (N, M) or (N, 3, M) morph weights) is a SCALAR output of
+    N * M (x 3) floats, key by key, as glTF stores them."""
     import pygltflib
 
     inp = w.accessor(times, "SCALAR", 5126, bounds=True)
-    outp = w.accessor(values, "VEC4" if values.shape[-1] == 4 else "VEC3", 5126)
+    if path == "weights":
+        outp = w.accessor(np.asarray(values, np.float32).reshape(-1), "SCALAR", 5126)
+    else:
+        outp = w.accessor(values, "VEC4" if values.shape[-1] == 4 else "VEC3", 5126)
     samplers.append(pygltflib.AnimationSampler(input=inp, output=outp, interpolation=interpolation))
     channels.append(
         pygltflib.AnimationChannel(
@@ -505,8 +510,8 @@ def _write_sampled_clip(
         if keys is not None:
             weight_times, weights, interpolation = keys
             weight_times = _key_times(path, clip.name, "morph weights channel", weight_times)
-            add_weights_channel(
-                w, samplers, channels, weight_times, weights, mesh_node, interpolation
+            _add_channel(
+                w, samplers, channels, weight_times, weights, mesh_node, "weights", interpolation
             )
     g.animations.append(pygltflib.Animation(name=clip.name, samplers=samplers, channels=channels))
 
